@@ -53,6 +53,7 @@ def _early_blas_threads(argv):
 _early_blas_threads(sys.argv[1:])
 
 import numpy as np  # noqa: E402
+import scipy.sparse as sp_  # noqa: E402
 
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent
@@ -207,15 +208,17 @@ def pad_x(X, ndof, nh_from, nh_to):
 # ------------------------------------------------------------------------------------------
 # 1. the frequency response, split into build / compile / trace / peak
 # ------------------------------------------------------------------------------------------
-def frf_run(res, p, repeats, f_range=F_RANGE):
+def frf_run(res, p, repeats, f_range=F_RANGE, records=None):
     """Trace + peak refinement ``repeats`` times; medians (times and the shares of R+J and of
-    the linear solves) and the counts of the last run."""
+    the linear solves) and the counts of the last run.  ``res`` is solved as given: a
+    CondensedResidual condensed, an HBMResidual uncondensed."""
     cnt = CountRJ(res)
+    opts = OPTS.__class__(**{**OPTS.__dict__, "condense": bool(getattr(res, "condensed", False))})
     tt, tp, sh = [], [], []
     try:
         for _ in range(repeats):
             t0 = now()
-            br = ch.trace_frf(res, p, *f_range, options=OPTS)
+            br = ch.trace_frf(res, p, *f_range, options=opts, records=records)
             tt.append(now() - t0)
             n_trace, t_rj, n_lin, t_lin = cnt.take()
             t0 = now()
@@ -307,8 +310,7 @@ def section_frf(args, cache_dir):
                  ("lin_share_peak", "lin.solve", "{:.0%}")],
           title="  where the solve time goes (share of wall time in R+J evaluations and in the linear "
                 "solves -- bordered LU / Newton LU; the rest is predictor, records, Python):")
-    print("  condensation (reduction of the full model to its contact DOFs): not implemented in "
-          "casadi_hbm yet -- no numbers.")
+    print("  condensation onto the contact DOFs: section 1b")
     ratios = {}
     for model in ("full", "cyclic"):
         if (model, "compiled") in keep:
@@ -325,6 +327,124 @@ def section_frf(args, cache_dir):
     for k, v in ratios.items():
         print(f"  ratio {k:30s} {v:6.2f}")
     return rows, keep, ratios
+
+
+# ------------------------------------------------------------------------------------------
+# 1b. condensation onto the contact coordinates
+# ------------------------------------------------------------------------------------------
+class _Rotated:
+    """Tip-amplitude record of a system written in coordinates q with x = Q q."""
+
+    def __init__(self, res, Q, tips):
+        self.layout, self.Q, self.n = res.layout, Q, Q.shape[0]
+        self.system = type("S", (), {"dof_groups": {"tip": list(tips)}})()
+
+    def reshape(self, X):
+        return self.Q @ np.asarray(X).reshape(self.n, -1)
+
+
+def dense_disk(nb=N_SECTORS, seed=0):
+    """The Table 1 full model written in dense coordinates x = Q q (Q a random orthogonal
+    matrix): the same physics with dense M, C, K, a stand-in for a reduced finite-element model
+    (a Craig-Bampton superelement is dense).  Returns (system, Q, tip DOFs)."""
+    sysm = disk(nb).system("full")
+    Q = np.linalg.qr(np.random.default_rng(seed).standard_normal((sysm.ndof,) * 2))[0]
+    rot = lambda A: Q.T @ A.toarray() @ Q  # noqa: E731
+    contacts = [ch.Contact(b=Q.T @ c.b, kx=c.kx, mu=c.mu, n0=c.n0, a0=c.a0, phase=c.phase)
+                for c in sysm.contacts]
+    forcing = [ch.Forcing(harmonic=f.harmonic, cos_amp=Q.T @ f.cos_amp,
+                          sin_amp=None if f.sin_amp is None else Q.T @ f.sin_amp, scale=f.scale)
+               for f in sysm.forcing]
+    dense = ch.MechanicalSystem(M=rot(sysm.M), C=rot(sysm.C), K=rot(sysm.K), contacts=contacts,
+                                forcing=forcing, params=sysm.params, name="bladed_disk_dense")
+    return dense, Q, sysm.dof_groups["tip"]
+
+
+def _iteration_ms(res, X, w, p, repeats):
+    """One Newton iteration of the continuation: R+J and one bordered solve (ms)."""
+    from casadi_hbm.continuation import _bordered_solve
+    R, J, Jw = res._rj(X, w, p)
+    row = np.ones(res.nx + 1) / np.sqrt(res.nx + 1)
+
+    def one():
+        R, J, Jw = res._rj(X, w, p)
+        if sp_.issparse(J) and J.shape[0] + 1 <= 400:
+            J = J.toarray()
+        _bordered_solve((J, Jw), row, np.append(R, 0.0))
+    return 1e3 * median_time(one, repeats=repeats, min_time=0.05, max_number=20)
+
+
+def section_condense(args, keep, cache_dir):
+    from casadi_hbm.condense import CondensedResidual, condense
+    print("\n" + "=" * 100)
+    print("1b. CONDENSATION onto the contact coordinates (condense.py; same problem as section 1, "
+          "compiled march if available)")
+    print("=" * 100)
+    mode = "VM" if args.no_compile else "compiled"
+    rows, ratios = [], {}
+    cases = [(m, keep.get((m, mode), keep.get((m, "VM")))) for m in ("cyclic", "full")]
+    dsys, Q, tips = dense_disk()
+    t0 = now()
+    dres = ch.HBMResidual(dsys, nh=NH, nt=NT)
+    if not args.no_compile:
+        dres.compile(directory=cache_dir)
+    print(f"  dense-coordinates disk: build {now() - t0:.2f} s; auto rule -> "
+          f"{'condensed' if getattr(condense(dres), 'condensed', False) else 'uncondensed'}")
+    for model, (res, p, r_full) in cases:
+        t0 = now()
+        cres = CondensedResidual(res)
+        t_c = now() - t0
+        auto = "condensed" if getattr(condense(res), "condensed", False) else "uncondensed"
+        reps = args.repeats if model == "full" else args.repeats_small
+        rc = frf_run(cres, p, reps)
+        X = r_full["X_peak"]
+        w = r_full["omega_peak"]
+        it_u = _iteration_ms(res, X, w, p, args.rate_repeats)
+        it_c = _iteration_ms(cres, cres.reduce(X), w, p, args.rate_repeats)
+        for name, rr, nx, it, tb in (("uncondensed", r_full, res.nx, it_u, float("nan")),
+                                     ("condensed", rc, cres.nx, it_c, t_c)):
+            rows.append(dict(model=model, solve=name, auto=auto, unknowns=nx, condense_s=tb,
+                             trace_s=rr["trace_s"], peak_s=rr["peak_s"], points=rr["points"],
+                             newton=rr["newton"], iter_ms=it, peak_amp_m=rr["peak_amp_m"],
+                             peak_hz=rr["peak_hz"], status=rr["status"]))
+        ratios[f"{model} trace uncond/cond"] = r_full["trace_s"] / rc["trace_s"]
+        ratios[f"{model} iteration uncond/cond"] = it_u / it_c
+        print(f"  [{model}] condensed vs uncondensed peak: amplitude {abs(rc['peak_amp_m'] - r_full['peak_amp_m']) / r_full['peak_amp_m']:.1e} relative, "
+              f"frequency {abs(rc['peak_hz'] - r_full['peak_hz']):.1e} Hz; receptance {cres.method}")
+    # the dense-coordinates disk: condensed trace; uncondensed only one iteration (its sparse
+    # LU fills in completely: a trace would take minutes)
+    pd = dsys.p()
+    t0 = now()
+    cd = CondensedResidual(dres)
+    t_c = now() - t0
+    rec = [ch.max_amplitude(_Rotated(dres, Q, tips), "tip")]
+    rd = frf_run(cd, pd, args.repeats, records=rec)
+    Xd = cd.expand(rd["branch"].Z[-1], rd["branch"].omega[-1], pd)
+    it_c = _iteration_ms(cd, cd.reduce(Xd), rd["branch"].omega[-1], pd, args.rate_repeats)
+    it_u = _iteration_ms(dres, Xd, rd["branch"].omega[-1], pd, 1)
+    ref = keep.get(("full", mode), keep.get(("full", "VM")))[2]
+    rows.append(dict(model="full, dense coords", solve="uncondensed", auto="condensed",
+                     unknowns=dres.nx, condense_s=float("nan"), trace_s=float("nan"),
+                     peak_s=float("nan"), points=0, newton=0, iter_ms=it_u,
+                     peak_amp_m=float("nan"), peak_hz=float("nan"), status="one iteration timed"))
+    rows.append(dict(model="full, dense coords", solve="condensed", auto="condensed",
+                     unknowns=cd.nx, condense_s=t_c, trace_s=rd["trace_s"], peak_s=rd["peak_s"],
+                     points=rd["points"], newton=rd["newton"], iter_ms=it_c,
+                     peak_amp_m=rd["peak_amp_m"], peak_hz=rd["peak_hz"], status=rd["status"]))
+    ratios["dense-coords iteration uncond/cond"] = it_u / it_c
+    print(f"  [dense coords] peak vs the sparse full model: amplitude "
+          f"{abs(rd['peak_amp_m'] - ref['peak_amp_m']) / ref['peak_amp_m']:.1e} relative, frequency "
+          f"{abs(rd['peak_hz'] - ref['peak_hz']):.1e} Hz (same physics, rotated coordinates)")
+    table(rows, [("model", "model", "{}"), ("solve", "solve", "{}"), ("auto", "auto picks", "{}"),
+                 ("unknowns", "unknowns", "{}"), ("condense_s", "condense", fmt_t),
+                 ("trace_s", "trace_frf", fmt_t), ("peak_s", "peak refine", fmt_t),
+                 ("points", "points", "{}"), ("newton", "Newton its", "{}"),
+                 ("iter_ms", "ms/iteration", "{:.2f}"),
+                 ("peak_amp_m", "peak tip amp (mm)", lambda v: f"{1e3 * v:.6f}"),
+                 ("peak_hz", "peak Hz", "{:.4f}"), ("status", "status", "{}")])
+    for k, v in ratios.items():
+        print(f"  ratio {k:36s} {v:7.2f}")
+    return rows, ratios
 
 
 # ------------------------------------------------------------------------------------------
@@ -983,6 +1103,8 @@ def main(argv=None):
     cache_dir = tempfile.mkdtemp(prefix="casadi_hbm_bench_cache_")
     try:
         frf_rows, keep, r1 = section_frf(args, cache_dir)
+        cond_rows, r1b = section_condense(args, keep, cache_dir)
+        r1 = {**r1, **r1b}
         rate_rows, crow, r2, chk = section_rates(args, keep)
         for r in rate_rows:
             _RATE[(r["model"], r["mode"])] = r["rj_s"]
@@ -998,7 +1120,7 @@ def main(argv=None):
     wall = now() - t_all
     print(f"\nwall time of the benchmark: {wall:.0f} s; main process ru_maxrss "
           f"{resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024:.0f} MB")
-    summary.update(frf=frf_rows, rates=rate_rows, one_contact=crow, check=chk, ratios={**r1, **r2},
+    summary.update(frf=frf_rows, condense=cond_rows, rates=rate_rows, one_contact=crow, check=chk, ratios={**r1, **r2},
                    scaling_nh=nh_rows, scaling_nt=nt_rows, scaling_sectors=sec_rows, slopes=slopes,
                    memory=mem, pyharm=ph, wall_s=wall)
     with open(out / "summary.json", "w") as fh:

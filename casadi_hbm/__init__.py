@@ -3,6 +3,7 @@ from .harmonics import HarmonicLayout
 from .system import Contact, CubicSpring, Forcing, MechanicalSystem
 from .friction import jenkins_aft, jenkins_time
 from .residual import HBMResidual
+from .condense import CondensedResidual, condense
 from .solve import solve_at
 from .results import Branch
 from .records import Record, max_amplitude, harmonic_amplitudes, hysteresis
@@ -15,7 +16,7 @@ from .optimize import (OptimalLoadResult, PeakSensitivity, RobustLoadResult, opt
                        peak_sensitivity, robust_load)
 
 __all__ = ["HarmonicLayout", "Contact", "CubicSpring", "Forcing", "MechanicalSystem", "jenkins_aft",
-           "jenkins_time", "HBMResidual", "solve_at", "Branch", "Record", "max_amplitude",
+           "jenkins_time", "HBMResidual", "CondensedResidual", "condense", "solve_at", "Branch", "Record", "max_amplitude",
            "harmonic_amplitudes", "hysteresis", "ContinuationOptions", "IterationStepRule",
            "SecantPredictor", "TangentPredictor", "Tracer", "trace_frf", "BladedDisk",
            "optimal_load", "robust_load", "peak_sensitivity", "OptimalLoadResult",

@@ -142,7 +142,8 @@ def _cmd_frf(args):
     t0 = time.perf_counter()
     disk = BladedDisk(n0=args.n0, a0=args.a0, e0=args.e0)
     opts = ContinuationOptions(progress=False if (args.quiet or args.json) else None,
-                               max_points=args.max_points)
+                               max_points=args.max_points,
+                               condense={"auto": "auto", "on": True, "off": False}[args.condense])
     br, res, build = run_frf(disk, args.model, args.nh, args.nt, args.fmin, args.fmax,
                              args.solver, opts, stability=args.stability, compile=args.compile)
     amp, f_pk, _, _ = br.peak("tip_amp") if br.n_points else (float("nan"),) * 4
@@ -152,6 +153,8 @@ def _cmd_frf(args):
            "converged": br.converged, "status": br.status, "message": br.message,
            "model": args.model, "solver": args.solver, "nh": args.nh, "nt": args.nt,
            "n0": args.n0, "a0": args.a0, "e0": args.e0,
+           "condensed": bool(br.meta.get("condensed", False)),
+           "unknowns": int(br.meta.get("unknowns", res.nx)),
            "newton_per_point": float(br.newton_iterations.mean()) if br.n_points else 0.0}
     if args.check and has_points:
         out.update(truncation_check(disk, args.model, res, br))
@@ -172,7 +175,8 @@ def _cmd_frf(args):
     else:
         print(f"{br.status}: {br.message}")
         print(f"peak tip amplitude {amp * 1e3:.6f} mm at {f_pk:.5f} Hz; {br.n_points} points, "
-              f"{out['newton_per_point']:.2f} Newton iterations/point; "
+              f"{out['newton_per_point']:.2f} Newton iterations/point on {out['unknowns']} "
+              f"{'condensed ' if out['condensed'] else ''}unknowns; "
               f"build {build:.2f} s, trace {br.wall_s:.2f} s")
         if args.check and has_points:
             print(f"truncation check: Nh = {out['check_nh']} gives "
@@ -346,6 +350,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="Floquet exponents by Hill's method at every point (unstable dashed)")
     f.add_argument("--compile", action="store_true",
                    help="generate and compile C for the contact march (cached on disk)")
+    f.add_argument("--condense", choices=("auto", "on", "off"), default="auto",
+                   help="solve on the contact coordinates (exact condensation): auto (default: "
+                        "when it pays), on, off")
     f.add_argument("--json", action="store_true", help="print one JSON line")
     f.add_argument("--quiet", action="store_true", help="no progress line")
     f.set_defaults(func=_cmd_frf)

@@ -1,10 +1,12 @@
 """Frequency-response continuation: a pseudo-arclength tracer (default) and the paper's
 arc-length solver with Lagrange predictor (Section 2, Eqs. 9-16).
 
-Both work on the scaled unknown ``y = [X / x_scale, omega / omega_scale]`` so that neither the
-displacements (~1e-6 m) nor the frequency (~3e3 rad/s) dominates the arc length:
+Both work on the scaled unknown ``y = [X / x_scale, (omega - omega_start) / omega_scale]`` so
+that neither the displacements (~1e-6 m) nor the frequency (~3e3 rad/s) dominates the arc
+length (the offset keeps the frequency's rounding at eps * |range|, not eps * omega):
 ``omega_scale = |omega_end - omega_start|`` (the whole range is one unit of arc) and
-``x_scale = ||X_start||_2`` (the response at the start is one unit).  The residual is
+``x_scale = ||X_start||_2`` (the response at the start is one unit; for condensed unknowns
+the larger of that and the frictionless contact motion at the start).  The residual is
 normalised by ``||Fe||_2``; a point is accepted when ``||R||_2 / ||Fe||_2 <= tol``.
 """
 from __future__ import annotations
@@ -20,6 +22,7 @@ import scipy.sparse.linalg as spla
 from scipy.optimize import minimize_scalar
 
 from ._validate import check_array, check_int, check_real
+from .condense import condense
 from .records import Record, default_records
 from .results import Branch
 from .solve import DENSE_LIMIT, solve_at
@@ -48,6 +51,9 @@ class ContinuationOptions:
     """Scale of X in the arc length (default ||X_start||_2)."""
     progress: bool | None = None
     """Progress line on stderr: None = only on a terminal and after 1 s, False = never."""
+    condense: bool | str = "auto"
+    """Solve on the contact coordinates (condense.py): True, False, or "auto" (when the
+    nonlinearity is local and the contacts are few against the DOFs)."""
 
     def __post_init__(self):
         check_real("ds_min", self.ds_min, lo=0, lo_open=True)
@@ -60,6 +66,9 @@ class ContinuationOptions:
         check_real("max_domega", self.max_domega, lo=0, lo_open=True, hi=1.0)
         if self.x_scale is not None:
             check_real("x_scale", self.x_scale, lo=0, lo_open=True)
+        if self.condense not in (True, False, "auto"):
+            raise ValueError(f"condense = {self.condense!r} is not allowed; allowed True, False "
+                             "or 'auto'")
 
 
 class TangentPredictor:
@@ -123,7 +132,7 @@ def _bordered_solve(Jy, row, rhs):
     CASADI_NOTES) -- it stays regular at folds, where Jx alone is singular."""
     Jx, jw = Jy
     n = Jx.shape[0]
-    if n + 1 <= DENSE_LIMIT:
+    if n + 1 <= DENSE_LIMIT or not sp.issparse(Jx):
         A = np.empty((n + 1, n + 1))
         A[:n, :n] = Jx
         A[:n, n] = jw
@@ -139,30 +148,43 @@ def _bordered_solve(Jy, row, rhs):
 class Tracer:
     """Traces frequency responses of one residual at one parameter vector ``p``.
 
-    ``records`` are :class:`Record` objects evaluated at every accepted point (default: the
-    largest tip amplitude, if the system has a "tip" group, and the hysteresis of contact 0).
+    ``records`` are :class:`Record` objects evaluated at every accepted point on the full
+    coefficients X (default: the largest tip amplitude, if the system has a "tip" group, and
+    the hysteresis of contact 0).  With ``options.condense`` the unknowns are the contact
+    coordinates (``self.res`` is then a :class:`~casadi_hbm.condense.CondensedResidual`) and
+    X is recovered at every accepted point.
     """
 
     def __init__(self, residual, p, records=None, options: ContinuationOptions | None = None,
                  predictor=None, step_rule=None):
-        self.res = residual
+        self.opt = options or ContinuationOptions()
+        self.res = condense(residual, self.opt.condense)
+        self.condensed = getattr(self.res, "condensed", False)
+        self.full = self.res.full if self.condensed else self.res
         self.p = check_array("p", p, shape=(len(residual.system.params),))
-        self.records = list(default_records(residual) if records is None else records)
+        # a condensed residual is solved tighter: its error reaches the full residual of the
+        # recovered X amplified by |Bh^T dF/dr G(w)| (up to ~50 on the disk)
+        self.tol = self.opt.tol * getattr(self.res, "tol_scale", 1.0)
+        self.records = list(default_records(self.full) if records is None else records)
         for r in self.records:
             if not isinstance(r, Record):
                 raise ValueError("records must be casadi_hbm.records.Record objects")
-        self.opt = options or ContinuationOptions()
         self.predictor = predictor or TangentPredictor()
         self.step_rule = step_rule or IterationStepRule()
         self.r_scale = max(float(np.linalg.norm(residual.excitation(self.p))), 1e-300)
         self.xs = self.ws = None
+        self.w0 = 0.0
 
     # -- scaled problem ---------------------------------------------------------------------
     def _unpack(self, y):
-        return y[:-1] * self.xs, float(y[-1] * self.ws)
+        return y[:-1] * self.xs, float(self.w0 + y[-1] * self.ws)
 
     def _pack(self, X, omega):
-        return np.append(X / self.xs, omega / self.ws)
+        return np.append(X / self.xs, (omega - self.w0) / self.ws)
+
+    def full_X(self, X, omega):
+        """Full harmonic coefficients of the unknowns X at omega."""
+        return self.res.expand(X, omega, self.p) if self.condensed else X
 
     def _eval(self, y):
         X, w = self._unpack(y)
@@ -198,7 +220,7 @@ class Tracer:
             else:
                 nd = float(np.linalg.norm(d))
                 c, row = nd - arc, d / max(nd, 1e-300)
-            if nr <= self.opt.tol and abs(c) <= 1e-9 * max(arc or 1.0, 1.0):
+            if nr <= self.tol and abs(c) <= 1e-9 * max(arc or 1.0, 1.0):
                 return y, it, nr, Jy
             if it == self.opt.max_newton:
                 return None
@@ -213,11 +235,18 @@ class Tracer:
 
     def _start(self, f_start, f_end, x0=None):
         w0, w1 = 2 * np.pi * f_start, 2 * np.pi * f_end
-        self.ws = abs(w1 - w0)
-        first = solve_at(self.res, w0, self.p, x0=x0, tol=self.opt.tol)
+        self.ws, self.w0 = abs(w1 - w0), w0
+        if self.condensed and x0 is not None and np.size(x0) == self.full.nx:
+            x0 = self.res.reduce(x0)             # full coefficients given: start from their Z
+        first = solve_at(self.res, w0, self.p, x0=x0, tol=self.tol)
         if not first.success:
             return None, first.message
-        self.xs = self.opt.x_scale or max(float(np.linalg.norm(first.x)), 1e-300)
+        xs = float(np.linalg.norm(first.x))
+        if self.condensed:
+            # contact coordinates start almost stuck and grow far more than X along the
+            # branch; their frictionless motion is the natural scale (about half the points)
+            xs = max(xs, float(np.linalg.norm(self.res.linear_solution(w0, self.p))))
+        self.xs = self.opt.x_scale or max(xs, 1e-300)
         return first, ""
 
     # -- pseudo-arclength ---------------------------------------------------------------------
@@ -235,8 +264,8 @@ class Tracer:
             return self._empty(f_start, f_end, "start_failed",
                                f"Newton failed at the start frequency {f_start} Hz: {msg}", t_wall)
         direction = np.sign(f_end - f_start)
-        w_end = 2 * np.pi * f_end / self.ws
-        w_beg = 2 * np.pi * f_start / self.ws
+        w_end = (2 * np.pi * f_end - self.w0) / self.ws
+        w_beg = 0.0
         y = self._pack(first.x, 2 * np.pi * f_start)
         R, Jy = self._eval(y)
         e = np.zeros_like(y)
@@ -304,11 +333,11 @@ class Tracer:
         a = (w_end - y_prev[-1]) / (y_new[-1] - y_prev[-1])
         yg = y_prev + a * (y_new - y_prev)
         X0, w = self._unpack(yg)
-        sol = solve_at(self.res, w_end * self.ws, self.p, x0=X0, tol=self.opt.tol,
+        sol = solve_at(self.res, self.w0 + w_end * self.ws, self.p, x0=X0, tol=self.tol,
                        max_iter=self.opt.max_newton)
         if not sol.success:
             return None
-        return self._pack(sol.x, w_end * self.ws), sol.iterations, sol.residual_norm
+        return self._pack(sol.x, self.w0 + w_end * self.ws), sol.iterations, sol.residual_norm
 
     # -- the paper's solver -------------------------------------------------------------------
     def paper(self, f_start, f_end, m: int = 4, df_init: float | None = None, x0=None) -> Branch:
@@ -350,7 +379,7 @@ class Tracer:
         for q in range(m):                                   # step 1
             f = f_start + q * df_init
             sol = first if q == 0 else solve_at(self.res, 2 * np.pi * f, self.p, x0=x,
-                                                tol=self.opt.tol)
+                                                tol=self.tol)
             if not sol.success:
                 return pts.branch("start_failed", f"initial Newton solution {q} failed at {f} Hz",
                                   (f_start, f_end), "paper", t_wall)
@@ -359,8 +388,8 @@ class Tracer:
             S.append(0.0 if q == 0 else S[-1] + float(np.linalg.norm(Y - Ys[-1])))   # Eq. 10
             Ys.append(Y)
             pts.add(Y, 0.0 if q == 0 else S[-1] - S[-2], sol.iterations, sol.residual_norm)
-        w_end = 2 * np.pi * f_end / self.ws
-        w_beg = 2 * np.pi * f_start / self.ws
+        w_end = (2 * np.pi * f_end - self.w0) / self.ws
+        w_beg = 0.0
         ds0 = ds = self.opt.ds
         prog = _Progress(self.opt.progress)
         status, message = "max_points", f"stopped at max_points = {self.opt.max_points}"
@@ -398,53 +427,83 @@ class Tracer:
 
         The peak of a friction-damped response carries a fine sawtooth (stick/slip switching
         between AFT time samples, ~1e-4 relative and ~0.01 Hz wide), so a local search from
-        the best point would stop on whichever tooth is nearest.  The window is therefore a
-        fixed band of frequency, the points within ``window_fraction * |range|`` of point k
-        (at least its two neighbours), the same for any branch of the same response.  It is
-        scanned along the arc with trials spaced about ``grid_fraction * |range|`` in
-        frequency, each the quadratic Lagrange interpolant (Eq. 12) of the nearest points
+        the best point would stop on whichever tooth is nearest.  The search therefore covers
+        a fixed band of frequency, the same for any branch of the same response: a coarse scan
+        of the arc through the neighbouring points (and all points within the band of point k)
+        finds the envelope's maximum, the band ``+- window_fraction * |range|`` around it is
+        scanned with trials at the absolute frequencies ``j * grid_fraction * |range|`` (the
+        same for any branch), and the best trial is refined by a bounded Brent search.  Each trial is the quadratic Lagrange
+        interpolant (Eq. 12) of the nearest points, shifted by the previous trial's correction,
         corrected onto R = 0 on the hyperplane orthogonal to the local chord (so folds are
-        fine), and the best trial is refined by a bounded Brent search.
+        fine).
         """
         rec = next((r for r in self.records if r.name == record), None)
         if rec is None:
             raise ValueError(f"record {record!r} is not one of this tracer's records")
+        if branch.meta.get("condensed", False) != self.condensed:
+            raise ValueError("the branch was traced with another condensation setting")
         self.xs = branch.meta["x_scale"]
         self.ws = branch.meta["omega_scale"]
+        self.w0 = branch.meta.get("omega_offset", 0.0)
         w = branch.omega
-        near = np.flatnonzero(np.abs(w - w[k]) <= window_fraction * self.ws)
+        band = window_fraction * self.ws
+        near = np.flatnonzero(np.abs(w - w[k]) <= band)
         lo = max(min(near.min(), k - 1), 0)
         hi = min(max(near.max(), k + 1), branch.n_points - 1)
-        span = np.abs(np.diff(w[lo:hi + 1])).sum()
-        n_scan = int(np.clip(np.ceil(span / (grid_fraction * self.ws)), 8, 400))
-        out = self._refine_on_arc(branch, rec, lo, hi, n_scan)
+        out = self._refine_on_arc(branch, rec, lo, hi, band, grid_fraction * self.ws)
         vk = float(branch.records[record][k])
         if out is not None and out[0] >= vk:
             return out
         return vk, float(branch.freq_hz[k]), branch.X[k].copy(), float(branch.omega[k])
 
-    def _refine_on_arc(self, branch, rec, lo, hi, n_scan):
-        Y = [self._pack(branch.X[i], branch.omega[i]) for i in range(lo, hi + 1)]
+    def _refine_on_arc(self, branch, rec, lo, hi, band, dw):
+        U = branch.unknowns
+        Y = [self._pack(U[i], branch.omega[i]) for i in range(lo, hi + 1)]
         s = np.concatenate([[0.0], np.cumsum([np.linalg.norm(b - a) for a, b in zip(Y, Y[1:])])])
         cache = {}
+        shift = [np.zeros_like(Y[0])]
 
-        def neg(sig):
+        def predict(sig):
             i = int(np.clip(np.searchsorted(s, sig) - 1, 0, len(Y) - 2))
             j = int(np.clip(i - 1 if sig - s[i] < s[i + 1] - sig else i, 0, len(Y) - 3))
-            yp = _lagrange(s[j:j + 3], Y[j:j + 3], sig)
+            return _lagrange(s[j:j + 3], Y[j:j + 3], sig), i
+
+        def neg(sig):
+            yl, i = predict(sig)
+            yp = yl + shift[0]
             chord = (Y[i + 1] - Y[i]) / np.linalg.norm(Y[i + 1] - Y[i])
             out = self._correct(yp, chord, yp)
             if out is None:
                 return np.inf
+            shift[0] = out[0] - yl                      # the next trial starts corrected
             X, w = self._unpack(out[0])
+            X = self.full_X(X, w)
             v = float(rec(X, w, self.p))
             cache[sig] = (v, X, w)
             return -v
 
-        grid = np.linspace(s[0], s[-1], n_scan + 1)
+        coarse = np.linspace(s[0], s[-1], 17)
+        cv = -np.array([neg(g) for g in coarse])
+        ok = np.isfinite(cv)
+        w_lo, w_hi = _envelope_max(np.array([cache[g][2] for g in coarse[ok]]), cv[ok])
+        # trials at the absolute frequencies j*dw inside the band around the envelope's
+        # maximum (the same frequencies for any branch), placed on the arc where the
+        # interpolant crosses them (no solves; several crossings near a fold)
+        fine = np.linspace(s[0], s[-1], 2001)
+        wf = self.w0 + np.array([predict(g)[0][-1] for g in fine]) * self.ws
+        targets = dw * np.arange(np.ceil((w_lo - band) / dw), np.floor((w_hi + band) / dw) + 1)
+        grid = []
+        for wt in targets:
+            d = wf - wt
+            i = np.flatnonzero(d[:-1] * d[1:] <= 0)
+            i = i[d[i] != d[i + 1]]
+            grid.extend(fine[i] + (fine[i + 1] - fine[i]) * d[i] / (d[i] - d[i + 1]))
+        grid = np.unique(grid)
+        if grid.size < 3:
+            grid = np.linspace(s[0], s[-1], 9)
         vals = np.array([neg(g) for g in grid])
         g = int(np.argmin(vals))
-        minimize_scalar(neg, bounds=(grid[max(g - 1, 0)], grid[min(g + 1, n_scan)]),
+        minimize_scalar(neg, bounds=(grid[max(g - 1, 0)], grid[min(g + 1, grid.size - 1)]),
                         method="bounded", options={"xatol": 1e-7 * (s[-1] - s[0]) + 1e-14})
         if not cache:
             return None
@@ -469,7 +528,7 @@ class _Points:
 
     def __init__(self, tracer):
         self.tr = tracer
-        self.y, self.ds, self.it, self.nr = [], [], [], []
+        self.y, self.X, self.ds, self.it, self.nr = [], [], [], [], []
         self.rec = {r.name: [] for r in tracer.records}
 
     @property
@@ -486,28 +545,58 @@ class _Points:
         self.it.append(int(its))
         self.nr.append(float(nr))
         X, w = self.tr._unpack(y)
+        X = self.tr.full_X(X, w)
+        self.X.append(X)
         for r in self.tr.records:
             self.rec[r.name].append(r(X, w, self.tr.p))
 
     def branch(self, status, message, f_range, solver, t_wall):
         tr = self.tr
-        nx = tr.res.nx
+        nx = tr.full.nx
+        Z = None
         if self.y:
             Yarr = np.array(self.y)
-            X = Yarr[:, :-1] * tr.xs
-            omega = Yarr[:, -1] * tr.ws
+            X = np.array(self.X)
+            if tr.condensed:
+                Z = Yarr[:, :-1] * tr.xs
+            omega = tr.w0 + Yarr[:, -1] * tr.ws
             s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(Yarr, axis=0), axis=1))])
         else:
             X, omega, s = np.zeros((0, nx)), np.zeros(0), np.zeros(0)
+            if tr.condensed:
+                Z = np.zeros((0, tr.res.nx))
         recs = {k: np.array(v) for k, v in self.rec.items()}
         meta = {"solver": solver, "nh": tr.res.layout.nh, "nt": tr.res.layout.nt,
                 "system": tr.res.system.name, "p": dict(zip(tr.res.system.param_names,
                                                             map(float, tr.p))),
-                "x_scale": tr.xs, "omega_scale": tr.ws, "tol": tr.opt.tol}
+                "x_scale": tr.xs, "omega_scale": tr.ws, "omega_offset": tr.w0,
+                "tol": tr.opt.tol,
+                "condensed": tr.condensed, "unknowns": tr.res.nx}
         return Branch(omega=omega, X=X, s=s, ds=np.array(self.ds), newton_iterations=np.array(
             self.it, dtype=int), residual_norm=np.array(self.nr), status=status, message=message,
             f_range=f_range, records=recs, meta=meta, wall_s=time.perf_counter() - t_wall,
-            tracer=tr)
+            tracer=tr, Z=Z)
+
+
+def _envelope_max(w, v):
+    """Frequency interval that holds the maximum of samples (w, v) of a sawtoothed curve: the
+    vertex of a least-squares parabola (the smooth envelope; a plain argmax of coarse samples
+    follows the stick/slip teeth) together with every sample within twice the fit's largest
+    deviation (the teeth's height) of the best one."""
+    if w.size == 0:
+        return float("nan"), float("nan")
+    k = int(np.argmax(v))
+    lo = hi = float(w[k])
+    if w.size >= 5:
+        c = np.polyfit(w - w[k], v, 2)
+        dev = np.abs(np.polyval(c, w - w[k]) - v).max()
+        near = w[v >= v[k] - 2 * dev]
+        lo, hi = float(near.min()), float(near.max())
+        if c[0] < 0:
+            wv = float(w[k] - c[1] / (2 * c[0]))
+            if w.min() <= wv <= w.max():
+                lo, hi = min(lo, wv), max(hi, wv)
+    return lo, hi
 
 
 def _lagrange(s, Y, s_new):

@@ -323,8 +323,7 @@ class _ContactEngine:
             self.A = [a.toarray() for a in self.A]
             self.Bhd = self.Bh.toarray()
             self.BhTd = self.Bhd.T.copy()
-        else:
-            self._pattern()
+        self.indptr = None              # sparse assembly pattern, built on the first sparse J
 
     def set_march(self, f):
         """Use ``f`` (the one-contact march, VM or compiled) mapped over the contacts: one
@@ -371,8 +370,11 @@ class _ContactEngine:
 
     def forces(self, X, p):
         """(F (nc, 2Nh+1), dF/dr (nc, 2Nh+1, 2Nh+1)) of all contacts at X."""
+        return self.forces_r((self.Bh @ X).reshape(self.nc, self.ncoef), p)
+
+    def forces_r(self, rc, p):
+        """The same from the relative-displacement coefficients ``rc`` (nc, 2Nh+1)."""
         kx, mu, n0, a0, ph = self.contact_q(p)
-        rc = (self.Bh @ X).reshape(self.nc, self.ncoef)
         dr = kx[:, None] * (rc @ self.Dm.T)
         N = n0[:, None] + a0[:, None] * (np.cos(ph)[:, None] * self.cos - np.sin(ph)[:, None] * self.sin)
         a = _slip_limit_np(mu[:, None], N, self.res.eps, n0[:, None])[:, self.n]
@@ -409,6 +411,8 @@ class _ContactEngine:
             J = A0 + omega * A1 + omega ** 2 * A2 + self.BhTd @ BD @ self.Bhd
             return R, J, a1x + 2 * omega * a2x
         R = A0 @ X + omega * a1x + omega ** 2 * a2x + self.BhT @ F.ravel() - Fe
+        if self.indptr is None:
+            self._pattern()             # (a condensed solve never needs it)
         data = (self.Adata[0] + omega * self.Adata[1] + omega ** 2 * self.Adata[2]
                 + self.Smap @ dF.ravel())
         J = sp.csc_matrix((data, self.indices, self.indptr), shape=(self.res.nx, self.res.nx))

@@ -35,6 +35,8 @@ class Branch:
     wall_s: float = float("nan")
     tracer: object = field(default=None, repr=False, compare=False)
     """The continuation object that traced it (gives ``peak`` its refinement); not saved."""
+    Z: np.ndarray | None = None
+    """(npoints, nz) contact coordinates, the unknowns of a condensed trace (else None)."""
 
     def __post_init__(self):
         if self.status not in STATUSES:
@@ -48,6 +50,11 @@ class Branch:
     @property
     def freq_hz(self) -> np.ndarray:
         return self.omega / (2 * np.pi)
+
+    @property
+    def unknowns(self) -> np.ndarray:
+        """The continuation's unknowns per point: Z if condensed, else X."""
+        return self.X if self.Z is None else self.Z
 
     @property
     def n_points(self) -> int:
@@ -76,6 +83,8 @@ class Branch:
     def save(self, path):
         """Save to ``.npz`` (arrays, records, status, message, meta)."""
         arrays = {f"rec__{k}": np.asarray(v) for k, v in self.records.items()}
+        if self.Z is not None:
+            arrays["Z"] = self.Z
         head = {"format": "casadi_hbm.Branch", "version": 1, "status": self.status,
                 "message": self.message, "f_range": list(map(float, self.f_range)),
                 "meta": self.meta, "wall_s": self.wall_s}
@@ -98,7 +107,8 @@ class Branch:
                            residual_norm=z["residual_norm"], status=head["status"],
                            message=head["message"], f_range=tuple(head["f_range"]),
                            records=recs, meta=head.get("meta", {}),
-                           wall_s=head.get("wall_s", float("nan")))
+                           wall_s=head.get("wall_s", float("nan")),
+                           Z=z["Z"] if "Z" in z.files else None)
         except (OSError, KeyError, ValueError, json.JSONDecodeError, EOFError) as e:
             raise ValueError(f"cannot load branch from {path!s}: {e}") from None
 

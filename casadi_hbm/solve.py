@@ -19,7 +19,7 @@ def lin_solve(J, b):
 
     Returns None if J is singular."""
     try:
-        if J.shape[0] <= DENSE_LIMIT:
+        if J.shape[0] <= DENSE_LIMIT or not sp.issparse(J):
             Jd = J.toarray() if sp.issparse(J) else np.asarray(J)
             lu = sla.lu_factor(Jd, check_finite=False)
             if np.any(np.abs(np.diag(lu[0])) == 0):

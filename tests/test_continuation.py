@@ -63,7 +63,7 @@ def _invariants(br, res, p, opts, paper=False):
     ds = br.ds[1:-1]
     assert np.all((ds >= opts.ds_min) & (ds <= opts.ds_max))
     xs, ws = br.meta["x_scale"], br.meta["omega_scale"]
-    Y = np.column_stack([br.X / xs, br.omega / ws])
+    Y = np.column_stack([br.unknowns / xs, br.omega / ws])   # the continuation unknowns
     dist = np.linalg.norm(np.diff(Y, axis=0), axis=1)[:-1]
     if paper:   # the arc-length equation (Eq. 9) holds at every continued point
         m = 4
