@@ -139,7 +139,8 @@ def write_csv(path, rows):
 class CountRJ:
     """Counts and times the R+J evaluations of one residual (shadows ``res._rj`` on the
     instance) and, while active, the linear solves of the continuation and of Newton
-    (``continuation._bordered_solve`` and ``solve.lin_solve``, patched in this process only)."""
+    (the factorisations ``continuation._bordered_factor`` and ``solve.lin_solve``, patched in
+    this process only; the solves with a factorisation are cheap and not counted)."""
 
     def __init__(self, res):
         import casadi_hbm.continuation as cont
@@ -147,7 +148,7 @@ class CountRJ:
         self.res, self.f, self.n, self.t = res, res._rj, 0, 0.0
         self.nl, self.tl = 0, 0.0
         res._rj = self
-        self._mods = [(cont, "_bordered_solve", cont._bordered_solve),
+        self._mods = [(cont, "_bordered_factor", cont._bordered_factor),
                       (solve, "lin_solve", solve.lin_solve)]
         for mod, name, fn in self._mods:
             setattr(mod, name, self._timed(fn))

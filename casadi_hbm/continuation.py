@@ -125,11 +125,16 @@ class _Progress:
 
 
 def _bordered_solve(Jy, row, rhs):
-    """Solve [[Jx, jw], [row]] z = rhs with Jy = (Jx, jw) from ``Tracer._eval``.
+    """Solve [[Jx, jw], [row]] z = rhs with Jy = (Jx, jw) from ``Tracer._eval``."""
+    return _bordered_factor(Jy, row)(rhs)
 
-    Small systems: one dense LU.  Large ones: the bordered sparse matrix with natural ordering
-    (DOF-major unknowns are banded; a fill-reducing ordering is spoilt by the dense border row,
-    CASADI_NOTES) -- it stays regular at folds, where Jx alone is singular."""
+
+def _bordered_factor(Jy, row):
+    """Factor [[Jx, jw], [row]] (Jy = (Jx, jw) from ``Tracer._eval``); returns its solve.
+
+    Small or dense systems: one dense LU.  Large sparse ones: the bordered sparse matrix with
+    natural ordering (DOF-major unknowns are banded; a fill-reducing ordering is spoilt by the
+    dense border row, CASADI_NOTES) -- it stays regular at folds, where Jx alone is singular."""
     Jx, jw = Jy
     n = Jx.shape[0]
     if n + 1 <= DENSE_LIMIT or not sp.issparse(Jx):
@@ -137,12 +142,46 @@ def _bordered_solve(Jy, row, rhs):
         A[:n, :n] = Jx
         A[:n, n] = jw
         A[n] = row
-        return sla.solve(A, rhs, check_finite=False)
-    A = sp.bmat([[Jx, sp.csc_matrix(jw[:, None])],
-                 [sp.csr_matrix(row[None, :n]), sp.csr_matrix([[row[n]]])]], format="csc")
+        lu = sla.lu_factor(A, check_finite=False)
+        return lambda b: sla.lu_solve(lu, b, check_finite=False)
     # threshold pivoting (0.1) keeps the band: with strict partial pivoting the factor grew
     # 8x near resonance at 120 sectors (benchmarks/bench.py)
-    return spla.splu(A, permc_spec="NATURAL", diag_pivot_thresh=0.1).solve(rhs)
+    lu = spla.splu(_bordered_csc(sp.csc_matrix(Jx), jw, row), permc_spec="NATURAL",
+                   diag_pivot_thresh=0.1)
+    return lu.solve
+
+
+_BORDER_PATTERN = {}
+
+
+def _bordered_csc(Jx, jw, row):
+    """[[Jx, jw], [row]] as CSC, by scattering the data into a pattern cached per Jx pattern
+    (``scipy.sparse.bmat`` cost about as much as the LU itself on the 1800-unknown disk)."""
+    n, ip, ix = Jx.shape[0], Jx.indptr, Jx.indices
+    key = (n, ix.size, hash(ip.tobytes()), hash(ix.tobytes()))
+    pat = _BORDER_PATTERN.get(key)
+    if pat is None:
+        counts = np.diff(ip) + 1                       # every column gains the border row
+        nip = np.zeros(n + 2, dtype=np.int64)
+        nip[1:n + 1] = np.cumsum(counts)
+        nip[n + 1] = nip[n] + n + 1                    # the dense border column
+        end = nip[1:n + 1] - 1
+        keep = np.ones(nip[n], dtype=bool)
+        keep[end] = False
+        old = np.flatnonzero(keep)
+        nind = np.empty(nip[n + 1], dtype=np.int64)
+        nind[old] = ix
+        nind[end] = n
+        nind[nip[n]:] = np.arange(n + 1)
+        _BORDER_PATTERN.clear()
+        _BORDER_PATTERN[key] = pat = (nip, nind, old, end)
+    nip, nind, old, end = pat
+    data = np.empty(nind.size)
+    data[old] = Jx.data
+    data[end] = row[:n]
+    data[nip[n]:nip[n] + n] = jw
+    data[-1] = row[n]
+    return sp.csc_matrix((data, nind, nip), shape=(n + 1, n + 1))
 
 
 class Tracer:
@@ -174,6 +213,7 @@ class Tracer:
         self.r_scale = max(float(np.linalg.norm(residual.excitation(self.p))), 1e-300)
         self.xs = self.ws = None
         self.w0 = 0.0
+        self._last_factor = None
 
     # -- scaled problem ---------------------------------------------------------------------
     def _unpack(self, y):
@@ -196,10 +236,14 @@ class Tracer:
         return R * c, (Jx, Jw * (self.ws * c))
 
     def _tangent(self, Jy, t_ref):
-        """Unit tangent of R(y) = 0 oriented like t_ref: [Jy; t_ref^T] t = [0; 1]."""
+        """Unit tangent of R(y) = 0 oriented like t_ref: [Jy; t_ref^T] t = [0; 1].  When the
+        corrector's last factorisation has the same border row (its hyperplane normal is the
+        previous tangent) it is reused: its Jacobian is one converged Newton step away."""
         rhs = np.zeros(t_ref.size)
         rhs[-1] = 1.0
-        t = _bordered_solve(Jy, t_ref, rhs)
+        last = self._last_factor
+        solve = last[0] if last is not None and last[1] is t_ref else _bordered_factor(Jy, t_ref)
+        t = solve(rhs)
         return t / np.linalg.norm(t)
 
     def _correct(self, y0, normal, y_ref, arc=None):
@@ -208,6 +252,7 @@ class Tracer:
         Returns (y, iterations, ||R||, Jy) or None."""
         y = y0.copy()
         best = np.inf
+        self._last_factor = None
         for it in range(self.opt.max_newton + 1):
             R, Jy = self._eval(y)
             nr = float(np.linalg.norm(R))
@@ -225,9 +270,11 @@ class Tracer:
             if it == self.opt.max_newton:
                 return None
             try:
-                dy = _bordered_solve(Jy, row, -np.append(R, c))
+                solve = _bordered_factor(Jy, row)
+                dy = solve(-np.append(R, c))
             except (RuntimeError, ValueError, np.linalg.LinAlgError):
                 return None
+            self._last_factor = (solve, row)
             if not np.all(np.isfinite(dy)):
                 return None
             y = y + dy

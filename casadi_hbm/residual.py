@@ -330,6 +330,7 @@ class _ContactEngine:
         compiled library serves any number of contacts."""
         self.call = BufferedCall(f.map(self.nc))
         self.single = BufferedCall(f)
+        self._last = None
 
     def _pattern(self):
         res, nx, m = self.res, self.res.nx, self.ncoef
@@ -381,6 +382,7 @@ class _ContactEngine:
         f, G = self.call(dr.ravel(), a.ravel(), kx)
         nt = self.res.layout.nt
         f = f.reshape(self.nc, nt)
+        self._last = (rc.copy(), p.copy(), f)    # f stays valid until the next call
         G = G.reshape(self.nc, self.ncoef, nt)
         F = f @ self.Pp.T
         dF = np.matmul(G, self.Pp.T).transpose(0, 2, 1)
@@ -389,12 +391,16 @@ class _ContactEngine:
     def time_series(self, X, p, contact):
         """Relative displacement and force samples (Nt) of one contact over the steady period,
         from the same march as the residual."""
-        kx, mu, n0, a0, ph = (q[contact:contact + 1] for q in self.contact_q(p))
         rc = (self.Bh[contact * self.ncoef:(contact + 1) * self.ncoef] @ X)
-        N = n0 + a0 * (np.cos(ph) * self.cos - np.sin(ph) * self.sin)
-        a = _slip_limit_np(mu, N, self.res.eps, n0)[self.n]
-        f, _ = self.single(kx * (self.Dm @ rc), a, kx)
         order = np.argsort(self.n[-self.res.layout.nt:])
+        last = self._last
+        if last is not None and np.array_equal(last[0][contact], rc) and np.array_equal(last[1], p):
+            f = last[2][contact]          # the residual's last march at this point: no re-march
+        else:
+            kx, mu, n0, a0, ph = (q[contact:contact + 1] for q in self.contact_q(p))
+            N = n0 + a0 * (np.cos(ph) * self.cos - np.sin(ph) * self.sin)
+            a = _slip_limit_np(mu, N, self.res.eps, n0)[self.n]
+            f, _ = self.single(kx * (self.Dm @ rc), a, kx)
         return self.res.layout.idft @ rc, f[order].copy()
 
     def rj(self, X, omega, p):
