@@ -69,7 +69,7 @@ N0 = 1100.0
 NH, NT = 7, 256
 F_RANGE = (545.0, 556.0)
 N_SECTORS = 30
-OPTS = ch.ContinuationOptions(progress=False)
+OPTS = ch.ContinuationOptions(progress=False, condense=False)   # uncondensed unless asked (1b)
 
 
 # ------------------------------------------------------------------------------------------

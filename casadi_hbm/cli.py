@@ -98,14 +98,16 @@ def _check_frf_args(args):
 def run_frf(disk: BladedDisk, model="cyclic", nh=7, nt=256, fmin=545.0, fmax=556.0,
             solver="pseudo", options=None, stability=False, compile=False):
     """Build the residual and trace one frequency response of the bladed disk; returns
-    (branch, residual, build_s)."""
+    (branch, residual, build_s).  ``compile``: True, False, or "auto" = generated C when the
+    model has more than one contact (the full model: 1.3x faster; the one-contact cyclic model
+    is not faster compiled, benchmarks/bench.py), if a compiler works."""
     from .continuation import trace_frf
     from .records import default_records
     from .residual import HBMResidual
     from .stability import stability_record
     t0 = time.perf_counter()
     res = HBMResidual(disk.system(model), nh=nh, nt=nt)
-    if compile:
+    if compile is True or (compile == "auto" and len(res.system.contacts) > 1):
         res.compile()
     build = time.perf_counter() - t0
     recs = default_records(res) + ([stability_record(res)] if stability else [])
@@ -145,7 +147,8 @@ def _cmd_frf(args):
                                max_points=args.max_points,
                                condense={"auto": "auto", "on": True, "off": False}[args.condense])
     br, res, build = run_frf(disk, args.model, args.nh, args.nt, args.fmin, args.fmax,
-                             args.solver, opts, stability=args.stability, compile=args.compile)
+                             args.solver, opts, stability=args.stability,
+                             compile={"auto": "auto", "on": True, "off": False}[args.compile])
     amp, f_pk, _, _ = br.peak("tip_amp") if br.n_points else (float("nan"),) * 4
     has_points = br.n_points > 0
     out = {"peak_amp_m": amp, "peak_freq_hz": f_pk, "n_points": br.n_points,
@@ -348,8 +351,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="re-solve the peak with many more harmonics and report the truncation error")
     f.add_argument("--stability", action="store_true",
                    help="Floquet exponents by Hill's method at every point (unstable dashed)")
-    f.add_argument("--compile", action="store_true",
-                   help="generate and compile C for the contact march (cached on disk)")
+    f.add_argument("--compile", nargs="?", const="on", default="auto", choices=("auto", "on", "off"),
+                   help="generated C for the contact march, compiled once and cached on disk: "
+                        "auto (default: for the full model, if a compiler works), on, off")
     f.add_argument("--condense", choices=("auto", "on", "off"), default="auto",
                    help="solve on the contact coordinates (exact condensation): auto (default: "
                         "when it pays), on, off")
