@@ -362,13 +362,17 @@ def dense_disk(nb=N_SECTORS, seed=0):
 
 
 def _iteration_ms(res, X, w, p, repeats):
-    """One Newton iteration of the continuation: R+J and one bordered solve (ms)."""
+    """One Newton iteration of the continuation at a new frequency: R+J (with the condensed
+    residual's per-frequency receptance) and one bordered factorisation and solve (ms)."""
     from casadi_hbm.continuation import _bordered_solve
     R, J, Jw = res._rj(X, w, p)
     row = np.ones(res.nx + 1) / np.sqrt(res.nx + 1)
 
-    def one():
-        R, J, Jw = res._rj(X, w, p)
+    k = [0]
+
+    def one():      # a new frequency each call: the condensed per-frequency work is included
+        k[0] += 1
+        R, J, Jw = res._rj(X, w * (1 + 1e-13 * k[0]), p)
         if sp_.issparse(J) and J.shape[0] + 1 <= 400:
             J = J.toarray()
         _bordered_solve((J, Jw), row, np.append(R, 0.0))
