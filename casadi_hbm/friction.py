@@ -50,7 +50,11 @@ def jenkins_step(f, dr, a, kx, eps=None):
     ``dr`` of relative displacement and the slip limit ``a`` (exact if eps is None)."""
     ft = f + kx * dr
     if eps is None:
-        return ca.if_else(ca.fabs(ft) > a, ca.sign(ft) * a, ft)
+        # select by arithmetic on the 0/1 slip flag, not if_else: the generated C then has no
+        # data-dependent branch (mispredicted branches made the march 2x slower on contacts
+        # that change from call to call, benchmarks/bench.py); exact, since c is 0 or 1
+        c = ca.fabs(ft) > a
+        return c * (ca.sign(ft) * a) + (1 - c) * ft
     w = eps * a + _TINY
     return ft - _softplus(ft - a, w) + _softplus(-ft - a, w)
 
