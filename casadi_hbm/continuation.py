@@ -25,7 +25,7 @@ from ._validate import check_array, check_int, check_real
 from .condense import condense
 from .records import Record, default_records
 from .results import Branch
-from .solve import DENSE_LIMIT, solve_at
+from .solve import DENSE_LIMIT, dense_lu, solve_at
 
 
 @dataclass(frozen=True)
@@ -142,8 +142,7 @@ def _bordered_factor(Jy, row):
         A[:n, :n] = Jx
         A[:n, n] = jw
         A[n] = row
-        lu = sla.lu_factor(A, check_finite=False)
-        return lambda b: sla.lu_solve(lu, b, check_finite=False)
+        return dense_lu(A)
     # threshold pivoting (0.1) keeps the band: with strict partial pivoting the factor grew
     # 8x near resonance at 120 sectors (benchmarks/bench.py)
     lu = spla.splu(_bordered_csc(sp.csc_matrix(Jx), jw, row), permc_spec="NATURAL",

@@ -331,6 +331,9 @@ class _ContactEngine:
         self.call = BufferedCall(f.map(self.nc))
         self.single = BufferedCall(f)
         self._last = None
+        self._lim = None
+        self._rows = {}
+        self._order = np.argsort(self.n[-self.res.layout.nt:])
 
     def _pattern(self):
         res, nx, m = self.res, self.res.nx, self.ncoef
@@ -373,13 +376,23 @@ class _ContactEngine:
         """(F (nc, 2Nh+1), dF/dr (nc, 2Nh+1, 2Nh+1)) of all contacts at X."""
         return self.forces_r((self.Bh @ X).reshape(self.nc, self.ncoef), p)
 
+    def _limits(self, p):
+        """(kx, slip limits a in march order) of all contacts; they depend on p only, so the
+        last ones are kept (a trace evaluates hundreds of times at one p)."""
+        key = p.tobytes()
+        if self._lim is None or self._lim[0] != key:
+            kx, mu, n0, a0, ph = self.contact_q(p)
+            N = n0[:, None] + a0[:, None] * (np.cos(ph)[:, None] * self.cos
+                                             - np.sin(ph)[:, None] * self.sin)
+            a = _slip_limit_np(mu[:, None], N, self.res.eps, n0[:, None])[:, self.n]
+            self._lim = (key, kx, a.ravel())
+        return self._lim[1], self._lim[2]
+
     def forces_r(self, rc, p):
         """The same from the relative-displacement coefficients ``rc`` (nc, 2Nh+1)."""
-        kx, mu, n0, a0, ph = self.contact_q(p)
+        kx, a = self._limits(p)
         dr = kx[:, None] * (rc @ self.Dm.T)
-        N = n0[:, None] + a0[:, None] * (np.cos(ph)[:, None] * self.cos - np.sin(ph)[:, None] * self.sin)
-        a = _slip_limit_np(mu[:, None], N, self.res.eps, n0[:, None])[:, self.n]
-        f, G = self.call(dr.ravel(), a.ravel(), kx)
+        f, G = self.call(dr.ravel(), a, kx)
         nt = self.res.layout.nt
         f = f.reshape(self.nc, nt)
         self._last = (rc.copy(), p.copy(), f)    # f stays valid until the next call
@@ -391,8 +404,10 @@ class _ContactEngine:
     def time_series(self, X, p, contact):
         """Relative displacement and force samples (Nt) of one contact over the steady period,
         from the same march as the residual."""
-        rc = (self.Bh[contact * self.ncoef:(contact + 1) * self.ncoef] @ X)
-        order = np.argsort(self.n[-self.res.layout.nt:])
+        if contact not in self._rows:               # sparse row slicing costs ~50 us: once
+            self._rows[contact] = self.Bh[contact * self.ncoef:(contact + 1) * self.ncoef]
+        rc = self._rows[contact] @ X
+        order = self._order
         last = self._last
         if last is not None and np.array_equal(last[0][contact], rc) and np.array_equal(last[1], p):
             f = last[2][contact]          # the residual's last march at this point: no re-march

@@ -14,17 +14,32 @@ DENSE_LIMIT = 400
 """Systems up to this size are factored densely (faster than sparse LU when tiny)."""
 
 
+_GETRF, _GETRS = sla.get_lapack_funcs(("getrf", "getrs"), dtype=np.float64)
+
+
+def dense_lu(A):
+    """LU of a dense matrix by LAPACK getrf directly (scipy's lu_factor/lu_solve wrappers cost
+    ~40 us a call, as much as the factorisation of the one-sector disk); returns the solve
+    ``b -> A^-1 b``.  Raises ``numpy.linalg.LinAlgError`` if A is singular."""
+    lu, piv, info = _GETRF(A)
+    if info != 0:
+        raise np.linalg.LinAlgError(f"dense LU failed (getrf info = {info}): singular matrix")
+
+    def solve(b):
+        x, info = _GETRS(lu, piv, b)
+        return x
+
+    return solve
+
+
 def lin_solve(J, b):
     """Solve J x = b for sparse J (dense LU when small, scipy splu/COLAMD otherwise).
 
     Returns None if J is singular."""
     try:
         if J.shape[0] <= DENSE_LIMIT or not sp.issparse(J):
-            Jd = J.toarray() if sp.issparse(J) else np.asarray(J)
-            lu = sla.lu_factor(Jd, check_finite=False)
-            if np.any(np.abs(np.diag(lu[0])) == 0):
-                return None
-            return sla.lu_solve(lu, b, check_finite=False)
+            Jd = J.toarray() if sp.issparse(J) else np.asarray(J, dtype=float)
+            return dense_lu(Jd)(b)
         return spla.splu(sp.csc_matrix(J)).solve(b)
     except (RuntimeError, np.linalg.LinAlgError, ValueError):
         return None
