@@ -591,6 +591,14 @@ def section_rates(args, keep):
         ratios["1 contact numpy/compiled"] = t_np / t_c
         ratios["1 contact VM/compiled"] = t_vm / t_c
         ratios["march call VM/compiled"] = t_vm_march / t_c_march
+    full = {r["mode"]: r for r in rows if r["model"] == "full"}
+    if "compiled" in full:      # one contact's share of the 30-contact mapped call (full model)
+        pc = full["compiled"]["forces_per_contact_s"]
+        ratios["contact in batch VM/compiled"] = full["VM"]["forces_per_contact_s"] / pc
+        ratios["contact in batch numpy/compiled"] = t_np / pc
+        print(f"  one contact within the full model's mapped call: {fmt_t(pc)} compiled, "
+              f"{fmt_t(full['VM']['forces_per_contact_s'])} VM ({1e9 * pc / macs['total']:.2f} ns "
+              "per multiply-add compiled)")
     for k, v in ratios.items():
         print(f"  ratio {k:30s} {v:7.2f}")
     return rows, crow, ratios, dict(err_F=eF, err_dF=eJ, ok=ok, macs=macs)
