@@ -30,7 +30,7 @@ import scipy.sparse.linalg as spla
 from ._validate import check_array, check_real
 from .solve import DENSE_LIMIT
 
-MODAL_LIMIT = 1500
+MODAL_LIMIT = 1000
 """Systems up to this many DOFs use the exact modal (state-space) receptance; larger ones a
 sparse complex LU per harmonic and frequency."""
 
@@ -160,15 +160,17 @@ class CondensedResidual:
         self._zcs = np.array([[c, np.full(nc, nc * m) if s is None else s]
                               for c, s in self._zi])                         # (H, 2, nc)
         if self.method == "modal":
-            self._stack = [np.stack([getattr(r, a) for r in self._rec])
-                           for a in ("lam", "U", "W", "BU", "WB")]
+            same = all(r is self._rec[0] for r in self._rec)      # no harmonic terms
+            self._stack = [np.broadcast_to(getattr(self._rec[0], a), (H,) + getattr(
+                self._rec[0], a).shape) if same else np.stack([getattr(r, a) for r in self._rec])
+                for a in ("lam", "U", "W", "BU", "WB")]              # views: one copy if same
             # scatter of the complex (H, nc, nc) D into the real Z layout
             zc, zs = self._zcs[:, 0], self._zcs[:, 1]
             hh = np.arange(H)[:, None, None]
             ii, jj = np.arange(nc)[None, :, None], np.arange(nc)[None, None, :]
             src = np.broadcast_to(hh * nc * nc + ii * nc + jj, (H, nc, nc))
-            rr = lambda a, b: (a[:, :, None] * nz_ + b[:, None, :])  # noqa: E731
             nz_ = self.nx
+            rr = lambda a, b: (a[:, :, None] * nz_ + b[:, None, :])  # noqa: E731  flat (row, col)
             sin = np.arange(H) > 0
             self._re_t = np.concatenate([rr(zc, zc).ravel(), rr(zs, zs)[sin].ravel()])
             self._re_s = np.concatenate([src.ravel(), src[sin].ravel()])
