@@ -9,6 +9,7 @@ from .records import Record, max_amplitude, harmonic_amplitudes, hysteresis
 from .continuation import (ContinuationOptions, IterationStepRule, SecantPredictor,
                            TangentPredictor, Tracer, trace_frf)
 from .bladed_disk import BladedDisk
+from .mistuning import blade_amplitudes, magnification_factor, worst_blade
 from .timesim import TimeOptions, TimeResult, compare, integrate
 from .stability import floquet_exponents, folds, is_stable, stability_record
 from .optimize import (OptimalLoadResult, PeakSensitivity, RobustLoadResult, optimal_load,
@@ -20,5 +21,6 @@ __all__ = ["HarmonicLayout", "Contact", "CubicSpring", "Forcing", "MechanicalSys
            "SecantPredictor", "TangentPredictor", "Tracer", "trace_frf", "BladedDisk",
            "optimal_load", "robust_load", "peak_sensitivity", "OptimalLoadResult",
            "RobustLoadResult", "PeakSensitivity", "TimeOptions", "TimeResult", "compare",
-           "integrate", "floquet_exponents", "folds", "is_stable", "stability_record"]
+           "integrate", "floquet_exponents", "folds", "is_stable", "stability_record",
+           "blade_amplitudes", "magnification_factor", "worst_blade"]
 __version__ = "0.1.0"

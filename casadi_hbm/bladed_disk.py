@@ -13,6 +13,12 @@ coupling of nodal diameter h*EO: ``k_d*(2 - 2 cos(2 pi h EO/Nb))`` (and the same
 The full and the cyclic residuals sample the friction law at the same instants only when Nt
 is a multiple of Nb/gcd(Nb, EO) (e.g. 240 for 30 sectors); otherwise they differ by the AFT's
 time-discretisation error (about 1e-4 relative at Nt = 256).
+
+Mistuning (full model only): ``blade_stiffness_dev`` gives one fraction delta_j per blade; blade
+j's springs k_tip and k_middle become ``(1 + delta_j) k`` (the dampers are unchanged).  ``blade_mass_dev`` scales blade j's masses m_tip, m_middle, m_root the same
+way.  The root joint, the contact and the disk stay tuned.  A mistuned disk is no longer cyclically
+symmetric, so ``system("cyclic")`` refuses it; :meth:`BladedDisk.mistuned` draws the deviations
+from a seeded normal distribution.
 """
 from __future__ import annotations
 
@@ -66,11 +72,21 @@ class BladedDisk:
     """Excitation amplitude E0 on the middle DOF, N."""
     engine_order: int = 1
     """Engine order EO of the travelling-wave excitation (nodal diameter EO)."""
+    blade_stiffness_dev: tuple | None = None
+    """Mistuning: Nb fractions delta_j > -1; blade j's k_tip, k_middle are scaled by 1 + delta_j
+    (None: tuned)."""
+    blade_mass_dev: tuple | None = None
+    """Mistuning: Nb fractions > -1 scaling blade j's m_tip, m_middle, m_root (None: tuned)."""
 
     def __post_init__(self):
         check_int("n_sectors", self.n_sectors, lo=3, hi=100000)
+        for name in ("blade_stiffness_dev", "blade_mass_dev"):
+            object.__setattr__(self, name, _deviations(name, getattr(self, name),
+                                                       self.n_sectors))
         for f in fields(self):
             v = getattr(self, f.name)
+            if f.name.startswith("blade_"):
+                continue
             if f.name.startswith("m_"):
                 check_real(f.name, v, lo=0, lo_open=True)
             elif f.name.startswith(("k_", "c_")) or f.name in ("kx", "mu", "a0"):
@@ -78,6 +94,30 @@ class BladedDisk:
             elif f.name in ("n0", "e0"):
                 check_real(f.name, v)
         check_int("engine_order", self.engine_order, lo=0, hi=self.n_sectors - 1)
+
+    @classmethod
+    def mistuned(cls, level: float = 0.02, seed: int = 0, mass_level: float = 0.0,
+                 **kw) -> "BladedDisk":
+        """A disk with blade stiffness deviations drawn from N(0, level^2), independently per
+        blade, by ``numpy.random.default_rng(seed)`` (the same seed gives the same disk); with
+        ``mass_level`` > 0 the mass deviations are drawn next from N(0, mass_level^2).  Other
+        fields as in the constructor.  ``level`` in [0, 0.2]: a draw of delta <= -1 (a spring
+        of negative stiffness) is then practically impossible, and it is rejected anyway."""
+        level = check_real("level", level, lo=0, hi=0.2)
+        mass_level = check_real("mass_level", mass_level, lo=0, hi=0.2)
+        seed = check_int("seed", seed, lo=0)
+        nb = check_int("n_sectors", kw.get("n_sectors", cls.n_sectors), lo=3, hi=100000)
+        rng = np.random.default_rng(seed)
+        k_dev = tuple(float(v) for v in rng.normal(0.0, 1.0, nb) * level)
+        m_dev = tuple(float(v) for v in rng.normal(0.0, 1.0, nb) * mass_level) \
+            if mass_level > 0 else None
+        return cls(blade_stiffness_dev=k_dev, blade_mass_dev=m_dev, **kw)
+
+    @property
+    def is_mistuned(self) -> bool:
+        """True if any blade deviates (all-zero deviations are the tuned disk)."""
+        return any(d is not None and any(v != 0.0 for v in d)
+                   for d in (self.blade_stiffness_dev, self.blade_mass_dev))
 
     def with_(self, **kw) -> "BladedDisk":
         return replace(self, **kw)
@@ -105,7 +145,13 @@ class BladedDisk:
         return nt % q == 0
 
     # -- matrices ---------------------------------------------------------------------------
-    def _sector_kc(self):
+    def _sector_kc(self, j: int | None = None):
+        """(K, C, M) of one sector without the disk-disk coupling; blade j's mistuning if
+        j is given (j = None: the tuned sector)."""
+        fk = 1.0 if j is None or self.blade_stiffness_dev is None else \
+            1.0 + self.blade_stiffness_dev[j]
+        fm = 1.0 if j is None or self.blade_mass_dev is None else 1.0 + self.blade_mass_dev[j]
+
         def chain(vals):
             A = np.zeros((4, 4))
             for (i, j), v in zip(((TIP, MIDDLE), (MIDDLE, ROOT), (ROOT, DISK)), vals):
@@ -114,11 +160,16 @@ class BladedDisk:
                 A[i, j] -= v
                 A[j, i] -= v
             return A
-        K = chain((self.k_tip, self.k_middle, self.k_root))
+        if fk == 1.0 and fm == 1.0:         # the tuned sector, exactly as before
+            K = chain((self.k_tip, self.k_middle, self.k_root))
+            M = np.diag([self.m_tip, self.m_middle, self.m_root, self.m_disk])
+        else:
+            K = chain((fk * self.k_tip, fk * self.k_middle, self.k_root))
+            M = np.diag([fm * self.m_tip, fm * self.m_middle, fm * self.m_root, self.m_disk])
         C = chain((self.c_tip, self.c_middle, self.c_root))
         K[DISK, DISK] += self.k_ground
         C[DISK, DISK] += self.c_ground
-        return K, C, np.diag([self.m_tip, self.m_middle, self.m_root, self.m_disk])
+        return K, C, M
 
     def _coupling_factor(self, h: int) -> float:
         return 2.0 - 2.0 * np.cos(2.0 * np.pi * h * self.engine_order / self.n_sectors)
@@ -140,6 +191,9 @@ class BladedDisk:
         """The MechanicalSystem of the ``"full"`` disk (4*Nb DOFs) or of its ``"cyclic"``
         one-sector reduction (4 DOFs, harmonic h on nodal diameter h*EO)."""
         if model == "cyclic":
+            if self.is_mistuned:
+                raise ValueError("model = 'cyclic' needs a tuned disk: this one is mistuned "
+                                 "(blade_stiffness_dev/blade_mass_dev); use model = 'full'")
             return self._cyclic_system()
         if model == "full":
             return self._full_system()
@@ -169,9 +223,14 @@ class BladedDisk:
         nb = self.n_sectors
         Ks, Cs, Ms = self._sector_kc()
         I = sp.identity(nb, format="csr")
-        K = sp.kron(I, Ks).tolil()
         C = sp.kron(I, Cs).tolil()
-        M = sp.kron(I, Ms).tocsr()
+        if self.is_mistuned:
+            blocks = [self._sector_kc(j) for j in range(nb)]
+            K = sp.block_diag([b[0] for b in blocks], format="lil")
+            M = sp.block_diag([b[2] for b in blocks], format="csr")
+        else:
+            K = sp.kron(I, Ks).tolil()
+            M = sp.kron(I, Ms).tocsr()
         for j in range(nb):
             a, b_ = 4 * j + DISK, 4 * ((j + 1) % nb) + DISK
             for A, v in ((K, self.k_disk), (C, self.c_disk)):
@@ -213,8 +272,12 @@ class BladedDisk:
     # -- linear modal analysis ----------------------------------------------------------------
     def modes(self, family: int = 0) -> dict:
         """Natural frequencies (Hz) per nodal diameter 0..Nb/2 of the given mode family
-        (0 = first) for the frictionless (contact removed) and bonded (kx stuck) interface."""
+        (0 = first) for the frictionless (contact removed) and bonded (kx stuck) interface.
+        Tuned disks only (a mistuned disk has no nodal diameters)."""
         check_int("family", family, lo=0, hi=3)
+        if self.is_mistuned:
+            raise ValueError("modes() needs a tuned disk: a mistuned disk has no nodal "
+                             "diameters (blade_stiffness_dev/blade_mass_dev are set)")
         nds = list(range(self.n_sectors // 2 + 1))
         out = {"nd": nds, "frictionless_hz": [], "bonded_hz": []}
         for nd in nds:
@@ -223,3 +286,18 @@ class BladedDisk:
                 lam = sla.eigh(K, M, eigvals_only=True)
                 out[key].append(float(np.sqrt(lam[family]) / (2 * np.pi)))
         return out
+
+
+def _deviations(name, value, nb):
+    """None, or a tuple of Nb finite floats > -1 (a hashable field of the frozen dataclass)."""
+    if value is None:
+        return None
+    try:
+        vals = [v for v in value]
+    except TypeError:
+        raise ValueError(f"{name} must be None or a sequence of {nb} fractions (one per "
+                         f"blade), got {value!r}") from None
+    if len(vals) != nb:
+        raise ValueError(f"{name} must have n_sectors = {nb} entries (one per blade), "
+                         f"got {len(vals)}")
+    return tuple(check_real(f"{name}[{j}]", v, lo=-1, lo_open=True) for j, v in enumerate(vals))
