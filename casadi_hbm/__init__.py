@@ -10,6 +10,7 @@ from .continuation import (ContinuationOptions, IterationStepRule, SecantPredict
                            TangentPredictor, Tracer, trace_frf)
 from .bladed_disk import BladedDisk
 from .mistuning import blade_amplitudes, magnification_factor, worst_blade
+from .study import Case, StudyResult, case_grid, case_id, load_grid, read_table, run_case, run_study
 from .timesim import TimeOptions, TimeResult, compare, integrate
 from .stability import floquet_exponents, folds, is_stable, stability_record
 from .optimize import (OptimalLoadResult, PeakSensitivity, RobustLoadResult, optimal_load,
@@ -22,5 +23,6 @@ __all__ = ["HarmonicLayout", "Contact", "CubicSpring", "Forcing", "MechanicalSys
            "optimal_load", "robust_load", "peak_sensitivity", "OptimalLoadResult",
            "RobustLoadResult", "PeakSensitivity", "TimeOptions", "TimeResult", "compare",
            "integrate", "floquet_exponents", "folds", "is_stable", "stability_record",
-           "blade_amplitudes", "magnification_factor", "worst_blade"]
+           "blade_amplitudes", "magnification_factor", "worst_blade", "Case", "StudyResult",
+           "case_grid", "case_id", "load_grid", "read_table", "run_case", "run_study"]
 __version__ = "0.1.0"

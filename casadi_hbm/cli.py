@@ -317,6 +317,79 @@ def _cmd_reproduce(args):
     return 0
 
 
+def _cmd_study(args):
+    """Run a study grid (casadi_hbm.study); Ctrl-C/SIGTERM keep every finished case."""
+    import os
+    import signal
+    from .study import load_grid, run_study
+    cases, options = load_grid(args.grid)
+    out = args.out or os.path.join("out", "study", os.path.splitext(os.path.basename(args.grid))[0])
+    _writable("--out", out, is_dir=True)
+    try:
+        os.makedirs(out, exist_ok=True)
+    except OSError as e:
+        raise UserError(f"--out {out}: cannot create the folder ({e.strerror})") from None
+    if args.workers is not None and args.workers < 1:
+        raise UserError(f"--workers = {args.workers} is out of range; allowed [1, inf)")
+    executor = client = None
+    if args.dask:
+        try:
+            import distributed
+        except ImportError:
+            raise UserError("--dask needs the optional extra: pip install 'casadi-hbm[dask]'") from None
+        try:
+            client = distributed.Client(args.dask, timeout="10s")
+        except (OSError, TimeoutError) as e:
+            raise UserError(f"--dask {args.dask}: cannot connect ({e})") from None
+        executor = client.get_executor()
+
+    def show(n, total, row):
+        sys.stderr.write(f"[{n}/{total}] N0 = {row.get('n0', float('nan')):g} N: "
+                         f"{row['status']}, peak {row['peak_amp_m'] * 1e3:.6f} mm, "
+                         f"x{row['magnification']:.4f}, {row['wall_s']:.1f} s\n")
+
+    def on_term(signum, frame):
+        raise KeyboardInterrupt
+
+    old = signal.signal(signal.SIGTERM, on_term)
+    try:
+        r = run_study(cases, out, executor=executor, workers=args.workers, options=options,
+                      compile=args.compile,
+                      progress=None if (args.json or args.quiet) else show)
+    except KeyboardInterrupt:
+        sys.stderr.write(f"casadi-hbm: interrupted; the finished cases are kept in {out}; "
+                         "rerun the same command to resume\n")
+        return 130
+    finally:
+        signal.signal(signal.SIGTERM, old)
+        if client is not None:
+            client.close()
+    failed = sum(1 for row in r.rows if row["status"] != "completed")
+    summary = {"results": str(r.path), "n_cases": r.n_cases, "n_run": r.n_run,
+               "n_skipped": r.n_skipped, "n_not_completed": failed, "wall_s": r.wall_s}
+    if args.json:
+        print(_json(summary))
+    else:
+        print(f"{r.n_cases} cases ({r.n_run} run, {r.n_skipped} already finished, {failed} not "
+              f"completed) in {r.wall_s:.1f} s -> {r.path}")
+    return 0 if failed == 0 else 1
+
+
+def _add_study_parser(sub):
+    st = sub.add_parser("study", help="run a grid of frequency responses (TOML) into one table")
+    st.add_argument("grid", help="study file (TOML; see studies/grids/example.toml)")
+    st.add_argument("--out", default=None, help="output folder (out/study/<grid name>)")
+    st.add_argument("--workers", type=int, default=None,
+                    help="local worker processes (default: all cores; 1: in this process)")
+    st.add_argument("--dask", metavar="ADDRESS", default=None,
+                    help="run on the Dask scheduler at ADDRESS (optional extra 'dask')")
+    st.add_argument("--compile", action="store_true",
+                    help="compiled contact march (cached on disk; built once per worker)")
+    st.add_argument("--json", action="store_true", help="print one JSON line")
+    st.add_argument("--quiet", action="store_true", help="no progress lines")
+    st.set_defaults(func=_cmd_study)
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = _Parser(prog="casadi-hbm", description=__doc__)
     sub = ap.add_subparsers(dest="command", required=True, parser_class=_Parser)
@@ -383,6 +456,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--out", default="out/reproduce", help="output folder (out/reproduce)")
     r.add_argument("--quick", action="store_true", help="reduced settings (smoke test)")
     r.set_defaults(func=_cmd_reproduce)
+    _add_study_parser(sub)
     return ap
 
 
