@@ -369,6 +369,16 @@ def init_worker():
     threadpool_limits(1)
 
 
+def _blas_limit():
+    """One BLAS thread in this process while the cases run here (threadpoolctl if installed;
+    otherwise the caller's setting stands: set OPENBLAS_NUM_THREADS=1 before numpy loads)."""
+    try:
+        from threadpoolctl import threadpool_limits
+    except ImportError:
+        return contextlib.nullcontext()
+    return threadpool_limits(1)
+
+
 @contextlib.contextmanager
 def _child_env():
     """Set THREAD_ENV while a pool starts its children (they inherit it before numpy loads)."""
@@ -443,14 +453,15 @@ def _fmt(v):
     return str(v)
 
 
-def write_table(path, rows):
-    """Write the rows (dicts of :data:`COLUMNS`) as CSV, atomically."""
+def write_table(path, rows, columns=COLUMNS):
+    """Write the rows (dicts) as CSV with the given columns (default the study table's
+    :data:`COLUMNS`), atomically; floats are written exactly (``repr``)."""
     import io
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
-    w.writerow(COLUMNS)
+    w.writerow(columns)
     for r in rows:
-        w.writerow([_fmt(r.get(c, "")) for c in COLUMNS])
+        w.writerow([_fmt(r.get(c, "")) for c in columns])
     _atomic_write(Path(path), buf.getvalue().encode())
 
 
@@ -539,8 +550,9 @@ def run_study(cases, out_dir, executor: cf.Executor | None = None, workers: int 
 
     try:
         if todo and executor is None and (workers == 1 or len(todo) == 1):
-            for k, c in todo:
-                finish(k, *run_case(c, options, compile))
+            with _blas_limit():
+                for k, c in todo:
+                    finish(k, *run_case(c, options, compile))
         elif todo:
             _run_parallel(todo, executor, workers, options, compile, finish)
     finally:

@@ -1,9 +1,16 @@
 """Shared fixtures: a 1-DOF Jenkins oscillator, a Duffing-free linear chain, the bladed disk."""
-import numpy as np
-import pytest
+import os
 
-import casadi_hbm as ch
-from casadi_hbm.bladed_disk import BladedDisk
+# One BLAS thread, set before numpy loads: with a multithreaded OpenBLAS the small dense solves
+# (<= 400 unknowns, e.g. a 6-sector full model) ran 10-60x slower on the shared 2-core machine.
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+
+import casadi_hbm as ch  # noqa: E402
+from casadi_hbm.bladed_disk import BladedDisk  # noqa: E402
 
 
 def jenkins_oscillator(m=1.0, c=0.5, k=1e4, kx=5e4, mu=0.3, n0=10.0, a0=0.0, f=5.0):

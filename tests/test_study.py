@@ -208,3 +208,19 @@ def test_cli_bad_input_one_line_status_2(tmp_path, capsys, content, args, words)
     assert "Traceback" not in err and len(err.strip().splitlines()) == 1
     for w in words:
         assert w in err
+
+
+def test_mistuning_study_script_quick(tmp_path):
+    """studies/mistuning.py at reduced settings, as a script, with warnings as errors."""
+    out = tmp_path / "mis"
+    cmd = [sys.executable, "-W", "error", str(ROOT / "studies" / "mistuning.py"), "--quick",
+           "--seeds", "2", "--workers", "1", "--out", str(out)]
+    p = subprocess.run(cmd, env=_env() | {"MPLBACKEND": "Agg"}, capture_output=True, text=True,
+                       cwd=tmp_path, timeout=120)
+    assert p.returncode == 0, p.stderr
+    assert (out / "mistuning.png").stat().st_size > 0
+    rows = st.read_table(out / "magnification.csv")
+    assert [(float(r["n0"]), float(r["mistuning_level"]), int(r["count"])) for r in rows] == [
+        (600.0, 0.0, 1), (600.0, 0.02, 2), (1124.0, 0.0, 1), (1124.0, 0.02, 2)]
+    assert float(rows[0]["mean"]) == pytest.approx(1.0, abs=1e-8)     # tuned full = cyclic
+    assert "stay optimal when mistuned? " in p.stdout
