@@ -10,7 +10,8 @@ from .continuation import (ContinuationOptions, IterationStepRule, SecantPredict
                            TangentPredictor, Tracer, trace_frf)
 from .bladed_disk import BladedDisk
 from .mistuning import blade_amplitudes, magnification_factor, worst_blade
-from .study import Case, StudyResult, case_grid, case_id, load_grid, read_table, run_case, run_study
+from .study import (Case, StudyResult, case_grid, case_id, load_grid, read_table, run_case,
+                    run_study, summarize)
 from .timesim import TimeOptions, TimeResult, compare, integrate
 from .stability import floquet_exponents, folds, is_stable, stability_record
 from .optimize import (OptimalLoadResult, PeakSensitivity, RobustLoadResult, optimal_load,
@@ -24,5 +25,6 @@ __all__ = ["HarmonicLayout", "Contact", "CubicSpring", "Forcing", "MechanicalSys
            "RobustLoadResult", "PeakSensitivity", "TimeOptions", "TimeResult", "compare",
            "integrate", "floquet_exponents", "folds", "is_stable", "stability_record",
            "blade_amplitudes", "magnification_factor", "worst_blade", "Case", "StudyResult",
-           "case_grid", "case_id", "load_grid", "read_table", "run_case", "run_study"]
+           "case_grid", "case_id", "load_grid", "read_table", "run_case", "run_study",
+           "summarize"]
 __version__ = "0.1.0"

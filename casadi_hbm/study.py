@@ -297,15 +297,15 @@ def _trace(case, options, compile):
     recs = [max_amplitude(res, "tip"), blade_amplitudes(res)]
     br = trace_frf(res, p, case.f_start, case.f_end, solver=case.solver, records=recs,
                    options=options)
-    out = {"status": br.status, "converged": br.converged, "message": br.message,
+    out = {"status": br.status, "converged": bool(br.converged), "message": br.message,
            "peak_amp_m": math.nan, "peak_freq_hz": math.nan, "peak_at_end": False,
            "worst_blade": -1, "n_points": br.n_points,
            "newton_per_point": float(br.newton_iterations.mean()) if br.n_points else math.nan}
     if br.n_points:
         k = int(np.nanargmax(br.records["tip_amp"]))
         amp, f_pk, X, w = br.peak("tip_amp")
-        out.update(peak_amp_m=amp, peak_freq_hz=f_pk, peak_at_end=k in (0, br.n_points - 1),
-                   worst_blade=worst_blade(recs[1](X, w, p)))
+        out.update(peak_amp_m=float(amp), peak_freq_hz=float(f_pk),
+                   peak_at_end=k in (0, br.n_points - 1), worst_blade=worst_blade(recs[1](X, w, p)))
     return out, replace(br, tracer=None), build_s
 
 
@@ -323,7 +323,8 @@ def run_case(case: Case, options: ContinuationOptions | None = None, compile: bo
     """Trace one case: ``(row, branch)``, the row a dict of :data:`OUTPUT_COLUMNS` (without
     ``branch_file``).  The tuned reference of a full-model case is the cyclic model at the same
     settings (its peak is cached per worker), so ``magnification`` = worst mistuned peak /
-    tuned peak.  An exception inside the computation gives status "error" and its message,
+    tuned peak; a tuned full-model case gives 1 to solver tolerance when Nt is a multiple of
+    Nb/gcd(Nb, EO), else 1 within the AFT's time-discretisation error (~1e-4).  An exception inside the computation gives status "error" and its message,
     not a failed study."""
     t0 = time.perf_counter()
     options = replace(options or ContinuationOptions(), progress=False)
@@ -350,14 +351,15 @@ def _run_in_worker(case, options, compile):
 
 
 THREAD_ENV = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
-"""One BLAS/OpenMP thread per worker: the workers are the parallelism (on the 2-core machine a
-multithreaded OpenBLAS made a small full-model response ~8x slower)."""
+"""One BLAS/OpenMP thread per worker: the workers are the parallelism (on the shared 2-core
+machine a multithreaded OpenBLAS made a small full-model response 10-60x slower)."""
 
 
 def init_worker():
-    """Pool initializer: SIGINT ignored (the parent cancels the pending cases), one BLAS thread.  The environment variables act only if BLAS is not
-    loaded yet (the default pool also sets them for its children at start-up); threadpoolctl,
-    if installed, limits an already loaded BLAS too."""
+    """Pool initializer: SIGINT ignored (the parent cancels the pending cases), one BLAS
+    thread.  The environment variables act only if BLAS is not loaded yet (the default pool
+    also sets them for its children at start-up); threadpoolctl, if installed, limits an
+    already loaded BLAS too."""
     import signal
     signal.signal(signal.SIGINT, signal.SIG_IGN)     # Ctrl-C is the parent's to handle
     for k, v in THREAD_ENV.items():
@@ -446,10 +448,12 @@ def _save_branch(path: Path, branch):
 
 
 def _fmt(v):
-    if isinstance(v, bool):
+    if isinstance(v, (bool, np.bool_)):
         return "true" if v else "false"
-    if isinstance(v, float):
-        return repr(v)                      # round-trips exactly
+    if isinstance(v, (float, np.floating)):
+        return repr(float(v))               # round-trips exactly
+    if isinstance(v, np.integer):
+        return str(int(v))
     return str(v)
 
 
@@ -509,7 +513,8 @@ def run_study(cases, out_dir, executor: cf.Executor | None = None, workers: int 
     ``out_dir``.  ``executor``: any ``concurrent.futures.Executor`` (not shut down here);
     otherwise ``workers`` processes (default ``os.cpu_count()``; 1: in this process).
     ``compile``: compiled contact march (cached on disk by codegen.py; an execution choice, not
-    part of the case id).  ``progress``: None/False or a callable ``(n_done, n_cases, row)``."""
+    part of the case id).  ``progress``: None or a callable ``(n_done, n_cases, row)`` called
+    after each finished case (``row``: the case's inputs and outputs)."""
     t0 = time.perf_counter()
     options = options or ContinuationOptions()
     cases = [c if isinstance(c, Case) else Case(**c) for c in cases]
@@ -536,7 +541,7 @@ def run_study(cases, out_dir, executor: cf.Executor | None = None, workers: int 
         return [{"case_index": i, "case_id": k} | asdict(c) | done[k]
                 for i, (k, c) in enumerate(zip(ids, cases)) if k in done]
 
-    def finish(k, row, branch):
+    def finish(k, case, row, branch):
         if branch is not None and save_branches:
             _save_branch(br_dir / f"{k}.npz", branch)
             row["branch_file"] = f"branches/{k}.npz"
@@ -545,14 +550,14 @@ def run_study(cases, out_dir, executor: cf.Executor | None = None, workers: int 
         _atomic_write(case_dir / f"{k}.json", json.dumps(row).encode())   # the case is done
         done[k] = row
         if progress:
-            progress(len(done), len(cases), row)
+            progress(len(done), len(cases), asdict(case) | row)
         write_table(table, rows())          # the table on disk is always complete and valid
 
     try:
         if todo and executor is None and (workers == 1 or len(todo) == 1):
             with _blas_limit():
                 for k, c in todo:
-                    finish(k, *run_case(c, options, compile))
+                    finish(k, c, *run_case(c, options, compile))
         elif todo:
             _run_parallel(todo, executor, workers, options, compile, finish)
     finally:
@@ -574,9 +579,9 @@ def _run_parallel(todo, executor, workers, options, compile, finish):
         futures = {}
         try:
             for k, c in todo:
-                futures[executor.submit(_run_in_worker, c, options, compile)] = k
+                futures[executor.submit(_run_in_worker, c, options, compile)] = (k, c)
             for fut in cf.as_completed(futures):
-                finish(futures[fut], *fut.result())
+                finish(*futures[fut], *fut.result())
         finally:
             for f in futures:
                 f.cancel()
