@@ -355,12 +355,22 @@ THREAD_ENV = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THRE
 machine a multithreaded OpenBLAS made a small full-model response 10-60x slower)."""
 
 
+def _exit_with_parent(ppid):
+    while True:
+        time.sleep(0.5)
+        if os.getppid() != ppid:
+            os._exit(1)
+
+
 def init_worker():
-    """Pool initializer: SIGINT ignored (the parent cancels the pending cases), one BLAS
-    thread.  The environment variables act only if BLAS is not loaded yet (the default pool
-    also sets them for its children at start-up); threadpoolctl, if installed, limits an
-    already loaded BLAS too."""
+    """Pool initializer: the worker exits when its parent dies (a pool whose parent was killed
+    by SIGKILL otherwise idles forever), SIGINT is ignored (the parent cancels the pending
+    cases), one BLAS thread.  The environment variables act only if BLAS is not loaded yet (the
+    default pool also sets them for its children at start-up); threadpoolctl, if installed,
+    limits an already loaded BLAS too."""
     import signal
+    threading.Thread(target=_exit_with_parent, args=(os.getppid(),), daemon=True,
+                     name="casadi_hbm-exit-with-parent").start()
     signal.signal(signal.SIGINT, signal.SIG_IGN)     # Ctrl-C is the parent's to handle
     for k, v in THREAD_ENV.items():
         os.environ[k] = v

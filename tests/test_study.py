@@ -3,6 +3,7 @@ table, the table does not depend on the number of workers, Dask runs the same st
 
 Small cases: 6 sectors, Nh = 2, Nt = 30 (a multiple of Nb = 6: the tuned full model samples
 the friction law like the cyclic model), about 0.5 s per full-model response."""
+import contextlib
 import json
 import os
 import signal
@@ -110,23 +111,56 @@ def test_rerun_skips_finished_cases(reference, tmp_path):
     assert (out / "results.csv").read_text() == before
 
 
+def _children(pid):
+    out = []
+    for d in Path("/proc").iterdir():
+        try:
+            stat = (d / "stat").read_text()
+        except (OSError, ValueError):
+            continue
+        fields = stat.rsplit(")", 1)[1].split()
+        if d.name.isdigit() and int(fields[1]) == pid:
+            out.append(int(d.name))
+    return out
+
+
+def _alive(pid):
+    try:
+        return (Path("/proc") / str(pid) / "stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
+    except OSError:
+        return False
+
+
+@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="needs /proc (Linux)")
 def test_killed_study_resumes_to_the_same_table(reference, tmp_path):
-    """kill -9 in the middle of the CLI run, then rerun: the same table (timing aside)."""
+    """kill -9 of the CLI (a 2-process pool) in the middle, then rerun: the same table as the
+    uninterrupted in-process run (timing aside), and the orphaned workers exit."""
     grid = tmp_path / "grid.toml"
     grid.write_text(GRID_TOML)
     out = tmp_path / "out"
     cmd = [sys.executable, "-m", "casadi_hbm", "study", str(grid), "--out", str(out),
-           "--workers", "1", "--quiet"]
+           "--workers", "2", "--quiet"]
     proc = subprocess.Popen(cmd, env=_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             start_new_session=True)
-    t0 = time.time()
-    while len(list(out.glob("cases/*.json"))) < 3:
-        assert proc.poll() is None, proc.communicate()
-        assert time.time() - t0 < 120
-        time.sleep(0.02)
-    os.killpg(proc.pid, signal.SIGKILL)
-    proc.communicate()
-    n_done = len(list((out / "cases").glob("*.json")))
+    try:
+        t0 = time.time()
+        while len(list(out.glob("cases/*.json"))) < 3:
+            assert proc.poll() is None, proc.communicate()
+            assert time.time() - t0 < 120
+            time.sleep(0.02)
+        workers = [c for c in _children(proc.pid) if b"spawn_main" in
+                   (Path("/proc") / str(c) / "cmdline").read_bytes()]
+        os.kill(proc.pid, signal.SIGKILL)             # the parent only, not its workers
+        proc.communicate()
+        assert len(workers) == 2
+        t0 = time.time()
+        while any(_alive(w) for w in workers):
+            assert time.time() - t0 < 10, "pool workers outlived their killed parent"
+            time.sleep(0.1)
+    finally:
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(proc.pid, signal.SIGKILL)
+    n_done = len(list(out.glob("cases/*.json")))
     assert 3 <= n_done < 7
     # what is on disk is a valid table of finished rows only
     partial = st.read_table(out / "results.csv")
@@ -136,14 +170,8 @@ def test_killed_study_resumes_to_the_same_table(reference, tmp_path):
     assert p.returncode == 0, p.stderr
     summary = json.loads(p.stdout)
     assert summary["n_skipped"] == n_done and summary["n_run"] == 7 - n_done
+    # independent of the interruption and of the number of workers (reference: in-process)
     assert st.read_table(out / "results.csv", drop_timing=True) == \
-        st.read_table(reference[1] / "results.csv", drop_timing=True)
-
-
-def test_table_independent_of_worker_count(reference, tmp_path):
-    r = st.run_study(_cases(), tmp_path, workers=2)
-    assert r.n_run == 7
-    assert st.read_table(tmp_path / "results.csv", drop_timing=True) == \
         st.read_table(reference[1] / "results.csv", drop_timing=True)
 
 
