@@ -4,9 +4,10 @@
         [--no-compile] [--out DIR]
 
 Full model (30 sectors), Nh = 7, Nt = 240, 545-556 Hz; the cases cycle through N0 = 600, 1124,
-3000 N and tuned disks (A0 = 0, 100, 200 N, ...) / 2 % mistuned disks (a new seed each).  The compiled march is built (or loaded
-from the disk cache) once before timing.  ``workers = 1`` runs in this process; the pool's
-time includes starting its processes (spawn, imports) and each worker's own residual builds.
+3000 N and tuned disks (A0 = 0, 100, 200 N, ...) / 2 % mistuned disks (a new seed each).  The
+compiled march is built (or loaded from the disk cache) once before timing.  ``workers = 1``
+runs in this process; the pool's time includes starting its processes (spawn, imports) and each
+worker's own residual builds.
 Both tables must agree (timing columns aside).  The machine's own 2-process scaling is probed
 first (a pure-Python loop in 1 and in 2 processes): on a machine whose cores are shared with
 other work it bounds what any pool can gain.  Run with OPENBLAS_NUM_THREADS=1 so that the

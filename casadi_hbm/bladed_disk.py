@@ -15,10 +15,11 @@ is a multiple of Nb/gcd(Nb, EO) (e.g. 240 for 30 sectors); otherwise they differ
 time-discretisation error (about 1e-4 relative at Nt = 256).
 
 Mistuning (full model only): ``blade_stiffness_dev`` gives one fraction delta_j per blade; blade
-j's springs k_tip and k_middle become ``(1 + delta_j) k`` (the dampers are unchanged).  ``blade_mass_dev`` scales blade j's masses m_tip, m_middle, m_root the same
-way.  The root joint, the contact and the disk stay tuned.  A mistuned disk is no longer cyclically
-symmetric, so ``system("cyclic")`` refuses it; :meth:`BladedDisk.mistuned` draws the deviations
-from a seeded normal distribution.
+j's springs k_tip and k_middle become ``(1 + delta_j) k`` (the dampers are unchanged), and
+``blade_mass_dev`` scales blade j's masses m_tip, m_middle, m_root the same way.  The root joint,
+the contact and the disk stay tuned.  A mistuned disk is not cyclically symmetric, so
+``system("cyclic")`` refuses it; :meth:`BladedDisk.mistuned` draws the deviations from a seeded
+normal distribution.
 """
 from __future__ import annotations
 

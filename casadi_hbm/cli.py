@@ -323,7 +323,8 @@ def _cmd_study(args):
     import signal
     from .study import load_grid, run_study
     cases, options = load_grid(args.grid)
-    out = args.out or os.path.join("out", "study", os.path.splitext(os.path.basename(args.grid))[0])
+    name = os.path.splitext(os.path.basename(args.grid))[0]
+    out = args.out or os.path.join("out", "study", name)
     _writable("--out", out, is_dir=True)
     try:
         os.makedirs(out, exist_ok=True)
@@ -336,7 +337,8 @@ def _cmd_study(args):
         try:
             import distributed
         except ImportError:
-            raise UserError("--dask needs the optional extra: pip install 'casadi-hbm[dask]'") from None
+            raise UserError("--dask needs the optional extra: "
+                            "pip install 'casadi-hbm[dask]'") from None
         try:
             client = distributed.Client(args.dask, timeout="10s")
         except (OSError, TimeoutError) as e:
@@ -354,7 +356,7 @@ def _cmd_study(args):
     old = signal.signal(signal.SIGTERM, on_term)
     try:
         r = run_study(cases, out, executor=executor, workers=args.workers, options=options,
-                      compile=args.compile,
+                      compile={"auto": "auto", "on": True, "off": False}[args.compile],
                       progress=None if (args.json or args.quiet) else show)
     except KeyboardInterrupt:
         sys.stderr.write(f"casadi-hbm: interrupted; the finished cases are kept in {out}; "
@@ -383,8 +385,10 @@ def _add_study_parser(sub):
                     help="local worker processes (default: all cores; 1: in this process)")
     st.add_argument("--dask", metavar="ADDRESS", default=None,
                     help="run on the Dask scheduler at ADDRESS (optional extra 'dask')")
-    st.add_argument("--compile", action="store_true",
-                    help="compiled contact march (cached on disk; built once per worker)")
+    st.add_argument("--compile", nargs="?", const="on", default="auto",
+                    choices=("auto", "on", "off"),
+                    help="generated C for the contact march, cached on disk, loaded once per "
+                         "worker: auto (default: full-model cases, if a compiler works), on, off")
     st.add_argument("--json", action="store_true", help="print one JSON line")
     st.add_argument("--quiet", action="store_true", help="no progress lines")
     st.set_defaults(func=_cmd_study)

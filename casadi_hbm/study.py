@@ -1,7 +1,7 @@
 """Design studies as data: many frequency responses of the bladed disk, one tidy table.
 
-A study is a list of :class:`Case` objects (a Cartesian :func:`case_grid`, an explicit list, or a TOML
-file read by :func:`load_grid`).  :func:`run_study` traces each case's frequency response
+A study is a list of :class:`Case` objects (a Cartesian :func:`case_grid`, an explicit list, or
+a TOML file read by :func:`load_grid`).  :func:`run_study` traces each case's frequency response
 (``trace_frf``) and its refined peak (``Branch.peak``) and writes into ``out_dir``:
 
 - ``results.csv``: the tidy table, one row per case in the order of the cases (inputs, peak
@@ -21,11 +21,13 @@ one, apart from the timing columns :data:`TIMING_COLUMNS`.
 Parallel: the cases run through any ``concurrent.futures.Executor`` (default: a process pool
 over ``os.cpu_count()`` workers; ``workers=1`` runs in-process; a Dask cluster through
 ``distributed.Client(...).get_executor()``).  Each worker keeps its built (and, with
-``compile=True``, compiled) residuals in a module-level cache keyed by the model structure
+``compile``, compiled) residuals in a module-level cache keyed by the model structure
 (model, sectors, Nh, Nt, mistuning): N0, A0, E0, mu and kx are inputs ``p`` of the residual, so
 the cases that differ only in them share one build.  Every case is computed from scratch from its
 inputs (no warm start from another case), so the table does not depend on the number of workers
-or on which worker ran which case.
+or on which worker ran which case.  The compiled and the virtual-machine evaluations agree to
+rounding only, and ``compile`` is not part of the case id: compare tables made with the same
+setting.
 """
 from __future__ import annotations
 
@@ -273,17 +275,23 @@ def _cache() -> OrderedDict:
     return c
 
 
-def _residual(case: Case, compile: bool):
+def _compiles(case: Case, compile) -> bool:
+    """compile: True, False or "auto" (compiled when the model has more than one contact: the
+    full model; the one-contact cyclic model is not faster compiled)."""
+    return compile is True or (compile == "auto" and case.model == "full")
+
+
+def _residual(case: Case, compile):
     """The worker's residual for the case's structure: (residual, build seconds, 0 if cached).
     Thread-local: a residual evaluates into its own buffers, so threads must not share one."""
     cache = _cache()
-    key = case.structure() + (bool(compile),)
+    key = case.structure() + (_compiles(case, compile),)
     if key in cache:
         cache.move_to_end(key)
         return cache[key], 0.0
     t0 = time.perf_counter()
     res = HBMResidual(case.disk().system(case.model), nh=case.nh, nt=case.nt)
-    if compile:
+    if _compiles(case, compile):
         res.compile()
     cache[key] = res
     while len(cache) > CACHE_SIZE:
@@ -312,20 +320,20 @@ def _trace(case, options, compile):
 def _tuned_peak(case, options, compile):
     """Peak of the tuned reference (cyclic model), cached per worker thread."""
     _cache()
-    key = (case.tuned(), case_id(case.tuned(), options), bool(compile))
+    key = (case.tuned(), case_id(case.tuned(), options), _compiles(case.tuned(), compile))
     peaks = _local.tuned_peaks
     if key not in peaks:
         peaks[key] = _trace(case.tuned(), options, compile)[0]["peak_amp_m"]
     return peaks[key]
 
 
-def run_case(case: Case, options: ContinuationOptions | None = None, compile: bool = False):
+def run_case(case: Case, options: ContinuationOptions | None = None, compile=False):
     """Trace one case: ``(row, branch)``, the row a dict of :data:`OUTPUT_COLUMNS` (without
     ``branch_file``).  The tuned reference of a full-model case is the cyclic model at the same
     settings (its peak is cached per worker), so ``magnification`` = worst mistuned peak /
     tuned peak; a tuned full-model case gives 1 to solver tolerance when Nt is a multiple of
-    Nb/gcd(Nb, EO), else 1 within the AFT's time-discretisation error (~1e-4).  An exception inside the computation gives status "error" and its message,
-    not a failed study."""
+    Nb/gcd(Nb, EO), else 1 within the AFT's time-discretisation error (~1e-4).  An exception
+    inside the computation gives status "error" and its message, not a failed study."""
     t0 = time.perf_counter()
     options = replace(options or ContinuationOptions(), progress=False)
     try:
@@ -517,14 +525,15 @@ def _load_done(case_dir: Path, ids):
 
 
 def run_study(cases, out_dir, executor: cf.Executor | None = None, workers: int | None = None,
-              options: ContinuationOptions | None = None, compile: bool = False,
+              options: ContinuationOptions | None = None, compile=False,
               save_branches: bool = True, progress=None) -> StudyResult:
     """Run the cases (see the module docstring) and write the table and branches into
     ``out_dir``.  ``executor``: any ``concurrent.futures.Executor`` (not shut down here);
     otherwise ``workers`` processes (default ``os.cpu_count()``; 1: in this process).
-    ``compile``: compiled contact march (cached on disk by codegen.py; an execution choice, not
-    part of the case id).  ``progress``: None or a callable ``(n_done, n_cases, row)`` called
-    after each finished case (``row``: the case's inputs and outputs)."""
+    ``compile``: True, False or "auto" (full-model cases only): the compiled contact march
+    (cached on disk by codegen.py; an execution choice, not part of the case id).
+    ``progress``: None or a callable ``(n_done, n_cases, row)`` called after each finished case
+    (``row``: the case's inputs and outputs)."""
     t0 = time.perf_counter()
     options = options or ContinuationOptions()
     cases = [c if isinstance(c, Case) else Case(**c) for c in cases]

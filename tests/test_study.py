@@ -139,7 +139,7 @@ def test_killed_study_resumes_to_the_same_table(reference, tmp_path):
     grid.write_text(GRID_TOML)
     out = tmp_path / "out"
     cmd = [sys.executable, "-m", "casadi_hbm", "study", str(grid), "--out", str(out),
-           "--workers", "2", "--quiet"]
+           "--workers", "2", "--compile", "off", "--quiet"]     # like the VM reference
     proc = subprocess.Popen(cmd, env=_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             start_new_session=True)
     try:
