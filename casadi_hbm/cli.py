@@ -99,8 +99,9 @@ def run_frf(disk: BladedDisk, model="cyclic", nh=7, nt=256, fmin=545.0, fmax=556
             solver="pseudo", options=None, stability=False, compile=False):
     """Build the residual and trace one frequency response of the bladed disk; returns
     (branch, residual, build_s).  ``compile``: True, False, or "auto" = generated C when the
-    model has more than one contact (the full model: 1.3x faster; the one-contact cyclic model
-    is not faster compiled, benchmarks/bench.py), if a compiler works."""
+    model has more than one contact (the full model: 1.7x faster; the one-sector model gains
+    1.3x on a ~50 ms response, less than its first compile of ~5-10 s; benchmarks/bench.py),
+    if a compiler works."""
     from .continuation import trace_frf
     from .records import default_records
     from .residual import HBMResidual

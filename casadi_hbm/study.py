@@ -277,7 +277,7 @@ def _cache() -> OrderedDict:
 
 def _compiles(case: Case, compile) -> bool:
     """compile: True, False or "auto" (compiled when the model has more than one contact: the
-    full model; the one-contact cyclic model is not faster compiled)."""
+    full model; the one-sector model gains only 1.3x on a ~50 ms response)."""
     return compile is True or (compile == "auto" and case.model == "full")
 
 
