@@ -554,6 +554,21 @@ def section_rates(args, keep):
     t_np = median_time(lambda: numpy_aft(rc, kx, mu, n0, a0, ph, lay, periods=res_v.periods),
                        repeats=args.rate_repeats)
     cands = [("plain numpy (Python loop)", t_np)]
+    # the same F and dF/dr as one CasADi Function (friction.jenkins_kernel: MX transforms
+    # around the SX march) evaluated by CasADi's VM: a plain call, and into buffers
+    from casadi_hbm.codegen import BufferedCall
+    from casadi_hbm.friction import jenkins_kernel
+    kern = jenkins_kernel(lay, periods=res_v.periods)
+    qv = np.array([kx, mu, n0, a0, ph])
+    Fk, dFk = (np.asarray(v) for v in kern(rc, qv))
+    ek = max(np.max(np.abs(Fk.ravel() - F_ref[0])) / np.max(np.abs(F_ref[0])),
+             np.max(np.abs(dFk - dF_ref[0])) / np.max(np.abs(dF_ref[0])))
+    print(f"  jenkins_kernel (one CasADi Function) vs engine: {ek:.1e}")
+    t_kplain = median_time(lambda: kern(rc, qv), repeats=args.rate_repeats)
+    kb = BufferedCall(kern)
+    t_kbuf = median_time(lambda: kb(rc, qv), repeats=args.rate_repeats)
+    cands.append(("CasADi VM: kernel Function, plain call", t_kplain))
+    cands.append(("CasADi VM: kernel Function, buffered", t_kbuf))
     t_vm = median_time(lambda: res_v._engine.forces(X, p), repeats=args.rate_repeats)
     cands.append(("engine.forces VM", t_vm))
     # the march call alone (no Python pre/post-processing) and the numpy projections alone
@@ -590,6 +605,8 @@ def section_rates(args, keep):
     if res_c is not None:
         ratios["1 contact numpy/compiled"] = t_np / t_c
         ratios["1 contact VM/compiled"] = t_vm / t_c
+        ratios["1 contact kernel VM/compiled"] = t_kbuf / t_c
+        ratios["1 contact kernel VM plain/compiled"] = t_kplain / t_c
         ratios["march call VM/compiled"] = t_vm_march / t_c_march
     full = {r["mode"]: r for r in rows if r["model"] == "full"}
     if "compiled" in full:      # one contact's share of the 30-contact mapped call (full model)
