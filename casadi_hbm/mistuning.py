@@ -17,18 +17,13 @@ from .records import Record, max_amplitude
 def blade_amplitudes(residual, group: str = "tip", name: str = "blade_amp") -> Record:
     """Amplitude ``max_t |x_j(t)|`` of each DOF of ``group`` (one per blade for the bladed
     disk's "tip" group; blade j is sector j, numbered from 0), as an (Nb,) array per point.
-    Each entry is records.max_amplitude of that DOF alone, so the largest entry equals the
+    One vectorised records.max_amplitude (``per_dof``), so the largest entry equals the
     ``tip_amp`` record exactly."""
     groups = residual.system.dof_groups
     if group not in groups:
         raise ValueError(f"group = {group!r} is not a DOF group of this system; "
                          f"allowed {sorted(groups)}")
-    per_dof = [max_amplitude(residual, [int(d)]) for d in groups[group]]
-
-    def fn(X, omega, p):
-        return np.array([r(X, omega, p) for r in per_dof])
-
-    return Record(name, fn)
+    return max_amplitude(residual, group, name=name, per_dof=True)
 
 
 def worst_blade(amplitudes) -> int:

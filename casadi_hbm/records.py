@@ -19,12 +19,13 @@ class Record:
         return self.fn(X, omega, p)
 
 
-def max_amplitude(residual, group="tip", n_time=None, name="tip_amp") -> Record:
+def max_amplitude(residual, group="tip", n_time=None, name="tip_amp", per_dof=False) -> Record:
     """Largest displacement amplitude over the DOFs of a group and over one period,
-    ``max_j max_t |x_j(t)|`` (the paper's response measure).  The series is sampled at
-    ``n_time`` phases (default 16 per harmonic, at least 128) and the largest sample of each DOF
-    is refined by two Newton steps on d|x|/dt = 0 (the exact extremum of the truncated series,
-    to rounding)."""
+    ``max_j max_t |x_j(t)|`` (the paper's response measure); with ``per_dof`` the array of
+    ``max_t |x_j(t)|``, one entry per DOF of the group (whose largest entry is the scalar
+    record exactly).  The series is sampled at ``n_time`` phases (default 16 per harmonic, at
+    least 128) and the largest sample of each DOF is refined by two Newton steps on
+    d|x|/dt = 0 (the exact extremum of the truncated series, to rounding)."""
     dofs = _group(residual, group)
     nh = residual.layout.nh
     n_time = n_time or max(128, 16 * nh)
@@ -47,8 +48,9 @@ def max_amplitude(residual, group="tip", n_time=None, name="tip_amp") -> Record:
             g1 = np.einsum("ij,ij->i", Xd, d1)
             g2 = np.einsum("ij,ij->i", Xd, d2)
             th = th - np.where(g2 != 0, g1 / np.where(g2 != 0, g2, 1.0), 0.0)
-        refined = np.abs(np.einsum("ij,ij->i", Xd, basis(nh, th)))
-        return float(max(refined.max(), np.abs(x).max()))
+        refined = np.maximum(np.abs(np.einsum("ij,ij->i", Xd, basis(nh, th))),
+                             np.abs(x).max(axis=1))
+        return refined if per_dof else float(refined.max())
 
     return Record(name, fn)
 
