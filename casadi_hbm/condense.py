@@ -138,7 +138,6 @@ class CondensedResidual:
                              f"(rank {np.linalg.matrix_rank(B)} < {nc} contacts)")
         self.nx = nc * m
         self.B = B
-        self.method = method
         # one receptance per distinct (K_h, C_h): the full model shares one across harmonics
         self._rec, cache = [], {}
         for h in range(lay.nh + 1):
@@ -148,35 +147,40 @@ class CondensedResidual:
             self._rec.append(cache[key])
         self.method = "modal" if all(isinstance(r, _ModalReceptance) for r in self._rec) \
             else "direct"
-        # coefficient indices of harmonic h (cos, sin) in X (DOF-major) and Z (contact-major)
-        self._xi = [(np.arange(n) * m + (0 if h == 0 else 2 * h - 1),
-                     None if h == 0 else np.arange(n) * m + 2 * h) for h in range(lay.nh + 1)]
-        self._zi = [(np.arange(nc) * m + (0 if h == 0 else 2 * h - 1),
-                     None if h == 0 else np.arange(nc) * m + 2 * h) for h in range(lay.nh + 1)]
-        # padded (cos, sin) index tables, harmonic-major: sin of h = 0 points at a zero slot
+        # (cos, sin) coefficient indices of each harmonic, harmonic-major: X is DOF-major, Z
+        # contact-major; the sine of h = 0 points at a zero slot one past the end
         H = lay.nh + 1
-        self._xcs = np.array([[c, np.full(n, n * m) if s is None else s]
-                              for c, s in self._xi])                         # (H, 2, n)
-        self._zcs = np.array([[c, np.full(nc, nc * m) if s is None else s]
-                              for c, s in self._zi])                         # (H, 2, nc)
+        hs = np.arange(H)
+        cos_k, sin_k = np.maximum(2 * hs - 1, 0), np.where(hs > 0, 2 * hs, -1)
+
+        def table(k):
+            idx = np.arange(k) * m
+            return np.stack([idx[None, :] + cos_k[:, None],
+                             np.where(sin_k[:, None] < 0, k * m, idx[None, :] + sin_k[:, None])],
+                            axis=1)                                   # (H, 2, k)
+
+        self._xcs, self._zcs = table(n), table(nc)
         if self.method == "modal":
             same = all(r is self._rec[0] for r in self._rec)      # no harmonic terms
             self._stack = [np.broadcast_to(getattr(self._rec[0], a), (H,) + getattr(
                 self._rec[0], a).shape) if same else np.stack([getattr(r, a) for r in self._rec])
                 for a in ("lam", "U", "W", "BU", "WB")]              # views: one copy if same
-            # scatter of the complex (H, nc, nc) D into the real Z layout
-            zc, zs = self._zcs[:, 0], self._zcs[:, 1]
-            hh = np.arange(H)[:, None, None]
-            ii, jj = np.arange(nc)[None, :, None], np.arange(nc)[None, None, :]
-            src = np.broadcast_to(hh * nc * nc + ii * nc + jj, (H, nc, nc))
-            nz_ = self.nx
-            rr = lambda a, b: (a[:, :, None] * nz_ + b[:, None, :])  # noqa: E731  flat (row, col)
-            sin = np.arange(H) > 0
-            self._re_t = np.concatenate([rr(zc, zc).ravel(), rr(zs, zs)[sin].ravel()])
-            self._re_s = np.concatenate([src.ravel(), src[sin].ravel()])
-            self._im_t = np.concatenate([rr(zc, zs)[sin].ravel(), rr(zs, zc)[sin].ravel()])
-            self._im_s = np.concatenate([src[sin].ravel(), src[sin].ravel()])
-            self._im_g = np.concatenate([np.ones(src[sin].size), -np.ones(src[sin].size)])
+        # scatter of a complex (H, nc, nc) stack into the real Z layout: the (c, s) block of
+        # P + iQ is [[P, Q], [-Q, P]]
+        zc, zs = self._zcs[:, 0], self._zcs[:, 1]
+        src = np.broadcast_to(hs[:, None, None] * nc * nc + np.arange(nc)[None, :, None] * nc
+                              + np.arange(nc)[None, None, :], (H, nc, nc))
+        flat = lambda a, b: a[:, :, None] * self.nx + b[:, None, :]  # noqa: E731  (row, col)
+        sin = hs > 0
+        self._re_t = np.concatenate([flat(zc, zc).ravel(), flat(zs, zs)[sin].ravel()])
+        self._re_s = np.concatenate([src.ravel(), src[sin].ravel()])
+        self._im_t = np.concatenate([flat(zc, zs)[sin].ravel(), flat(zs, zc)[sin].ravel()])
+        self._im_s = np.concatenate([src[sin].ravel(), src[sin].ravel()])
+        self._im_g = np.concatenate([np.ones(src[sin].size), -np.ones(src[sin].size)])
+        # the contacts' diagonal blocks of the Z Jacobian (dF/dZ is block diagonal)
+        blk = np.arange(nc)[:, None, None] * m
+        self._dF_at = ((blk + np.arange(m)[None, :, None]) * self.nx
+                       + blk + np.arange(m)[None, None, :]).ravel()
         self._key = None
         self._lin = None
         self._last_F = (None, None, None)     # (Z, p, F) of the last evaluation, for expand
@@ -199,11 +203,6 @@ class CondensedResidual:
                                  "'direct' or 'auto'")
         return _DirectReceptance(K, C, M).bind(self.B)
 
-    def _cplx(self, v, h, idx):
-        """Complex harmonic-h amplitude (c - i s) of a real coefficient vector."""
-        c, s = idx[h]
-        return v[c].astype(complex) if s is None else v[c] - 1j * v[s]
-
     # -- the linear part per frequency --------------------------------------------------------
     def _to_real(self, vh, cs):
         """(H, k) complex harmonic amplitudes -> real coefficient vector (index table cs)."""
@@ -218,65 +217,51 @@ class CondensedResidual:
         return v[cs[:, 0]] - 1j * v[cs[:, 1]]
 
     def _linear(self, omega, p):
-        """Real (D, D', L, L', z) in the Z layout and the recovery solves at (omega, p), cached
-        for the last (omega, p)."""
+        """Real (D, D', L, L', z) in the Z layout and what the recovery needs at (omega, p),
+        cached for the last (omega, p)."""
         key = (float(omega), p.tobytes())
         if key == self._key:
             return self._lin
         Fe = self.full.fe_matrix @ np.concatenate([[1.0], p])
-        if self.method == "modal":
-            self._key, self._lin = key, self._linear_modal(omega, Fe)
-            return self._lin
-        nz = self.nx
-        D, Dp = np.zeros((nz, nz)), np.zeros((nz, nz))
-        L, Lp, z = np.zeros(nz), np.zeros(nz), np.zeros(nz)
-        solves = []
-        for h, rec in enumerate(self._rec):
-            terms, solve = rec.at(1j * h * omega, 1j * h)
-            G, Gp, zh, zph = terms(self._cplx(Fe, h, self._xi))
-            Dh = np.linalg.inv(G)
-            Dph = -Dh @ Gp @ Dh
-            Lh, Lph = Dh @ zh, Dph @ zh + Dh @ zph
-            c, s = self._zi[h]
-            if s is None:
-                D[np.ix_(c, c)], Dp[np.ix_(c, c)] = Dh.real, Dph.real
-                L[c], Lp[c], z[c] = Lh.real, Lph.real, zh.real
-            else:
-                for A, Ah in ((D, Dh), (Dp, Dph)):
-                    A[np.ix_(c, c)] = A[np.ix_(s, s)] = Ah.real
-                    A[np.ix_(c, s)] = Ah.imag
-                    A[np.ix_(s, c)] = -Ah.imag
-                for v, vh in ((L, Lh), (Lp, Lph), (z, zh)):
-                    v[c], v[s] = vh.real, -vh.imag
-            solves.append(solve)
-        self._key, self._lin = key, (D, Dp, L, Lp, z, solves, Fe)
-        return self._lin
-
-    def _linear_modal(self, omega, Fe):
-        """All harmonics at once on the stacked modal data (a few batched numpy calls)."""
-        lam, U, W, BU, WB = self._stack
-        H, nz = lam.shape[0], self.nx
-        hw = 1j * np.arange(H)[:, None]
-        d = 1.0 / (hw * omega - lam)                       # (H, 2n)
-        dd = -hw * d * d
-        fe = self._from_real(Fe, self._xcs)                 # (H, n)
-        Wf = np.einsum("hrn,hn->hr", W, fe)
-        BUd, BUdd = BU * d[:, None, :], BU * dd[:, None, :]
-        G, Gp = BUd @ WB, BUdd @ WB
-        zh = np.einsum("hcr,hr->hc", BUd, Wf)
-        zph = np.einsum("hcr,hr->hc", BUdd, Wf)
+        fe = self._from_real(Fe, self._xcs)                 # (H, n) complex loads
+        G, Gp, zh, zph, recover = (self._modal if self.method == "modal" else self._direct)(
+            omega, fe)
         Dh = np.linalg.inv(G)
         Dph = -Dh @ Gp @ Dh
         Lh = np.einsum("hij,hj->hi", Dh, zh)
         Lph = np.einsum("hij,hj->hi", Dph, zh) + np.einsum("hij,hj->hi", Dh, zph)
-        out = []
-        for A in (Dh, Dph):
-            M = np.zeros(nz * nz)
-            M[self._re_t] = A.real.ravel()[self._re_s]
-            M[self._im_t] = self._im_g * A.imag.ravel()[self._im_s]
-            out.append(M.reshape(nz, nz))
-        vec = [self._to_real(v, self._zcs) for v in (Lh, Lph, zh)]
-        return (*out, *vec, d, Fe)
+        D, Dp = (self._scatter(A) for A in (Dh, Dph))
+        L, Lp, z = (self._to_real(v, self._zcs) for v in (Lh, Lph, zh))
+        self._key, self._lin = key, (D, Dp, L, Lp, z, recover, fe)
+        return self._lin
+
+    def _scatter(self, A):
+        """Complex (H, nc, nc) stack -> real (nz, nz) matrix in the Z layout."""
+        M = np.zeros(self.nx * self.nx)
+        M[self._re_t] = A.real.ravel()[self._re_s]
+        M[self._im_t] = self._im_g * A.imag.ravel()[self._im_s]
+        return M.reshape(self.nx, self.nx)
+
+    def _modal(self, omega, fe):
+        """(G, G', z, z') of all harmonics at once on the stacked modal data, and the
+        recovery ``r (H, n) -> H(ihw) r``."""
+        lam, U, W, BU, WB = self._stack
+        hw = 1j * np.arange(lam.shape[0])[:, None]
+        d = 1.0 / (hw * omega - lam)                       # (H, 2n)
+        dd = -hw * d * d
+        Wf = np.einsum("hrn,hn->hr", W, fe)
+        BUd, BUdd = BU * d[:, None, :], BU * dd[:, None, :]
+        recover = lambda r: np.einsum("hnr,hr->hn", U, d * np.einsum("hrn,hn->hr", W, r))  # noqa: E731
+        return (BUd @ WB, BUdd @ WB, np.einsum("hcr,hr->hc", BUd, Wf),
+                np.einsum("hcr,hr->hc", BUdd, Wf), recover)
+
+    def _direct(self, omega, fe):
+        """The same, harmonic by harmonic, by a sparse complex LU at this frequency."""
+        out = [rec.at(1j * h * omega, 1j * h) for h, rec in enumerate(self._rec)]
+        G, Gp, zh, zph = (np.stack(t) for t in zip(*[terms(f) for (terms, _), f in zip(out, fe)]))
+        solves = [solve for _, solve in out]
+        recover = lambda r: np.stack([solve(rh) for solve, rh in zip(solves, r)])  # noqa: E731
+        return G, Gp, zh, zph, recover
 
     # -- numeric interface (as HBMResidual) ---------------------------------------------------
     def _args(self, Z, omega, p):
@@ -289,10 +274,8 @@ class CondensedResidual:
         D, Dp, L, Lp = self._linear(omega, p)[:4]
         F, dF = self.full._engine.forces_r(Z.reshape(self.nc, -1), p)
         self._last_F = (Z.copy(), p.copy(), F)
-        m = self.layout.ncoef
         J = D.copy()
-        for c in range(self.nc):
-            J[c * m:(c + 1) * m, c * m:(c + 1) * m] += dF[c]
+        J.flat[self._dF_at] += dF.ravel()
         return F.ravel() + D @ Z - L, J, Dp @ Z - Lp
 
     def residual(self, Z, omega, p) -> np.ndarray:
@@ -317,24 +300,12 @@ class CondensedResidual:
     def expand(self, Z, omega, p) -> np.ndarray:
         """Full harmonic coefficients X(Z) = A^-1 (Fe - Bh^T F(Z)) per harmonic (DOF-major)."""
         Z, omega, p = self._args(Z, omega, p)
-        solves, Fe = self._linear(omega, p)[5:]
+        recover, fe = self._linear(omega, p)[5:]
         Zl, pl, F = self._last_F
         if Zl is None or not (np.array_equal(Zl, Z) and np.array_equal(pl, p)):
             F, _ = self.full._engine.forces_r(Z.reshape(self.nc, -1), p)
-        F = F.ravel()
-        if self.method == "modal":
-            _, U, W, _, _ = self._stack
-            r = self._from_real(Fe, self._xcs) - self._from_real(F, self._zcs) @ self.B
-            xh = np.einsum("hnr,hr->hn", U, solves * np.einsum("hrn,hn->hr", W, r))
-            return self._to_real(xh, self._xcs)
-        X = np.empty(self.full.nx)
-        for h, solve in enumerate(solves):
-            xh = solve(self._cplx(Fe, h, self._xi) - self.B.T @ self._cplx(F, h, self._zi))
-            c, s = self._xi[h]
-            X[c] = xh.real
-            if s is not None:
-                X[s] = -xh.imag
-        return X
+        xh = recover(fe - self._from_real(F.ravel(), self._zcs) @ self.B)
+        return self._to_real(xh, self._xcs)
 
     def reduce(self, X) -> np.ndarray:
         """Contact coordinates Z = Bh X of full coefficients X."""
