@@ -27,6 +27,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import csv
+import dataclasses
 import io
 import json
 import os
@@ -214,7 +215,7 @@ def frf_run(res, p, repeats, f_range=F_RANGE, records=None):
     the linear solves) and the counts of the last run.  ``res`` is solved as given: a
     CondensedResidual condensed, an HBMResidual uncondensed."""
     cnt = CountRJ(res)
-    opts = OPTS.__class__(**{**OPTS.__dict__, "condense": bool(getattr(res, "condensed", False))})
+    opts = dataclasses.replace(OPTS, condense=bool(getattr(res, "condensed", False)))
     tt, tp, sh = [], [], []
     try:
         for _ in range(repeats):

@@ -95,6 +95,10 @@ def _check_frf_args(args):
         _writable(opt, path)
 
 
+_SWITCH = {"auto": "auto", "on": True, "off": False}
+"""The auto|on|off choices of --compile and --condense as the library's "auto"/True/False."""
+
+
 def run_frf(disk: BladedDisk, model="cyclic", nh=7, nt=256, fmin=545.0, fmax=556.0,
             solver="pseudo", options=None, stability=False, compile=False):
     """Build the residual and trace one frequency response of the bladed disk; returns
@@ -146,10 +150,10 @@ def _cmd_frf(args):
     disk = BladedDisk(n0=args.n0, a0=args.a0, e0=args.e0)
     opts = ContinuationOptions(progress=False if (args.quiet or args.json) else None,
                                max_points=args.max_points,
-                               condense={"auto": "auto", "on": True, "off": False}[args.condense])
+                               condense=_SWITCH[args.condense])
     br, res, build = run_frf(disk, args.model, args.nh, args.nt, args.fmin, args.fmax,
                              args.solver, opts, stability=args.stability,
-                             compile={"auto": "auto", "on": True, "off": False}[args.compile])
+                             compile=_SWITCH[args.compile])
     amp, f_pk, _, _ = br.peak("tip_amp") if br.n_points else (float("nan"),) * 4
     has_points = br.n_points > 0
     out = {"peak_amp_m": amp, "peak_freq_hz": f_pk, "n_points": br.n_points,
@@ -364,7 +368,7 @@ def _cmd_study(args):
     old = signal.signal(signal.SIGTERM, on_term)
     try:
         r = run_study(cases, out, executor=executor, workers=args.workers, options=options,
-                      compile={"auto": "auto", "on": True, "off": False}[args.compile],
+                      compile=_SWITCH[args.compile],
                       progress=None if (args.json or args.quiet) else show)
     except KeyboardInterrupt:
         sys.stderr.write(f"casadi-hbm: interrupted; the finished cases are kept in {out}; "

@@ -407,16 +407,14 @@ class _ContactEngine:
         if contact not in self._rows:               # sparse row slicing costs ~50 us: once
             self._rows[contact] = self.Bh[contact * self.ncoef:(contact + 1) * self.ncoef]
         rc = self._rows[contact] @ X
-        order = self._order
         last = self._last
         if last is not None and np.array_equal(last[0][contact], rc) and np.array_equal(last[1], p):
             f = last[2][contact]          # the residual's last march at this point: no re-march
         else:
-            kx, mu, n0, a0, ph = (q[contact:contact + 1] for q in self.contact_q(p))
-            N = n0 + a0 * (np.cos(ph) * self.cos - np.sin(ph) * self.sin)
-            a = _slip_limit_np(mu, N, self.res.eps, n0)[self.n]
-            f, _ = self.single(kx * (self.Dm @ rc), a, kx)
-        return self.res.layout.idft @ rc, f[order].copy()
+            kx, a = self._limits(p)
+            kx = kx[contact:contact + 1]
+            f, _ = self.single(kx * (self.Dm @ rc), a.reshape(self.nc, -1)[contact], kx)
+        return self.res.layout.idft @ rc, f[self._order].copy()
 
     def rj(self, X, omega, p):
         F, dF = self.forces(X, p)
