@@ -161,12 +161,8 @@ class BladedDisk:
                 A[i, j] -= v
                 A[j, i] -= v
             return A
-        if fk == 1.0 and fm == 1.0:         # the tuned sector, exactly as before
-            K = chain((self.k_tip, self.k_middle, self.k_root))
-            M = np.diag([self.m_tip, self.m_middle, self.m_root, self.m_disk])
-        else:
-            K = chain((fk * self.k_tip, fk * self.k_middle, self.k_root))
-            M = np.diag([fm * self.m_tip, fm * self.m_middle, fm * self.m_root, self.m_disk])
+        K = chain((fk * self.k_tip, fk * self.k_middle, self.k_root))      # 1.0 * k is exact
+        M = np.diag([fm * self.m_tip, fm * self.m_middle, fm * self.m_root, self.m_disk])
         C = chain((self.c_tip, self.c_middle, self.c_root))
         K[DISK, DISK] += self.k_ground
         C[DISK, DISK] += self.c_ground
@@ -222,16 +218,9 @@ class BladedDisk:
     def _full_system(self):
         import scipy.sparse as sp
         nb = self.n_sectors
-        Ks, Cs, Ms = self._sector_kc()
-        I = sp.identity(nb, format="csr")
-        C = sp.kron(I, Cs).tolil()
-        if self.is_mistuned:
-            blocks = [self._sector_kc(j) for j in range(nb)]
-            K = sp.block_diag([b[0] for b in blocks], format="lil")
-            M = sp.block_diag([b[2] for b in blocks], format="csr")
-        else:
-            K = sp.kron(I, Ks).tolil()
-            M = sp.kron(I, Ms).tocsr()
+        blocks = [[sp.csr_matrix(a) for a in self._sector_kc(j)] for j in range(nb)]  # blade j's
+        K, C = (sp.block_diag([b[i] for b in blocks], format="lil") for i in (0, 1))
+        M = sp.block_diag([b[2] for b in blocks], format="csr")
         for j in range(nb):
             a, b_ = 4 * j + DISK, 4 * ((j + 1) % nb) + DISK
             for A, v in ((K, self.k_disk), (C, self.c_disk)):
