@@ -85,12 +85,13 @@ def test_mistuned_draws_are_reproducible():
 def test_mistuned_stiffness_matrix():
     dev = (0.1, -0.2, 0.0, 0.05, 0.3, -0.5)
     K = ch.BladedDisk(n_sectors=NB, blade_stiffness_dev=dev).system("full").K.toarray()
-    K0 = ch.BladedDisk(n_sectors=NB).system("full").K.toarray()
+    tuned = ch.BladedDisk(n_sectors=NB)
+    K0 = tuned.system("full").K.toarray()
     for j, d in enumerate(dev):
         tip, mid, root = 4 * j, 4 * j + 1, 4 * j + 2
-        assert K[tip, mid] == pytest.approx(-5e5 * (1 + d))
-        assert K[mid, root] == pytest.approx(-2e6 * (1 + d))
-        assert K[root, root] == pytest.approx(K0[root, root] + 2e6 * d)
+        assert K[tip, mid] == pytest.approx(-tuned.k_tip * (1 + d))
+        assert K[mid, root] == pytest.approx(-tuned.k_middle * (1 + d))
+        assert K[root, root] == pytest.approx(K0[root, root] + tuned.k_middle * d)
     assert np.array_equal(K[3::4, 3::4], K0[3::4, 3::4])      # the disk stays tuned
 
 
