@@ -43,16 +43,17 @@ def _json(out) -> str:
 
 
 def _writable(option, path, is_dir=False):
-    """Fail before the computation if an output path cannot be written."""
+    """Fail before the computation if an output path cannot be written.  Missing folders are
+    created later (``mkdir -p``), so the first *existing* ancestor must be a writable folder;
+    the path is made absolute first (the ancestors of a relative path end in the working
+    folder, not in "")."""
     import os
     if path is None:
         return
-    probe = path if is_dir else os.path.dirname(os.path.abspath(path))
-    while is_dir and not os.path.exists(probe):   # a folder is created: its first existing
-        parent = os.path.dirname(probe)           # ancestor must be writable
-        if parent == probe:
-            break
-        probe = parent
+    target = os.path.abspath(path)
+    probe = target if is_dir else os.path.dirname(target)
+    while not os.path.exists(probe):             # terminates: the root exists
+        probe = os.path.dirname(probe)
     if not os.path.isdir(probe) or not os.access(probe, os.W_OK):
         raise UserError(f"{option} {path}: {probe} is not a writable folder")
 

@@ -1,16 +1,9 @@
-"""The README's quick start and its quoted model numbers stay true."""
-import re
+"""The README's quoted model numbers stay true (its quick start: test_quickstart.py)."""
 from pathlib import Path
 
 from casadi_hbm import BladedDisk
 
 README = (Path(__file__).resolve().parents[1] / "README.md").read_text(encoding="utf-8")
-
-
-def test_quick_start_has_the_two_commands():
-    block = re.search(r"## Quick start\s+```bash\n(.*?)```", README, re.S).group(1)
-    lines = [l for l in block.strip().splitlines() if l.strip()]
-    assert lines == ['pip install . && casadi-hbm reproduce', 'pip install ".[test]" && pytest']
 
 
 def test_quoted_nd1_frequencies_are_computed_values():
