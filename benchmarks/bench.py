@@ -46,8 +46,9 @@ def _early_blas_threads(argv):
     for i, a in enumerate(argv):
         v = a.split("=", 1)[1] if a.startswith("--blas-threads=") else (
             argv[i + 1] if a == "--blas-threads" and i + 1 < len(argv) else None)
-        if v is not None:
-            for k in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+        if v is not None:       # the library's own setting too (it limits inside its calls)
+            for k in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS",
+                      "CASADI_HBM_BLAS_THREADS"):
                 os.environ[k] = v
 
 
@@ -728,10 +729,6 @@ def section_scaling(args, keep, cache_dir, out):
         slopes["R+J full vs sectors"] = float(np.polyfit(np.log(x), np.log([r["rj_s"] for r in sec_rows]), 1)[0])
         slopes["time/point vs sectors"] = float(np.polyfit(np.log(x), np.log(
             [r["per_point_s"] for r in sec_rows]), 1)[0])
-    if "OPENBLAS_NUM_THREADS" not in os.environ and (os.cpu_count() or 1) <= 4:
-        print("  note: OpenBLAS is left multi-threaded. For the larger products (120 sectors, Nt = 1024) "
-              "it starts threads that compete with the single-threaded march on a small, shared "
-              "machine. Run with --blas-threads 1 to compare.")
     print("\n  log-log slopes (time ~ x^slope):  " + ", ".join(f"{k}: {v:.2f}" for k, v in slopes.items()))
     tag = "compiled" if comp else "vm"
     write_csv(out / f"scaling_nh_{tag}.csv", nh_rows)
@@ -1089,8 +1086,9 @@ def main(argv=None):
                     help="compile every configuration of the scaling tables (slow: tens of s each)")
     ap.add_argument("--no-pyharm", action="store_true", help="skip the pyHarm comparison run")
     ap.add_argument("--blas-threads", type=int, default=None,
-                    help="set OPENBLAS/OMP/MKL_NUM_THREADS for this run and its children (default: "
-                         "leave the environment alone)")
+                    help="BLAS threads of this run and its children: OPENBLAS/OMP/MKL_NUM_THREADS and "
+                         "casadi_hbm's CASADI_HBM_BLAS_THREADS (default: the library's "
+                         "setting, one thread inside its calls)")
     ap.add_argument("--pyharm-solutions", type=int, default=None,
                     help="pyHarm FRF stops after this many solutions (default 4; --quick 0 = "
                          "residual/Jacobian timing only); its full range takes > 20 min")

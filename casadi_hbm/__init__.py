@@ -1,4 +1,5 @@
 """casadi_hbm: multi-harmonic balance of structures with dry-friction contacts on CasADi."""
+from ._threads import blas_threads, set_blas_threads
 from .harmonics import HarmonicLayout
 from .system import Contact, CubicSpring, Forcing, MechanicalSystem
 from .friction import jenkins_aft, jenkins_time
@@ -27,5 +28,5 @@ __all__ = ["HarmonicLayout", "Contact", "CubicSpring", "Forcing", "MechanicalSys
            "integrate", "floquet_exponents", "folds", "is_stable", "stability_record",
            "blade_amplitudes", "magnification_factor", "worst_blade", "Case", "StudyResult",
            "case_grid", "case_id", "load_grid", "read_table", "run_case", "run_study",
-           "summarize"]
+           "summarize", "blas_threads", "set_blas_threads"]
 __version__ = "0.1.0"

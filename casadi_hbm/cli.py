@@ -43,19 +43,23 @@ def _json(out) -> str:
 
 
 def _writable(option, path, is_dir=False):
-    """Fail before the computation if an output path cannot be written.  Missing folders are
-    created later (``mkdir -p``), so the first *existing* ancestor must be a writable folder;
-    the path is made absolute first (the ancestors of a relative path end in the working
-    folder, not in "")."""
+    """Check an output path before the computation and create its missing folders
+    (``mkdir -p``: the folder itself, or a file's parent folder).  The path is made absolute
+    first: the ancestors of a relative path end in the working folder, not in ""."""
     import os
     if path is None:
         return
-    target = os.path.abspath(path)
-    probe = target if is_dir else os.path.dirname(target)
+    folder = os.path.abspath(path) if is_dir else os.path.dirname(os.path.abspath(path))
+    probe = folder
     while not os.path.exists(probe):             # terminates: the root exists
         probe = os.path.dirname(probe)
     if not os.path.isdir(probe) or not os.access(probe, os.W_OK):
         raise UserError(f"{option} {path}: {probe} is not a writable folder")
+    try:
+        os.makedirs(folder, exist_ok=True)
+    except OSError as e:
+        raise UserError(f"{option} {path}: cannot create the folder {folder} ({e.strerror})") \
+            from None
 
 
 def _cmd_modes(args):
@@ -482,9 +486,11 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> int:
+    from ._threads import limited
     args = build_parser().parse_args(argv)
     try:
-        rc = args.func(args)
+        with limited():                      # the library's BLAS threads (_threads.py)
+            rc = args.func(args)
     except (UserError, ValueError, OSError) as e:
         sys.stderr.write(f"casadi-hbm: error: {e}\n")
         return 2

@@ -27,6 +27,7 @@ import scipy.linalg as sla
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
+from ._threads import limit_blas
 from ._validate import check_array, check_real
 from .solve import DENSE_LIMIT
 
@@ -120,6 +121,7 @@ class CondensedResidual:
     residual of the recovered X amplified by |Bh^T dF/dr G(w)| (up to ~50 on the disk), and the
     tighter tolerance keeps the recovered X within ``tol`` of the full residual."""
 
+    @limit_blas
     def __init__(self, residual, method: str = "auto"):
         eng = getattr(residual, "_engine", None)
         if eng is None:
@@ -312,6 +314,7 @@ class CondensedResidual:
         return self.full.Bh @ np.asarray(X, dtype=float)
 
 
+@limit_blas
 def condense(residual, mode="auto"):
     """The residual to solve: ``mode=True`` condensed (error if not possible), ``False`` the
     full residual, ``"auto"`` condensed when the nonlinearity is local to the contacts, the

@@ -20,6 +20,7 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 from scipy.optimize import minimize_scalar
 
+from ._threads import limit_blas
 from ._validate import check_array, check_int, check_real
 from .condense import condense
 from .records import Record, default_records
@@ -295,6 +296,7 @@ class Tracer:
         return first, ""
 
     # -- pseudo-arclength ---------------------------------------------------------------------
+    @limit_blas
     def pseudo_arclength(self, f_start, f_end, x0=None) -> Branch:
         """Trace from ``f_start`` to ``f_end`` (Hz; either direction) by pseudo-arclength
         continuation: predictor (tangent by default), corrector on the hyperplane through the
@@ -385,6 +387,7 @@ class Tracer:
         return self._pack(sol.x, self.w0 + w_end * self.ws), sol.iterations, sol.residual_norm
 
     # -- the paper's solver -------------------------------------------------------------------
+    @limit_blas
     def paper(self, f_start, f_end, m: int = 4, df_init: float | None = None, x0=None) -> Branch:
         """The arc-length solver of Section 2, step by step.
 
@@ -467,6 +470,7 @@ class Tracer:
         return pts.branch(status, message, (f_start, f_end), "paper", t_wall)
 
     # -- peak refinement ----------------------------------------------------------------------
+    @limit_blas
     def refine_peak(self, branch, record, k, window_fraction=5e-3, grid_fraction=2e-4):
         """Maximise a scalar record along the branch around point k.
 
@@ -656,6 +660,7 @@ def _lagrange(s, Y, s_new):
     return out
 
 
+@limit_blas
 def trace_frf(residual, p, f_start, f_end, solver="pseudo", records=None,
               options: ContinuationOptions | None = None, **kw) -> Branch:
     """Frequency response of ``residual`` at parameters ``p`` from ``f_start`` to ``f_end`` Hz

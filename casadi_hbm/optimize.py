@@ -65,6 +65,7 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.signal import find_peaks
 
+from ._threads import limit_blas
 from ._validate import check_int, check_real
 from .bladed_disk import BladedDisk
 from .continuation import ContinuationOptions, trace_frf
@@ -660,6 +661,7 @@ def _solve_exchange(reso, res_exact, cands, n0_start, bounds, f_range, ipopt, ma
 
 
 # -- public API ---------------------------------------------------------------------------------
+@limit_blas
 def optimal_load(nmin=600.0, nmax=3000.0, a0=0.0, nh=7, nt=256, eps=EPS, f_range=F_RANGE,
                  e0=None, disk: BladedDisk | None = None, n_scan=5, n0_start=None,
                  measure="time_max", ipopt=None, max_rounds=3, verify=True,
@@ -778,6 +780,7 @@ def optimal_load(nmin=600.0, nmax=3000.0, a0=0.0, nh=7, nt=256, eps=EPS, f_range
         rounds=out["rounds"], n0_start=row["n0"], timings=timings, settings=settings, scan=scan)
 
 
+@limit_blas
 def robust_load(nmin=600.0, nmax=3000.0, a0_max=1000.0, n_a0=3, delta=50.0, e0=None, mu=None,
                 nh=7, nt=256, eps=EPS, f_range=F_RANGE, disk: BladedDisk | None = None,
                 nominal: OptimalLoadResult | None = None, measure="time_max", ipopt=None,
@@ -914,6 +917,7 @@ def robust_load(nmin=600.0, nmax=3000.0, a0_max=1000.0, n_a0=3, delta=50.0, e0=N
         rounds=out["rounds"], settings=settings, nominal=nominal.as_dict())
 
 
+@limit_blas
 def peak_sensitivity(res: HBMResidual, n0, p=None, f_range=F_RANGE, x0=None, omega0=None,
                      dof=None, measure="time_max") -> PeakSensitivity:
     """Resonance peak at N0 = ``n0`` and its derivatives w.r.t. N0 (and every other parameter)

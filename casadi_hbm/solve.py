@@ -8,6 +8,7 @@ import scipy.linalg as sla
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
+from ._threads import limit_blas
 from ._validate import check_array, check_int, check_real
 
 DENSE_LIMIT = 400
@@ -90,6 +91,7 @@ def newton(fun_jac, x0, r_scale=1.0, tol=1e-9, max_iter=50, max_backtracks=8):
                         f"no convergence in {max_iter} iterations (||R||/scale = {nr:.3g})")
 
 
+@limit_blas
 def solve_at(residual, omega, p, x0=None, tol=1e-9, max_iter=50) -> NewtonResult:
     """Periodic solution at a fixed frequency ``omega`` (rad/s) by Newton from ``x0``
     (default: the frictionless linear solution).  Tolerance relative to ||Fe||_2."""

@@ -22,6 +22,7 @@ import numpy as np
 import scipy.linalg as sla
 import scipy.sparse as sp
 
+from ._threads import limit_blas
 from .records import Record
 
 
@@ -40,6 +41,7 @@ def hill_matrices(residual, omega):
     return Delta2, Delta1
 
 
+@limit_blas
 def floquet_exponents(residual, X, omega, p):
     """The 2*ndof Hill eigenvalues closest to the real axis (approximate Floquet exponents)."""
     _, J, _ = residual._rj(np.asarray(X, float), float(omega), np.asarray(p, float))

@@ -34,6 +34,7 @@ from pathlib import Path
 import numpy as np
 from scipy.optimize import minimize_scalar
 
+from ._threads import limit_blas
 from . import plot as _plot
 from .bladed_disk import TIP, BladedDisk
 from .continuation import ContinuationOptions, trace_frf
@@ -136,6 +137,7 @@ def _nt_for(nh, s2):
     return max(s2["nt_min"], s2["nt_per_nh"] * nh)
 
 
+@limit_blas
 def optimal_normal_load(quick: bool = False, cache: dict | None = None) -> dict:
     """Compliance at the peak against N0 on the Fig. 3 grid, and the optimum by a bounded Brent
     search around the best grid point (each evaluation a traced, peak-refined response).
@@ -198,6 +200,7 @@ def optimal_normal_load(quick: bool = False, cache: dict | None = None) -> dict:
 
 
 # -- studies ----------------------------------------------------------------------------------
+@limit_blas
 def fig2_harmonics(out_dir, quick: bool = False) -> dict:
     """Fig. 2: influence of the number of retained harmonics Nh (N0 = 1100 N, E0 = 5 N)."""
     t0 = time.perf_counter()
@@ -270,6 +273,7 @@ def fig2_harmonics(out_dir, quick: bool = False) -> dict:
     return _dump(out / "fig2.json", result)
 
 
+@limit_blas
 def fig3_normal_load(out_dir, quick: bool = False) -> dict:
     """Fig. 3: influence of the static normal load N0 (Nh = 7, Nt = 256, E0 = 5 N)."""
     t0 = time.perf_counter()
@@ -336,6 +340,7 @@ def fig3_normal_load(out_dir, quick: bool = False) -> dict:
     return _dump(out / "fig3.json", result)
 
 
+@limit_blas
 def fig4_fluctuation(out_dir, quick: bool = False, n0_opt: float | None = None) -> dict:
     """Fig. 4: influence of the normal-load fluctuation A0 at the optimal N0.
 
@@ -401,6 +406,7 @@ def fig4_fluctuation(out_dir, quick: bool = False, n0_opt: float | None = None) 
     return _dump(out / "fig4.json", result)
 
 
+@limit_blas
 def reproduce(out_dir, quick: bool = False) -> dict:
     """Figs. 2-4 (Fig. 4 at the optimum of Fig. 3) and ``summary.json`` / ``summary.md``."""
     t0 = time.perf_counter()

@@ -48,6 +48,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ._threads import child_env, limit_blas
 from ._validate import check_int, check_real
 from .bladed_disk import BladedDisk
 from .continuation import ContinuationOptions, trace_frf
@@ -327,6 +328,7 @@ def _tuned_peak(case, options, compile):
     return peaks[key]
 
 
+@limit_blas
 def run_case(case: Case, options: ContinuationOptions | None = None, compile=False):
     """Trace one case: ``(row, branch)``, the row a dict of :data:`OUTPUT_COLUMNS` (without
     ``branch_file``).  The tuned reference of a full-model case is the cyclic model at the same
@@ -358,11 +360,6 @@ def _run_in_worker(case, options, compile):
     return run_case(case, options, compile)
 
 
-THREAD_ENV = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
-"""One BLAS/OpenMP thread per worker: the workers are the parallelism (on the shared 2-core
-machine a multithreaded OpenBLAS made a small full-model response 10-60x slower)."""
-
-
 def _exit_with_parent(ppid):
     while True:
         time.sleep(0.5)
@@ -372,46 +369,13 @@ def _exit_with_parent(ppid):
 
 def init_worker():
     """Pool initializer: the worker exits when its parent dies (a pool whose parent was killed
-    by SIGKILL otherwise idles forever), SIGINT is ignored (the parent cancels the pending
-    cases), one BLAS thread.  The environment variables act only if BLAS is not loaded yet (the
-    default pool also sets them for its children at start-up); threadpoolctl, if installed,
-    limits an already loaded BLAS too."""
+    by SIGKILL otherwise idles forever) and ignores SIGINT (the parent cancels the pending
+    cases).  Its BLAS threads are the library's setting (_threads.py): the pool starts its
+    children under ``child_env()``, and every case runs under ``limit_blas``."""
     import signal
     threading.Thread(target=_exit_with_parent, args=(os.getppid(),), daemon=True,
                      name="casadi_hbm-exit-with-parent").start()
     signal.signal(signal.SIGINT, signal.SIG_IGN)     # Ctrl-C is the parent's to handle
-    for k, v in THREAD_ENV.items():
-        os.environ[k] = v
-    try:
-        from threadpoolctl import threadpool_limits
-    except ImportError:
-        return
-    threadpool_limits(1)
-
-
-def _blas_limit():
-    """One BLAS thread in this process while the cases run here (threadpoolctl if installed;
-    otherwise the caller's setting stands: set OPENBLAS_NUM_THREADS=1 before numpy loads)."""
-    try:
-        from threadpoolctl import threadpool_limits
-    except ImportError:
-        return contextlib.nullcontext()
-    return threadpool_limits(1)
-
-
-@contextlib.contextmanager
-def _child_env():
-    """Set THREAD_ENV while a pool starts its children (they inherit it before numpy loads)."""
-    old = {k: os.environ.get(k) for k in THREAD_ENV}
-    os.environ.update(THREAD_ENV)
-    try:
-        yield
-    finally:
-        for k, v in old.items():
-            if v is None:
-                os.environ.pop(k, None)
-            else:
-                os.environ[k] = v
 
 
 # -- the study ----------------------------------------------------------------------------------
@@ -524,6 +488,7 @@ def _load_done(case_dir: Path, ids):
     return done
 
 
+@limit_blas
 def run_study(cases, out_dir, executor: cf.Executor | None = None, workers: int | None = None,
               options: ContinuationOptions | None = None, compile=False,
               save_branches: bool = True, progress=None) -> StudyResult:
@@ -574,9 +539,8 @@ def run_study(cases, out_dir, executor: cf.Executor | None = None, workers: int 
 
     try:
         if todo and executor is None and (workers == 1 or len(todo) == 1):
-            with _blas_limit():
-                for k, c in todo:
-                    finish(k, c, *run_case(c, options, compile))
+            for k, c in todo:
+                finish(k, c, *run_case(c, options, compile))
         elif todo:
             _run_parallel(todo, executor, workers, options, compile, finish)
     finally:
@@ -587,7 +551,7 @@ def run_study(cases, out_dir, executor: cf.Executor | None = None, workers: int 
 
 def _run_parallel(todo, executor, workers, options, compile, finish):
     own = executor is None
-    env = _child_env() if own else contextlib.nullcontext()
+    env = child_env() if own else contextlib.nullcontext()
     with env:
         if own:
             import multiprocessing as mp

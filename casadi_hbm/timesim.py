@@ -68,6 +68,7 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 from scipy.optimize import lsq_linear
 
+from ._threads import limit_blas
 from ._validate import check_array, check_int, check_real
 from .harmonics import HarmonicLayout, basis
 from .system import MechanicalSystem
@@ -476,6 +477,7 @@ def hbm_state(system: MechanicalSystem, X, omega, p, ns: int = 1024) -> TimeStat
     return TimeState(x=x0, v=v0, f=f0)
 
 
+@limit_blas
 def integrate(system: MechanicalSystem, p, omega, seed=None, options: TimeOptions | None = None,
               amp_dofs=None) -> TimeResult:
     """Integrate ``system`` at parameters ``p`` under its excitation at ``omega`` (rad/s) until
@@ -724,6 +726,7 @@ def _cubic_step(mdl, xl, x_prev, f_prev, e, alim, qp, state, tol=1e-13, max_iter
 
 
 # -- HBM against time integration ---------------------------------------------------------------
+@limit_blas
 def compare(system: MechanicalSystem, residual, p, freqs_hz, *, group="tip",
             options: TimeOptions | None = None, expand=None, x0=None, hbm_tol=1e-9,
             reference=None, seed="hbm"):
