@@ -224,7 +224,7 @@ def frf_run(res, p, repeats, f_range=F_RANGE, records=None):
             tt.append(now() - t0)
             n_trace, t_rj, n_lin, t_lin = cnt.take()
             t0 = now()
-            amp, f_pk, X_pk, w_pk = br.peak("tip_amp")
+            amp, f_pk, X_pk, w_pk = br.peak("tip_amp_m")
             tp.append(now() - t0)
             n_peak, tp_rj, np_lin, tp_lin = cnt.take()
             sh.append((t_rj / tt[-1], t_lin / tt[-1], tp_rj / tp[-1], tp_lin / tp[-1]))
@@ -694,7 +694,7 @@ def section_scaling(args, keep, cache_dir, out):
         finally:
             cnt.close()
         row["rj_share"], row["lin_share"] = t_rj / row["trace_s"], t_lin / row["trace_s"]
-        k = int(np.nanargmax(br.records["tip_amp"]))
+        k = int(np.nanargmax(br.records["tip_amp_m"]))
         X, w = br.X[k], br.omega[k]
         row.update(f_range=f"{fr[0]:g}-{fr[1]:g}", points=br.n_points,
                    newton=int(np.sum(br.newton_iterations)), status=br.status,
@@ -816,7 +816,7 @@ def child_memory(args):
     mark("build")
     br = ch.trace_frf(res, p, *F_RANGE, options=OPTS)
     mark("trace")
-    br.peak("tip_amp")
+    br.peak("tip_amp_m")
     mark("peak")
     out["branch_mb"] = br.X.nbytes / 2**20
     print(json.dumps(out), flush=True)
@@ -824,7 +824,7 @@ def child_memory(args):
         del br
         tracemalloc.start()
         br = ch.trace_frf(res, p, *F_RANGE, options=OPTS)
-        br.peak("tip_amp")
+        br.peak("tip_amp_m")
         cur, peak = tracemalloc.get_traced_memory()
         tracemalloc.stop()
         out["tracemalloc_peak_mb"] = peak / 2**20

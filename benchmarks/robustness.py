@@ -42,7 +42,7 @@ def main(argv=None):
                              n_points=b.n_points,
                              newton_per_point=float(b.newton_iterations.mean()) if b.n_points else 0,
                              wall_s=time.perf_counter() - t0,
-                             peak_amp_m=float(b.records["tip_amp"].max()) if b.n_points else np.nan,
+                             peak_amp_m=float(b.records["tip_amp_m"].max()) if b.n_points else np.nan,
                              message=b.message))
     with open(os.path.join(args.out, "robustness.csv"), "w", newline="") as fh:
         w = csv.DictWriter(fh, fieldnames=list(rows[0]))

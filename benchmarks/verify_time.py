@@ -4,7 +4,7 @@ The cyclic one-sector HBM (Nh harmonics, Nt AFT samples) of the Table 1 disk aga
 integration of the FULL 30-sector model (120 DOFs, 30 Jenkins contacts, casadi_hbm.timesim:
 Newmark average acceleration with an exact per-step return mapping), run to steady state.
 
-For each case (N0, A0) the Nh = 7 HBM peak is located (``trace_frf(...).peak("tip_amp")``, the
+For each case (N0, A0) the Nh = 7 HBM peak is located (``trace_frf(...).peak("tip_amp_m")``, the
 reference configuration), and the response ``max_j max_t |x_tip,j(t)|`` is compared at three
 frequencies (peak - df, peak, peak + df) for every HBM configuration.  The time integration is
 run once per frequency, at successively doubled steps per period (each run seeded with the
@@ -184,7 +184,7 @@ def main(argv=None):
         p = cyc.p(N0=N0, A0=A0)
         t0 = time.perf_counter()
         br = ch.trace_frf(ref, p, 545, 556, options=ch.ContinuationOptions(progress=False))
-        amp_pk, f_pk = br.peak("tip_amp")[:2]
+        amp_pk, f_pk = br.peak("tip_amp_m")[:2]
         timing["trace_s"] += time.perf_counter() - t0
         peaks.append({"N0": N0, "A0": A0, "peak_hz": f_pk, "peak_amp_m": amp_pk,
                       "branch_status": br.status})

@@ -5,10 +5,12 @@ from .friction import jenkins_aft, jenkins_time
 from .residual import HBMResidual
 from .condense import CondensedResidual, condense
 from .solve import solve_at
-from .results import Branch
-from .records import Record, max_amplitude, harmonic_amplitudes, hysteresis
+from .results import Branch, Peak
+from .records import (Measure, Record, harmonic_amplitudes, hysteresis, max_amplitude,
+                      measure)
 from .continuation import (ContinuationOptions, IterationStepRule, SecantPredictor,
-                           TangentPredictor, Tracer, trace_frf)
+                           TangentPredictor, Tracer, check_frequency_range,
+                           natural_frequencies_hz, trace_frf)
 from .bladed_disk import BladedDisk
 from .mistuning import blade_amplitudes, magnification_factor, worst_blade
 from .study import (Case, StudyResult, case_grid, case_id, load_grid, read_table, run_case,
@@ -19,9 +21,10 @@ from .optimize import (OptimalLoadResult, PeakSensitivity, RobustLoadResult, opt
                        peak_sensitivity, robust_load)
 
 __all__ = ["HarmonicLayout", "Contact", "CubicSpring", "Forcing", "MechanicalSystem", "jenkins_aft",
-           "jenkins_time", "HBMResidual", "CondensedResidual", "condense", "solve_at", "Branch", "Record", "max_amplitude",
+           "jenkins_time", "HBMResidual", "CondensedResidual", "condense", "solve_at", "Branch", "Peak", "Record", "Measure", "measure", "max_amplitude",
            "harmonic_amplitudes", "hysteresis", "ContinuationOptions", "IterationStepRule",
-           "SecantPredictor", "TangentPredictor", "Tracer", "trace_frf", "BladedDisk",
+           "SecantPredictor", "TangentPredictor", "Tracer", "trace_frf", "check_frequency_range",
+           "natural_frequencies_hz", "BladedDisk",
            "optimal_load", "robust_load", "peak_sensitivity", "OptimalLoadResult",
            "RobustLoadResult", "PeakSensitivity", "TimeOptions", "TimeResult", "compare",
            "integrate", "floquet_exponents", "folds", "is_stable", "stability_record",

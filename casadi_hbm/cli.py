@@ -132,7 +132,7 @@ def truncation_check(disk, model, res, branch, nh_check=None):
     from .solve import solve_at
     nh = res.layout.nh
     nh_check = nh_check or max(33, 4 * nh + 5)
-    amp, f_pk, X, w = branch.peak("tip_amp")
+    amp, f_pk, X, w = branch.peak("tip_amp_m")
     hi = HBMResidual(disk.system(model), nh=nh_check, nt=max(256, 16 * nh_check))
     nd = res.system.ndof
     X0 = np.zeros((nd, hi.layout.ncoef))
@@ -155,7 +155,7 @@ def _cmd_frf(args):
     br, res, build = run_frf(disk, args.model, args.nh, args.nt, args.fmin, args.fmax,
                              args.solver, opts, stability=args.stability,
                              compile=_SWITCH[args.compile])
-    amp, f_pk, _, _ = br.peak("tip_amp") if br.n_points else (float("nan"),) * 4
+    amp, f_pk, _, _ = br.peak("tip_amp_m") if br.n_points else (float("nan"),) * 4
     has_points = br.n_points > 0
     out = {"peak_amp_m": amp, "peak_freq_hz": f_pk, "n_points": br.n_points,
            "wall_s": time.perf_counter() - t0, "build_s": build, "trace_s": br.wall_s,
@@ -278,7 +278,7 @@ def verify(quick=False, nh_list=(7, 33), steps_per_period=None, df_hz=1.0):
         r7 = res[nh_list[0]]
         p = r7.system.p(N0=n0, A0=a0)
         br = trace_frf(r7, p, 545.0, 556.0, options=ContinuationOptions(progress=False))
-        f_pk = br.peak("tip_amp")[1]
+        f_pk = br.peak("tip_amp_m")[1]
         freqs = [f_pk] if quick else [f_pk - df_hz, f_pk, f_pk + df_hz]
         ref = None
         for nh in nh_list:

@@ -23,7 +23,7 @@ from scipy.optimize import minimize_scalar
 from ._validate import check_array, check_int, check_real
 from .condense import condense
 from .records import Record, default_records
-from .results import Branch
+from .results import Branch, Peak, _utc_now, versions
 from .solve import DENSE_LIMIT, dense_lu, solve_at
 
 
@@ -193,7 +193,7 @@ class Tracer:
     """
 
     def __init__(self, residual, p, records=None, options: ContinuationOptions | None = None,
-                 predictor=None, step_rule=None):
+                 predictor=None, step_rule=None, measure=None):
         self.opt = options or ContinuationOptions()
         self.res = condense(residual, self.opt.condense)
         self.condensed = getattr(self.res, "condensed", False)
@@ -202,10 +202,19 @@ class Tracer:
         # a condensed residual is solved tighter: its error reaches the full residual of the
         # recovered X amplified by |Bh^T dF/dr G(w)| (up to ~50 on the disk)
         self.tol = self.opt.tol * getattr(self.res, "tol_scale", 1.0)
-        self.records = list(default_records(self.full) if records is None else records)
-        for r in self.records:
+        records = list(default_records(self.full) if records is None else records)
+        for r in records + ([] if measure is None else [measure]):
             if not isinstance(r, Record):
-                raise ValueError("records must be casadi_hbm.records.Record objects")
+                raise ValueError("records and measure must be casadi_hbm Record objects "
+                                 "(e.g. casadi_hbm.measure(...))")
+        if measure is not None and all(r.name != measure.name for r in records):
+            records.insert(0, measure)
+        self.records = [r.bind(self.full) for r in records]
+        names = [r.name for r in self.records]
+        dup = sorted({n for n in names if names.count(n) > 1})
+        if dup:
+            raise ValueError(f"records must have distinct names; repeated: {dup}")
+        self.measure = None if measure is None else measure.name
         self.predictor = predictor or TangentPredictor()
         self.step_rule = step_rule or IterationStepRule()
         self.r_scale = max(float(np.linalg.norm(residual.excitation(self.p))), 1e-300)
@@ -279,6 +288,7 @@ class Tracer:
         return None
 
     def _start(self, f_start, f_end, x0=None):
+        """The first point at f_start (Hz) and the scales of the range f_start..f_end (Hz)."""
         w0, w1 = 2 * np.pi * f_start, 2 * np.pi * f_end
         self.ws, self.w0 = abs(w1 - w0), w0
         if self.condensed and x0 is not None and np.size(x0) == self.full.nx:
@@ -295,15 +305,15 @@ class Tracer:
         return first, ""
 
     # -- pseudo-arclength ---------------------------------------------------------------------
-    def pseudo_arclength(self, f_start, f_end, x0=None) -> Branch:
-        """Trace from ``f_start`` to ``f_end`` (Hz; either direction) by pseudo-arclength
+    def pseudo_arclength(self, f_start_hz, f_end_hz, x0=None) -> Branch:
+        """Trace from ``f_start_hz`` to ``f_end_hz`` (Hz; either direction) by pseudo-arclength
         continuation: predictor (tangent by default), corrector on the hyperplane through the
         predictor orthogonal to the tangent, step adapted by ``step_rule``.  Folds are passed
         in both directions (the tangent orientation is carried by the bordered system).
-        The branch ends at ``f_end`` exactly (status completed), or with another status and
-        what it has."""
+        The branch ends at ``f_end_hz`` exactly (status completed), or with another status and
+        what it has.  ``x0``: starting guess of the full coefficients at ``f_start_hz``."""
         t_wall = time.perf_counter()
-        f_start, f_end = self._check_range(f_start, f_end)
+        f_start, f_end = self._check_range(f_start_hz, f_end_hz)
         first, msg = self._start(f_start, f_end, x0)
         if first is None:
             return self._empty(f_start, f_end, "start_failed",
@@ -385,10 +395,11 @@ class Tracer:
         return self._pack(sol.x, self.w0 + w_end * self.ws), sol.iterations, sol.residual_norm
 
     # -- the paper's solver -------------------------------------------------------------------
-    def paper(self, f_start, f_end, m: int = 4, df_init: float | None = None, x0=None) -> Branch:
+    def paper(self, f_start_hz, f_end_hz, m: int = 4, df_init_hz: float | None = None,
+              x0=None) -> Branch:
         """The arc-length solver of Section 2, step by step.
 
-        1) m Newton solutions at fixed frequencies ``f_start + q*df_init`` (weakly nonlinear
+        1) m Newton solutions at fixed frequencies ``f_start_hz + q*df_init_hz`` (weakly nonlinear
            region), arc-length control variables ``s_q = sum ||Y_{p+1} - Y_p||`` (Eq. 10).
         2) Outer loop ``s_j = s_{j-1} + ds`` (Eq. 11).
         3) Lagrange extrapolation over the last m solutions at ``s_j`` (Eq. 12) initialises Y.
@@ -406,17 +417,17 @@ class Tracer:
         only when a corrector fails or converges backwards, which the paper leaves open.
         """
         t_wall = time.perf_counter()
-        f_start, f_end = self._check_range(f_start, f_end)
+        f_start, f_end = self._check_range(f_start_hz, f_end_hz)
         m = check_int("m", m, lo=2, hi=10)
         first, msg = self._start(f_start, f_end, x0)
         if first is None:
             return self._empty(f_start, f_end, "start_failed",
                                f"Newton failed at the start frequency {f_start} Hz: {msg}", t_wall)
         direction = np.sign(f_end - f_start)
-        if df_init is None:
-            df_init = 0.02 * (f_end - f_start) / m
+        if df_init_hz is None:
+            df_init_hz = 0.02 * (f_end - f_start) / m
         df_init = direction * abs(check_real(
-            "df_init", df_init, lo=0, lo_open=True, hi=abs(f_end - f_start) / (m - 1),
+            "df_init_hz", df_init_hz, lo=0, lo_open=True, hi=abs(f_end - f_start) / (m - 1),
             hi_open=True, hint="the m initial solutions must lie inside the range"))
         pts = _Points(self)
         Ys, S = [], []
@@ -467,41 +478,62 @@ class Tracer:
         return pts.branch(status, message, (f_start, f_end), "paper", t_wall)
 
     # -- peak refinement ----------------------------------------------------------------------
-    def refine_peak(self, branch, record, k, window_fraction=5e-3, grid_fraction=2e-4):
-        """Maximise a scalar record along the branch around point k.
+    WINDOW_FRACTION = 5e-3
+    """Half-width of the band scanned around a peak, as a fraction of the range."""
+
+    def peak_band(self, branch) -> float:
+        """Half-width (rad/s) of the frequency band one ``refine_peak`` scans."""
+        return self.WINDOW_FRACTION * float(branch.meta["omega_scale"])
+
+    def refine_peak(self, branch, record, k, window_fraction=None, grid_fraction=2e-4,
+                    max_extra=200) -> Peak:
+        """Maximise a scalar record (a name or a bound Record) along the branch around
+        point k; returns a :class:`~casadi_hbm.results.Peak`.
 
         The peak of a friction-damped response carries a fine sawtooth (stick/slip switching
-        between AFT time samples, ~1e-4 relative and ~0.01 Hz wide), so a local search from
-        the best point would stop on whichever tooth is nearest.  The search therefore covers
-        a fixed band of frequency, the same for any branch of the same response: a coarse scan
-        of the arc through the neighbouring points (and all points within the band of point k)
-        finds the envelope's maximum, the band ``+- window_fraction * |range|`` around it is
-        scanned with trials at the absolute frequencies ``j * grid_fraction * |range|`` (the
-        same for any branch), and the best trial is refined by a bounded Brent search.  Each trial is the quadratic Lagrange
-        interpolant (Eq. 12) of the nearest points, shifted by the previous trial's correction,
-        corrected onto R = 0 on the hyperplane orthogonal to the local chord (so folds are
-        fine).
+        between AFT time samples, ~1e-4 relative and ~0.01 Hz wide on the disk; on a small
+        chain ~1e-3 and 3e-5 Hz wide), so a local search from the best point would stop on
+        whichever tooth is nearest.  The search therefore covers a fixed band of frequency,
+        the same for any branch of the same response: a coarse scan of the arc through the
+        neighbouring points (and all points within the band of point k) finds the envelope's
+        maximum, the band ``+- window_fraction * |range|`` around it is scanned with trials
+        at the absolute frequencies ``j * grid_fraction * |range|`` (the same for any
+        branch).  Then every gap between trials where the measure could exceed the best trial
+        -- by the steepest slope of the gap and its two neighbours, ``(v_a + v_b + L h) / 2``
+        -- is bisected, best bound first, until no gap can (to 1e-10 relative) or is wider
+        than the arc tolerance, at most ``max_extra`` trials: a tooth narrower than the grid
+        is found.  The best trial is polished by a bounded Brent search.  Each trial is the
+        quadratic Lagrange interpolant (Eq. 12) of the nearest points, shifted by the
+        previous trial's correction, corrected onto R = 0 on the hyperplane orthogonal to the
+        local chord (so folds are fine).
         """
-        rec = next((r for r in self.records if r.name == record), None)
-        if rec is None:
-            raise ValueError(f"record {record!r} is not one of this tracer's records")
+        if isinstance(record, str):
+            rec = next((r for r in self.records if r.name == record), None)
+            if rec is None:
+                raise ValueError(f"record {record!r} is not one of this tracer's records "
+                                 f"{[r.name for r in self.records]}")
+        else:
+            rec = record
+        name = rec.name
         if branch.meta.get("condensed", False) != self.condensed:
             raise ValueError("the branch was traced with another condensation setting")
         self.xs = branch.meta["x_scale"]
         self.ws = branch.meta["omega_scale"]
         self.w0 = branch.meta.get("omega_offset", 0.0)
+        wf = self.WINDOW_FRACTION if window_fraction is None else window_fraction
         w = branch.omega
-        band = window_fraction * self.ws
+        band = wf * self.ws
         near = np.flatnonzero(np.abs(w - w[k]) <= band)
         lo = max(min(near.min(), k - 1), 0)
         hi = min(max(near.max(), k + 1), branch.n_points - 1)
-        out = self._refine_on_arc(branch, rec, lo, hi, band, grid_fraction * self.ws)
-        vk = float(branch.records[record][k])
+        out = self._refine_on_arc(branch, rec, lo, hi, band, grid_fraction * self.ws, max_extra)
+        vk = float(rec(branch.X[k], branch.omega[k], self.p)) if name not in branch.records \
+            else float(branch.records[name][k])
         if out is not None and out[0] >= vk:
-            return out
-        return vk, float(branch.freq_hz[k]), branch.X[k].copy(), float(branch.omega[k])
+            return Peak(*out)
+        return Peak(vk, float(branch.freq_hz[k]), branch.X[k].copy(), float(branch.omega[k]))
 
-    def _refine_on_arc(self, branch, rec, lo, hi, band, dw):
+    def _refine_on_arc(self, branch, rec, lo, hi, band, dw, max_extra):
         U = branch.unknowns
         Y = [self._pack(U[i], branch.omega[i]) for i in range(lo, hi + 1)]
         s = np.concatenate([[0.0], np.cumsum([np.linalg.norm(b - a) for a, b in zip(Y, Y[1:])])])
@@ -524,7 +556,24 @@ class Tracer:
             X, w = self._unpack(out[0])
             X = self.full_X(X, w)
             v = float(rec(X, w, self.p))
-            cache[sig] = (v, X, w)
+            cache[sig] = (v, X, w, out[0])
+            return -v
+
+        def between(sig, ya, yb):
+            """Trial at arc position sig from the chord of two corrected trials ya, yb."""
+            chord = yb - ya
+            nc = np.linalg.norm(chord)
+            if not nc > 0:
+                return np.inf
+            yp = 0.5 * (ya + yb)
+            out = self._correct(yp, chord / nc, yp)
+            if out is None:
+                cache[sig] = (-np.inf, None, None, None)
+                return np.inf
+            X, w = self._unpack(out[0])
+            X = self.full_X(X, w)
+            v = float(rec(X, w, self.p))
+            cache[sig] = (v, X, w, out[0])
             return -v
 
         coarse = np.linspace(s[0], s[-1], 17)
@@ -546,22 +595,51 @@ class Tracer:
         grid = np.unique(grid)
         if grid.size < 3:
             grid = np.linspace(s[0], s[-1], 9)
-        vals = np.array([neg(g) for g in grid])
-        g = int(np.argmin(vals))
-        minimize_scalar(neg, bounds=(grid[max(g - 1, 0)], grid[min(g + 1, grid.size - 1)]),
-                        method="bounded", options={"xatol": 1e-7 * (s[-1] - s[0]) + 1e-14})
-        if not cache:
+        for g in grid:
+            neg(g)
+        xatol = 1e-7 * (s[-1] - s[0]) + 1e-14
+        self._bisect_gaps(between, cache, grid[0], grid[-1], xatol, max_extra)
+        tr = np.array(sorted(g for g in cache if grid[0] <= g <= grid[-1]))
+        if tr.size:
+            g = int(np.argmax([cache[t][0] for t in tr]))
+            minimize_scalar(neg, bounds=(tr[max(g - 1, 0)], tr[min(g + 1, tr.size - 1)]),
+                            method="bounded", options={"xatol": xatol})
+        good = [t for t in cache.values() if t[1] is not None]
+        if not good:
             return None
-        v, X, w = max(cache.values(), key=lambda t: t[0])
+        v, X, w, _ = max(good, key=lambda t: t[0])
         return v, w / (2 * np.pi), X, w
 
+    @staticmethod
+    def _bisect_gaps(between, cache, a, b, xatol, budget, rtol=1e-9, safety=2.0):
+        """Bisect (in arc length), best bound first, the gaps between trials in [a, b] whose
+        slope bound ``(v_l + v_r + L h) / 2`` (h the gap in frequency, or in arc length near a
+        fold; L the steepest slope of the gap and its two neighbours) exceeds the best trial
+        by more than ``rtol`` relative, while wider than 2 xatol of arc."""
+        for _ in range(budget):
+            sig = np.array(sorted(g for g in cache if a <= g <= b))
+            if sig.size < 3:
+                return
+            v = np.array([cache[g][0] for g in sig])
+            # slopes per frequency where it is monotone along the trials (the arc's density
+            # per Hz varies wildly across a sawtooth), else per arc length
+            w = np.array([np.nan if cache[g][2] is None else cache[g][2] for g in sig])
+            dwt = np.diff(w)
+            h = np.abs(dwt) if np.all(dwt > 0) or np.all(dwt < 0) else np.diff(sig)
+            with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+                d = np.abs(np.diff(v)) / np.where(h > 0, h, np.inf)
+                L = np.maximum(d, np.maximum(np.r_[d[1:], 0.0], np.r_[0.0, d[:-1]]))
+                bound = 0.5 * (v[:-1] + v[1:] + safety * L * h)
+            best = v.max()
+            bound[(np.diff(sig) <= 2 * xatol) | ~np.isfinite(bound)] = -np.inf
+            j = int(np.argmax(bound))
+            if bound[j] <= best + rtol * abs(best):
+                return
+            between(0.5 * (sig[j] + sig[j + 1]), cache[sig[j]][3], cache[sig[j + 1]][3])
+
     # -- helpers ------------------------------------------------------------------------------
-    def _check_range(self, f_start, f_end):
-        f_start = check_real("f_start", f_start, lo=0, lo_open=True)
-        f_end = check_real("f_end", f_end, lo=0, lo_open=True)
-        if f_start == f_end:
-            raise ValueError("f_start and f_end must differ")
-        return f_start, f_end
+    def _check_range(self, f_start_hz, f_end_hz):
+        return _check_range(f_start_hz, f_end_hz)
 
     def _empty(self, f_start, f_end, status, message, t_wall):
         pts = _Points(self)
@@ -616,10 +694,12 @@ class _Points:
                                                             map(float, tr.p))),
                 "x_scale": tr.xs, "omega_scale": tr.ws, "omega_offset": tr.w0,
                 "tol": tr.opt.tol,
-                "condensed": tr.condensed, "unknowns": tr.res.nx}
+                "condensed": tr.condensed, "unknowns": tr.res.nx,
+                "measure": tr.measure or next((k for k, v in recs.items() if v.ndim == 1), None),
+                "versions": versions(), "timestamp_utc": _utc_now()}
         return Branch(omega=omega, X=X, s=s, ds=np.array(self.ds), newton_iterations=np.array(
             self.it, dtype=int), residual_norm=np.array(self.nr), status=status, message=message,
-            f_range=f_range, records=recs, meta=meta, wall_s=time.perf_counter() - t_wall,
+            f_range_hz=f_range, records=recs, meta=meta, wall_s=time.perf_counter() - t_wall,
             tracer=tr, Z=Z)
 
 
@@ -656,13 +736,131 @@ def _lagrange(s, Y, s_new):
     return out
 
 
-def trace_frf(residual, p, f_start, f_end, solver="pseudo", records=None,
-              options: ContinuationOptions | None = None, **kw) -> Branch:
-    """Frequency response of ``residual`` at parameters ``p`` from ``f_start`` to ``f_end`` Hz
-    with the ``"pseudo"`` (default) or ``"paper"`` solver."""
-    tr = Tracer(residual, p, records=records, options=options)
+def trace_frf(residual, p, f_start_hz, f_end_hz, solver="pseudo", records=None,
+              options: ContinuationOptions | None = None, measure=None, check_units=True,
+              **kw) -> Branch:
+    """Frequency response of ``residual`` at parameters ``p`` from ``f_start_hz`` to
+    ``f_end_hz`` (both in Hz; either direction) with the ``"pseudo"`` (default) or
+    ``"paper"`` solver (``**kw``: ``x0``, and ``m``, ``df_init_hz`` of the paper's solver).
+
+    ``records``: :class:`Record` objects evaluated at every point (default
+    ``records.default_records``: ``tip_amp_m`` if the system has a "tip" DOF group, else
+    ``amp_m``, the largest amplitude over every DOF; and the hysteresis of contact 0).
+    ``measure``: a ``casadi_hbm.measure(...)`` (or any scalar Record) recorded as well and
+    made the branch's default for ``Branch.peak()``.
+
+    ``check_units``: refuse a range that is plainly angular frequencies passed as Hz (see
+    :func:`check_frequency_range`); ``False`` skips the check."""
+    f_start_hz, f_end_hz = _check_range(f_start_hz, f_end_hz)
+    if solver not in ("pseudo", "paper"):
+        raise ValueError(f"solver = {solver!r} is not allowed; allowed 'pseudo' or 'paper'")
+    tr = Tracer(residual, p, records=records, options=options, measure=measure)
+    if check_units:
+        check_frequency_range(tr.full, tr.p, f_start_hz, f_end_hz)
     if solver == "pseudo":
-        return tr.pseudo_arclength(f_start, f_end, **kw)
-    if solver == "paper":
-        return tr.paper(f_start, f_end, **kw)
-    raise ValueError(f"solver = {solver!r} is not allowed; allowed 'pseudo' or 'paper'")
+        return tr.pseudo_arclength(f_start_hz, f_end_hz, **kw)
+    return tr.paper(f_start_hz, f_end_hz, **kw)
+
+
+def _check_range(f_start_hz, f_end_hz):
+    f_start_hz = check_real("f_start_hz", f_start_hz, lo=0, lo_open=True)
+    f_end_hz = check_real("f_end_hz", f_end_hz, lo=0, lo_open=True)
+    if f_start_hz == f_end_hz:
+        raise ValueError(f"f_start_hz and f_end_hz must differ (both {f_start_hz:g} Hz)")
+    return f_start_hz, f_end_hz
+
+
+# -- unit check ------------------------------------------------------------------------------
+MODES_DENSE_LIMIT = 1000
+"""Up to this many DOFs the unit check takes every undamped mode (dense eigh), beyond it the
+few modes nearest each reading (scipy.sparse.linalg.eigsh, shift-invert)."""
+
+NEAR_FACTOR = 2.0
+"""A range within this factor of a natural frequency counts as plausible in Hz."""
+
+
+def natural_frequencies_hz(system, p, h=1, bonded=False, near_hz=None, k=6) -> np.ndarray:
+    """Undamped natural frequencies (Hz, ascending) of the linear system seen by harmonic h
+    (its ``harmonic_terms`` included), with every contact removed (frictionless) or, with
+    ``bonded``, replaced by a spring of its kx at ``p``.  Above ``MODES_DENSE_LIMIT`` DOFs
+    only the ``k`` modes nearest ``near_hz`` (required then).  Rigid-body modes give 0."""
+    import scipy.linalg as sla
+    n = system.ndof
+    K = system.K + sum(t[2](h) * t[0] for t in system.harmonic_terms)
+    if bonded and system.contacts:
+        kx = system.contact_values(p)[:, 0]
+        B = system.contact_matrix()
+        K = K + B.T @ sp.diags(kx) @ B
+    if n <= MODES_DENSE_LIMIT:
+        lam = sla.eigh(sp.csr_matrix(K).toarray(), system.M.toarray(), eigvals_only=True,
+                       check_finite=False)
+    else:
+        if near_hz is None:
+            raise ValueError("near_hz is required for a system this large")
+        lam = spla.eigsh(sp.csc_matrix(K), k=min(k, n - 2), M=sp.csc_matrix(system.M),
+                         sigma=(2 * np.pi * near_hz) ** 2, which="LM",
+                         return_eigenvectors=False)
+    return np.sort(np.sqrt(np.clip(lam.real, 0.0, None)) / (2 * np.pi))
+
+
+def _mode_bands(residual, p, lo, hi):
+    """(a, b) Hz intervals where a resonance of a forced harmonic can lie, for ranges near
+    [lo, hi] Hz and near [lo, hi] / (2 pi): per mode, frictionless .. bonded, divided by the harmonic (cached on the
+    residual per harmonic and contact stiffnesses)."""
+    sysm = residual.system
+    kx = tuple(float(v) for v in sysm.contact_values(p)[:, 0]) if sysm.contacts else ()
+    cache = residual.__dict__.setdefault("_mode_band_cache", {})
+    bands = []
+    for h in sorted({int(f.harmonic) for f in sysm.forcing if f.harmonic >= 1}):
+        big = sysm.ndof > MODES_DENSE_LIMIT
+        centres = (np.sqrt(lo * hi) * h, np.sqrt(lo * hi) * h / (2 * np.pi)) if big else (None,)
+        for c in centres:
+            key = (h, kx, c)
+            if key not in cache:
+                free = natural_frequencies_hz(sysm, p, h, False, c)
+                bond = natural_frequencies_hz(sysm, p, h, True, c) if kx else free
+                cache[key] = (free, bond)
+            free, bond = cache[key]
+            if big:      # nearest modes only: each mode its own point band
+                bands += [(f / h, f / h) for f in np.concatenate([free, bond])]
+            else:        # adding the contact springs raises every mode (interlacing)
+                bands += [(a / h, b / h) for a, b in zip(free, bond)]
+    return bands
+
+
+def check_frequency_range(residual, p, f_start_hz, f_end_hz):
+    """Refuse a frequency range that is plainly in rad/s although the argument is Hz.
+
+    It is refused only when both hold: read in Hz, the range lies farther than a factor
+    ``NEAR_FACTOR`` (2) from every possible resonance of a forced harmonic h (the undamped
+    natural frequencies of the system seen by h, from frictionless to bonded contacts,
+    divided by h); read as rad/s (divided by 2 pi), it contains one.  A sweep merely off
+    resonance (below the first mode, or within a factor 2 of a mode) always passes.  Systems
+    with cubic springs (whose resonances move with the amplitude) or without harmonic forcing
+    are not checked.  Raises ValueError naming f_start_hz/f_end_hz with both readings."""
+    sysm = residual.system
+    if sysm.cubic_springs or not any(f.harmonic >= 1 for f in sysm.forcing):
+        return
+    lo, hi = sorted((float(f_start_hz), float(f_end_hz)))
+    rlo, rhi = lo / (2 * np.pi), hi / (2 * np.pi)
+    bands = [b for b in _mode_bands(residual, p, lo, hi) if b[1] > 0]
+    if not bands:
+        return
+    near_hz = [b for b in bands if b[0] / NEAR_FACTOR <= hi and b[1] * NEAR_FACTOR >= lo]
+    in_rad = [b for b in bands if b[0] <= rhi and b[1] >= rlo]
+    if near_hz or not in_rad:
+        return
+    nearest = min(bands, key=lambda b: min(abs(np.log(b[0] / hi)), abs(np.log(b[1] / lo)))
+                  if b[0] > 0 else abs(np.log(b[1] / lo)))
+    shown = ", ".join(_band_str(b) for b in in_rad[:3])
+    raise ValueError(
+        f"f_start_hz, f_end_hz = {f_start_hz:g}, {f_end_hz:g}: {lo:g}..{hi:g} Hz is more than "
+        f"a factor {NEAR_FACTOR:g} from every natural frequency of the system (nearest "
+        f"{_band_str(nearest)}); read as rad/s it would be {rlo:.4g}..{rhi:.4g} Hz, which "
+        f"contains the mode at {shown}: pass frequencies in Hz (omega / 2 pi), or "
+        "check_units=False if the range is meant")
+
+
+def _band_str(b):
+    return f"{b[0]:.4g} Hz" if abs(b[1] - b[0]) <= 1e-9 * b[1] else \
+        f"{b[0]:.4g}-{b[1]:.4g} Hz (frictionless-bonded)"

@@ -2,10 +2,10 @@
 magnification factor (worst mistuned peak / tuned peak).
 
 For a tuned disk under a travelling wave every blade has the same amplitude, so the default
-record ``tip_amp`` (the largest tip amplitude over all blades, records.max_amplitude) is the
-response of any blade.  Mistuning localises the vibration: ``tip_amp`` then follows the worst
+record ``tip_amp_m`` (the largest tip amplitude over all blades, records.max_amplitude) is the
+response of any blade.  Mistuning localises the vibration: ``tip_amp_m`` then follows the worst
 blade, and :func:`blade_amplitudes` records every blade's amplitude at every branch point (so
-``branch.records["blade_amp"][:, j]`` is the frequency response of blade j).
+``branch.records["blade_amp_m"][:, j]`` is the frequency response of blade j).
 """
 from __future__ import annotations
 
@@ -14,11 +14,11 @@ import numpy as np
 from .records import Record, max_amplitude
 
 
-def blade_amplitudes(residual, group: str = "tip", name: str = "blade_amp") -> Record:
+def blade_amplitudes(residual, group: str = "tip", name: str = "blade_amp_m") -> Record:
     """Amplitude ``max_t |x_j(t)|`` of each DOF of ``group`` (one per blade for the bladed
     disk's "tip" group; blade j is sector j, numbered from 0), as an (Nb,) array per point.
     One vectorised records.max_amplitude (``per_dof``), so the largest entry equals the
-    ``tip_amp`` record exactly."""
+    ``tip_amp_m`` record exactly."""
     groups = residual.system.dof_groups
     if group not in groups:
         raise ValueError(f"group = {group!r} is not a DOF group of this system; "

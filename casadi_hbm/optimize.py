@@ -410,7 +410,7 @@ def _branch_candidates(branch, fraction=0.8, prominence=1e-3):
     """Indices of the prominent interior maxima of the tip amplitude along a branch with at least
     ``fraction`` of the largest one (the global one always), and whether an end of the range is
     the overall maximum."""
-    a = np.asarray(branch.records["tip_amp"])
+    a = np.asarray(branch.records["tip_amp_m"])
     k = int(np.argmax(a))
     pk, _ = find_peaks(np.concatenate([[-np.inf], a, [-np.inf]]), prominence=prominence * a[k])
     pk = [i - 1 for i in pk if 0 < i - 1 < a.size - 1 and a[i - 1] >= fraction * a[k]]
@@ -426,7 +426,7 @@ def _make_candidates(reso, branch, p, delta, scenario, fraction=0.8):
         return None, f"start trace failed ({branch.status}: {branch.message})"
     idx, end_max = _branch_candidates(branch, fraction)
     if not idx:
-        return None, (f"no resonance peak inside {branch.f_range[0]:g}-{branch.f_range[1]:g} Hz "
+        return None, (f"no resonance peak inside {branch.f_range_hz[0]:g}-{branch.f_range_hz[1]:g} Hz "
                       f"(the response is largest at the end of the range); widen f_range")
     cands = [_Candidate(p=p, delta=delta, z=reso.start(branch.X[i], branch.omega[i], p),
                         scales=reso.scales(branch.X[i], branch.omega[i], p), scenario=scenario)
@@ -627,7 +627,7 @@ def _solve_exchange(reso, res_exact, cands, n0_start, bounds, f_range, ipopt, ma
             p[n0_idx] = n0 + delta
             br = _trace(res_exact, p, f_range)
             if br.n_points:
-                amp, f, X, w = br.peak("tip_amp")
+                amp, f, X, w = br.peak("tip_amp_m")
             else:
                 amp = f = w = math.nan
                 X = None
@@ -715,7 +715,7 @@ def optimal_load(nmin=600.0, nmax=3000.0, a0=0.0, nh=7, nt=256, eps=EPS, f_range
     for n0 in loads:
         p = system.p(N0=n0, **over)
         br = _trace(res, p, f_range)
-        a = np.asarray(br.records["tip_amp"]) if br.n_points else np.array([np.nan])
+        a = np.asarray(br.records["tip_amp_m"]) if br.n_points else np.array([np.nan])
         k = int(np.nanargmax(a)) if np.any(np.isfinite(a)) else 0
         row = {"n0": float(n0), "peak_amp_m": float(a[k]),
                "peak_freq_hz": float(br.freq_hz[k]) if br.n_points else math.nan,
@@ -878,7 +878,7 @@ def robust_load(nmin=600.0, nmax=3000.0, a0_max=1000.0, n_a0=3, delta=50.0, e0=N
         p = p0.copy()
         p[n0_idx] = n0s + d
         br = _trace(res_exact, p, f_range)
-        at_nom.append(br.peak("tip_amp")[0] if br.n_points else math.nan)
+        at_nom.append(br.peak("tip_amp_m")[0] if br.n_points else math.nan)
         if not br.converged:
             problems.append("an exact-law trace at the nominal optimum failed")
     rows = []
@@ -896,7 +896,7 @@ def robust_load(nmin=600.0, nmax=3000.0, a0_max=1000.0, n_a0=3, delta=50.0, e0=N
         s["a0"] == 0.0 and s["delta"] == 0.0 for s in scen) else None
     nom_at_rob = float(ver[j_nom]["amp"]) if j_nom is not None else math.nan
     if j_nom is None:
-        nom_at_rob = float(_trace(res_exact, system.p(N0=out["n0"]), f_range).peak("tip_amp")[0])
+        nom_at_rob = float(_trace(res_exact, system.p(N0=out["n0"]), f_range).peak("tip_amp_m")[0])
     price = nom_at_rob / nominal.verified_peak_amp_m - 1.0
     success = not problems
     message = ("; ".join(problems) if problems else
@@ -945,11 +945,11 @@ def peak_sensitivity(res: HBMResidual, n0, p=None, f_range=F_RANGE, x0=None, ome
     reso = _resonance(res, dof, measure)
     if x0 is None or omega0 is None:
         br = _trace(res, p, f_range)
-        if "tip_amp" not in br.records:
+        if "tip_amp_m" not in br.records:
             raise ValueError("x0 and omega0 are required: the system has no 'tip' DOF group")
         if not br.n_points:
             raise RuntimeError(f"the response at N0 = {n0:g} N could not be traced: {br.message}")
-        _, _, x0, omega0 = br.peak("tip_amp")            # refined: on the curve, at the max
+        _, _, x0, omega0 = br.peak("tip_amp_m")            # refined: on the curve, at the max
     scales = reso.scales(np.asarray(x0, float), float(omega0), p)
     z, ok, its, nf = reso.newton(reso.start(np.asarray(x0, float), float(omega0), p), p, scales)
     if not ok:

@@ -33,7 +33,7 @@ def _finish(plt, ax, own, path, title, labels):
     return ax
 
 
-def frf(branches, labels=None, record="tip_amp", scale=1e3, ylabel="max tip amplitude (mm)",
+def frf(branches, labels=None, record="tip_amp_m", scale=1e3, ylabel="max tip amplitude (mm)",
         ax=None, path=None, title=None, peaks=True):
     """Frequency responses of several branches on one axis.  Without ``ax`` a figure is made,
     saved to ``path`` and closed (returns None); with ``ax`` it draws there and returns it."""

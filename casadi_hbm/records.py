@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ._validate import check_int
+from ._validate import check_array, check_int
 from .friction import jenkins_time
 from .harmonics import basis
 
@@ -18,22 +18,35 @@ class Record:
     def __call__(self, X, omega, p):
         return self.fn(X, omega, p)
 
+    def bind(self, residual) -> "Record":
+        """This record for ``residual`` (a plain record is already bound: itself)."""
+        return self
 
-def max_amplitude(residual, group="tip", n_time=None, name="tip_amp", per_dof=False) -> Record:
+    def __repr__(self):
+        return f"Record({self.name!r})"
+
+
+def max_amplitude(residual, group="tip", n_time=None, name="tip_amp_m", per_dof=False) -> Record:
     """Largest displacement amplitude over the DOFs of a group and over one period,
-    ``max_j max_t |x_j(t)|`` (the paper's response measure); with ``per_dof`` the array of
-    ``max_t |x_j(t)|``, one entry per DOF of the group (whose largest entry is the scalar
-    record exactly).  The series is sampled at ``n_time`` phases (default 16 per harmonic, at
-    least 128) and the largest sample of each DOF is refined by two Newton steps on
-    d|x|/dt = 0 (the exact extremum of the truncated series, to rounding)."""
-    dofs = _group(residual, group)
+    ``max_j max_t |x_j(t)|`` (the paper's response measure), in m; with ``per_dof`` the array
+    of ``max_t |x_j(t)|``, one entry per DOF of the group (whose largest entry is the scalar
+    record exactly).  ``group`` is the name of a DOF group or a list of DOF indices.  The series
+    is sampled at ``n_time`` phases (default 16 per harmonic, at least 128) and the largest
+    sample of each DOF is refined by two Newton steps on d|x|/dt = 0 (the exact extremum of
+    the truncated series, to rounding)."""
+    return _max_record(residual, _group(residual, group), n_time, name, per_dof)
+
+
+def _max_record(residual, sel, n_time, name, per_dof):
+    """max_t |x_j(t)| of the coordinates ``sel`` (DOF indices, or an (m, ndof) matrix whose
+    rows are relative coordinates b)."""
     nh = residual.layout.nh
     n_time = n_time or max(128, 16 * nh)
     E = basis(nh, 2 * np.pi * np.arange(n_time) / n_time)
     h = residual.layout.harmonic_of_coef
 
     def fn(X, omega, p):
-        Xd = residual.reshape(X)[dofs]
+        Xd = _coords(residual, X, sel)
         x = Xd @ E.T
         k = np.abs(x).argmax(axis=1)
         th = 2 * np.pi * k / n_time
@@ -55,14 +68,146 @@ def max_amplitude(residual, group="tip", n_time=None, name="tip_amp", per_dof=Fa
     return Record(name, fn)
 
 
+MEASURES = ("max", "rms", "harmonic")
+"""Kinds of :func:`measure`."""
+
+
+def measure(kind="max", *, dof=None, group=None, b=None, contact=None, k=1, name=None,
+            n_time=None) -> "Measure":
+    """A scalar response measure chosen by name, for ``trace_frf(..., measure=)``,
+    ``records=`` and ``Branch.peak``; the value is in m (the unit of the DOFs).
+
+    ``kind``:
+
+    - ``"max"``: the largest displacement over one period, ``max_t |x(t)|`` (as
+      :func:`max_amplitude`);
+    - ``"rms"``: the root mean square over one period, ``sqrt(X0^2 + sum_h (Xhc^2 + Xhs^2)/2)``
+      (the mean included);
+    - ``"harmonic"``: the amplitude ``sqrt(Xkc^2 + Xks^2)`` of harmonic ``k`` (``|X0|`` for
+      k = 0).
+
+    The coordinate is at most one of: ``dof`` (an index or a list of indices), ``group`` (a
+    name of ``system.dof_groups``), ``b`` (a relative coordinate ``r = b . x``, an (ndof,)
+    vector, e.g. ``[0, 1, -1]`` for x1 - x2), ``contact`` (the relative displacement ``b . x``
+    of that friction contact); none given: every DOF.  Over several coordinates the measure
+    is the largest of theirs (the worst DOF).
+
+    The default ``name`` says what it is, with its unit: ``<coordinate>_<kind>_m`` with the
+    coordinate ``dof2``, ``dof0_1`` (a list), the group's name, ``rel`` (b), ``contact0``, or
+    nothing (every DOF), and the kind ``amp`` (max), ``rms`` or ``h<k>_amp``: e.g.
+    ``tip_amp_m`` (the bladed disk's default record), ``dof2_rms_m``, ``dof0_h1_amp_m``,
+    ``contact0_amp_m``, ``amp_m``.  Names are valid CSV column names.
+
+    The measure is bound to a residual where it is used (``trace_frf`` does it); to evaluate
+    it directly, ``measure(...).bind(residual)(X, omega, p)``.
+    """
+    if kind not in MEASURES:
+        raise ValueError(f"kind = {kind!r} is not allowed; allowed {list(MEASURES)}")
+    given = [n for n, v in (("dof", dof), ("group", group), ("b", b), ("contact", contact))
+             if v is not None]
+    if len(given) > 1:
+        raise ValueError(f"give at most one of dof, group, b, contact (got {', '.join(given)})")
+    if dof is not None:
+        idx = np.atleast_1d(np.asarray(dof))
+        if idx.ndim != 1 or idx.size == 0 or not np.issubdtype(idx.dtype, np.integer):
+            raise ValueError(f"dof = {dof!r} must be a DOF index or a non-empty list of them")
+        label = "dof" + "_".join(str(int(d)) for d in idx)
+    elif group is not None:
+        if not isinstance(group, str) or not group.isidentifier():
+            raise ValueError(f"group = {group!r} must be the name of a DOF group; use dof= "
+                             "for indices")
+        label = group
+    elif b is not None:
+        label = "rel"
+    elif contact is not None:
+        contact = check_int("contact", contact, lo=0)
+        label = f"contact{contact}"
+    else:
+        label = ""
+    if kind == "harmonic":
+        k = check_int("k", k, lo=0)
+    pre = label + "_" if label else ""
+    suffix = {"max": "amp_m", "rms": "rms_m", "harmonic": f"h{k}_amp_m"}[kind]
+    name = name or pre + suffix
+    if not isinstance(name, str) or not name:
+        raise ValueError("name must be a non-empty string")
+    return Measure(name, dict(kind=kind, dof=dof, group=group, b=b, contact=contact, k=k,
+                              n_time=n_time))
+
+
+class Measure(Record):
+    """A :func:`measure` not yet bound to a residual (``bind`` makes the :class:`Record`)."""
+
+    def __init__(self, name, spec):
+        super().__init__(name, None)
+        self.spec = spec
+
+    def __call__(self, X, omega, p):
+        raise ValueError(f"measure {self.name!r} is not bound to a residual: use "
+                         "measure(...).bind(residual)(X, omega, p)")
+
+    def __repr__(self):
+        return f"measure({self.name!r})"
+
+    def bind(self, residual) -> Record:
+        sp_, sysm = self.spec, residual.system
+        if sp_["dof"] is not None:
+            idx = np.atleast_1d(np.asarray(sp_["dof"]))
+            for d in idx:
+                check_int("dof", int(d), lo=0, hi=sysm.ndof - 1)
+            sel = idx.astype(int)
+        elif sp_["group"] is not None:
+            sel = _group(residual, sp_["group"])
+        elif sp_["b"] is not None:
+            bb = check_array("b", sp_["b"], shape=(sysm.ndof,))
+            if not np.any(bb):
+                raise ValueError("b must not be all zeros")
+            sel = np.atleast_2d(bb)
+        elif sp_["contact"] is not None:
+            if not sysm.contacts:
+                raise ValueError("contact is given but the system has no contacts")
+            c = check_int("contact", sp_["contact"], lo=0, hi=len(sysm.contacts) - 1)
+            sel = np.atleast_2d(np.asarray(sysm.contacts[c].b, dtype=float))
+        else:
+            sel = np.arange(sysm.ndof)
+        kind, lay = sp_["kind"], residual.layout
+        if kind == "max":
+            return _max_record(residual, sel, sp_["n_time"], self.name, per_dof=False)
+        if kind == "rms":
+            w = np.where(lay.harmonic_of_coef == 0, 1.0, 0.5)
+
+            def fn(X, omega, p):
+                return float(np.sqrt((_coords(residual, X, sel) ** 2 @ w).max()))
+
+            return Record(self.name, fn)
+        k = check_int("k", sp_["k"], lo=0, hi=lay.nh, hint="k is a harmonic of the residual")
+        cols = [0] if k == 0 else [2 * k - 1, 2 * k]
+
+        def fn_h(X, omega, p):
+            Xd = _coords(residual, X, sel)[:, cols]
+            return float(np.sqrt((Xd ** 2).sum(axis=1)).max())
+
+        return Record(self.name, fn_h)
+
+
+def _coords(residual, X, sel):
+    """(m, ncoef) harmonic coefficients of the selected DOFs (index array) or relative
+    coordinates (rows of a matrix)."""
+    Xr = residual.reshape(X)
+    if sel.ndim == 2:
+        return sel @ Xr
+    return Xr[sel]
+
+
 def harmonic_amplitudes(residual, dof: int, name=None) -> Record:
-    """Amplitude per harmonic 0..Nh of one DOF."""
+    """Amplitude per harmonic 0..Nh of one DOF, m (an (Nh+1,) array per point; default name
+    ``dof<dof>_harmonics_m``)."""
     dof = check_int("dof", dof, lo=0, hi=residual.system.ndof - 1)
 
     def fn(X, omega, p):
         return residual.layout.amplitudes(residual.reshape(X)[dof])
 
-    return Record(name or f"harmonics_dof{dof}", fn)
+    return Record(name or f"dof{dof}_harmonics_m", fn)
 
 
 def hysteresis(residual, contact: int = 0, name="hysteresis") -> Record:
@@ -88,10 +233,16 @@ def hysteresis(residual, contact: int = 0, name="hysteresis") -> Record:
 
 
 def default_records(residual, group="tip"):
-    """The largest amplitude of ``group`` (if the system names it) and the hysteresis of contact 0."""
+    """The default records of a trace: a scalar response measure, then the hysteresis of
+    contact 0 (if the system has contacts).  The measure is ``tip_amp_m``, the largest
+    amplitude of the DOFs of ``group`` (if the system names it, as the bladed disk does), and
+    otherwise ``amp_m``, the largest amplitude over every DOF (``measure(residual, "max")``),
+    so ``Branch.peak()`` works on any system."""
     recs = []
     if group in residual.system.dof_groups:
         recs.append(max_amplitude(residual, group))
+    else:
+        recs.append(measure("max").bind(residual))
     if residual.system.contacts:
         recs.append(hysteresis(residual, 0))
     return recs

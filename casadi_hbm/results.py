@@ -1,13 +1,64 @@
-"""Branch results: arrays of a traced frequency response, records, status, save/load/CSV."""
+"""Branch results: arrays of a traced frequency response, records, status, save/load/CSV.
+
+Units at the API boundary: frequencies in Hz carry ``_hz`` in their names (``f_range_hz``,
+``freq_hz``, ``Peak.f_hz``); angular frequencies ``omega`` are rad/s; response measures are
+in m (their names end in ``_m``, e.g. ``tip_amp_m``).
+"""
 from __future__ import annotations
 
+import datetime
 import json
+import math
 from dataclasses import dataclass, field
+from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 
 STATUSES = ("completed", "max_points", "step_too_small", "left_range", "start_failed", "failed")
 """``completed`` is the only status whose branch covers the whole requested range."""
+
+
+class Peak(NamedTuple):
+    """The maximum of a response measure along a branch (unpacks as ``value, f_hz, X, omega``)."""
+
+    value: float
+    """The measure at the peak (m for the amplitude measures)."""
+    f_hz: float
+    """Frequency of the peak, Hz."""
+    X: np.ndarray
+    """Harmonic coefficients at the peak (full, DOF-major)."""
+    omega: float
+    """Angular frequency of the peak, rad/s."""
+
+
+RENAMED_RECORDS = {"tip_amp": "tip_amp_m", "blade_amp": "blade_amp_m"}
+"""Records renamed with their unit (old name -> new); old .npz files are read with the new."""
+
+CSV_COLUMNS = {
+    "f_hz": "excitation frequency, Hz",
+    "omega_rad_s": "excitation angular frequency, rad/s",
+    "arc_length": "arc length along the branch in the continuation's scaled units "
+                  "(X / x_scale, (omega - omega_offset) / omega_scale; dimensionless)",
+    "step": "arc length of the step that led to the point (scaled, dimensionless; 0 first)",
+    "newton_iterations": "Newton iterations of the point's corrector",
+    "residual_rel": "relative residual ||R||_2 / ||Fe||_2 of the point (dimensionless)",
+}
+"""The fixed leading columns of :meth:`Branch.to_csv` and what they hold."""
+
+
+def versions() -> dict:
+    """Versions of casadi_hbm, casadi, numpy and scipy (recorded with every branch)."""
+    import casadi
+    import scipy
+
+    from . import __version__
+    return {"casadi_hbm": __version__, "casadi": casadi.__version__, "numpy": np.__version__,
+            "scipy": scipy.__version__}
+
+
+def _utc_now() -> str:
+    return datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")
 
 
 @dataclass
@@ -27,11 +78,13 @@ class Branch:
     """||R||_2 / ||Fe||_2 at each point."""
     status: str
     message: str
-    f_range: tuple = (np.nan, np.nan)
-    """Requested frequency range (Hz)."""
+    f_range_hz: tuple = (np.nan, np.nan)
+    """Requested frequency range (f_start_hz, f_end_hz), Hz."""
     records: dict = field(default_factory=dict)
     """name -> array with one leading row per point."""
     meta: dict = field(default_factory=dict)
+    """Settings of the run: solver, nh, nt, system, p (parameters by name), measure (the
+    default measure of ``peak``), scales, tol, condensed, versions, timestamp_utc."""
     wall_s: float = float("nan")
     tracer: object = field(default=None, repr=False, compare=False)
     """The continuation object that traced it (gives ``peak`` its refinement); not saved."""
@@ -49,6 +102,7 @@ class Branch:
 
     @property
     def freq_hz(self) -> np.ndarray:
+        """Excitation frequency per point, Hz."""
         return self.omega / (2 * np.pi)
 
     @property
@@ -63,68 +117,245 @@ class Branch:
     def __len__(self):
         return self.n_points
 
-    def peak(self, record: str = "tip_amp", refine: bool = True):
-        """Maximum of a scalar record along the branch: ``(value, freq_hz, X, omega)``.
+    @property
+    def measures(self) -> list:
+        """Names of the scalar records (one value per point): the measures ``peak`` takes."""
+        return [k for k, v in self.records.items() if np.ndim(v) == 1]
 
-        With ``refine`` (and the tracer attached) the maximum is located between points by a
-        bounded 1-D search along the branch, each trial point a corrected solution; otherwise
-        the best point is returned."""
-        vals = np.asarray(self.records[record])
-        if vals.ndim != 1:
-            raise ValueError(f"record {record!r} is not scalar per point")
+    @property
+    def default_measure(self) -> str | None:
+        """The measure ``peak()`` uses without an argument: the trace's ``measure`` (by default
+        ``tip_amp_m`` if the system has a "tip" group, else ``amp_m``), or the first scalar
+        record."""
+        m = self.measures
+        for name in (self.meta.get("measure"), "tip_amp_m"):
+            if name in m:
+                return name
+        return m[0] if m else None
+
+    def _measure(self, measure):
+        """(name, values, bound record or None) of a measure given by name or Record."""
+        name = getattr(measure, "name", measure)
+        if name is None:
+            name = self.default_measure
+            if name is None:
+                raise ValueError("the branch has no scalar measure; trace it with "
+                                 "measure=casadi_hbm.measure(...)")
+        tr = self.tracer
+        rec = next((r for r in getattr(tr, "records", ()) if r.name == name), None)
+        if name in self.records:
+            vals = np.asarray(self.records[name])
+            if vals.ndim != 1:
+                raise ValueError(f"record {name!r} is not scalar per point (shape "
+                                 f"{vals.shape[1:]} per point); scalar measures: "
+                                 f"{self.measures}")
+            return name, vals, rec
+        if not isinstance(name, str):
+            raise ValueError(f"measure must be a record name or a casadi_hbm.measure(...), got "
+                             f"{measure!r}")
+        if hasattr(measure, "bind") and tr is not None:      # computed from the points' X
+            rec = measure.bind(tr.full)
+            vals = np.array([float(rec(X, w, tr.p)) for X, w in zip(self.X, self.omega)])
+            return name, vals, rec
+        hint = ""
+        if name in RENAMED_RECORDS:
+            hint = f" ({name!r} is now {RENAMED_RECORDS[name]!r})"
+        raise ValueError(f"measure {name!r} is not a record of this branch{hint}; its scalar "
+                         f"measures are {self.measures}")
+
+    def peak(self, measure=None, refine: bool = True) -> Peak:
+        """The largest value of a scalar measure along the whole branch, as a :class:`Peak`
+        ``(value, f_hz, X, omega)``.
+
+        ``measure`` is a record name (default: :attr:`default_measure`) or a
+        ``casadi_hbm.measure(...)`` (computed from the points' X if the branch does not hold
+        it; needs the tracer).  With ``refine`` (and the tracer attached: a loaded branch has
+        none) the maximum is located between points, each trial a corrected solution on the
+        branch (``Tracer.refine_peak``): first around the best point, then around every other
+        local maximum of the points whose hump could be higher (a slope bound over its two
+        gaps, twice the steepest neighbouring slope, reaches the best so far) and that the
+        first searches did not cover; the largest wins.  Without refinement (or at an end of the range) the best
+        point is returned."""
+        name, vals, rec = self._measure(measure)
         if vals.size == 0:
             raise ValueError("the branch has no points")
         k = int(np.nanargmax(vals))
-        if refine and self.tracer is not None and 0 < k < vals.size - 1:
-            return self.tracer.refine_peak(self, record, k)
-        return float(vals[k]), float(self.freq_hz[k]), self.X[k].copy(), float(self.omega[k])
+        best = self._point_peak(vals, k)
+        if not (refine and self.tracer is not None and rec is not None):
+            return best
+        band = self.tracer.peak_band(self)
+        done = []
+        for i in _peak_candidates(vals, k):
+            if i in (0, vals.size - 1) or any(abs(self.omega[i] - w) <= band for w in done):
+                continue
+            if i != k and _hump_bound(vals, self.omega, self.s, i) < best.value:
+                continue                      # its hump cannot reach the best
+            pk = self.tracer.refine_peak(self, rec, i)
+            done.append(float(self.omega[i]))
+            if pk.value > best.value:
+                best = pk
+        return best
+
+    def _point_peak(self, vals, k) -> Peak:
+        return Peak(float(vals[k]), float(self.freq_hz[k]), self.X[k].copy(),
+                    float(self.omega[k]))
+
+    def __repr__(self):
+        lo, hi = (float(v) for v in self.f_range_hz)
+        out = f"Branch(status={self.status!r}, {lo:g}-{hi:g} Hz, {self.n_points} points"
+        name = self.default_measure
+        if name is not None and self.n_points and np.any(np.isfinite(self.records[name])):
+            v = np.asarray(self.records[name], dtype=float)
+            k = int(np.nanargmax(v))
+            out += f", peak {name} = {v[k]:.6g} at {self.freq_hz[k]:.6g} Hz (best point)"
+        return out + ")"
+
+    # -- persistence --------------------------------------------------------------------------
+    def metadata(self) -> dict:
+        """The run's metadata as plain JSON types: status, message, requested range (Hz),
+        parameters by name, nh, nt, solver, versions, timestamp (what ``save`` and the CSV
+        sidecar hold)."""
+        m = self.meta
+        out = {"status": self.status, "converged": self.converged, "message": self.message,
+               "f_range_hz": [float(v) for v in self.f_range_hz], "n_points": self.n_points,
+               "parameters": m.get("p", {}), "nh": m.get("nh"), "nt": m.get("nt"),
+               "solver": m.get("solver"), "system": m.get("system"),
+               "default_measure": self.default_measure, "condensed": m.get("condensed"),
+               "tol": m.get("tol"), "wall_s": _json_float(self.wall_s),
+               "versions": m.get("versions", {}), "timestamp_utc": m.get("timestamp_utc")}
+        return json.loads(json.dumps(out, default=_json_default))
 
     # -- persistence --------------------------------------------------------------------------
     def save(self, path):
-        """Save to ``.npz`` (arrays, records, status, message, meta)."""
+        """Save to ``.npz`` at exactly ``path`` (no extension is added): the arrays, records,
+        status, message, ``f_range_hz``, meta (parameters, nh, nt, solver, versions,
+        timestamp) in a JSON header."""
         arrays = {f"rec__{k}": np.asarray(v) for k, v in self.records.items()}
         if self.Z is not None:
             arrays["Z"] = self.Z
-        head = {"format": "casadi_hbm.Branch", "version": 1, "status": self.status,
-                "message": self.message, "f_range": list(map(float, self.f_range)),
-                "meta": self.meta, "wall_s": self.wall_s}
+        head = {"format": "casadi_hbm.Branch", "version": 2, "status": self.status,
+                "message": self.message, "f_range_hz": list(map(float, self.f_range_hz)),
+                "meta": self.meta, "wall_s": self.wall_s, "saved_utc": _utc_now(),
+                "saved_by": versions()}
         with open(path, "wb") as fh:      # a file object: numpy must not append ".npz"
             np.savez_compressed(fh, omega=self.omega, X=self.X, s=self.s, ds=self.ds,
                                 newton_iterations=self.newton_iterations,
                                 residual_norm=self.residual_norm,
-                                header=np.array(json.dumps(head)), **arrays)
+                                header=np.array(json.dumps(head, default=_json_default)),
+                                **arrays)
 
     @classmethod
     def load(cls, path) -> "Branch":
+        """A branch written by ``save`` (also version-1 files: ``f_range`` and the records
+        ``tip_amp``/``blade_amp`` are read as ``f_range_hz``, ``tip_amp_m``/``blade_amp_m``).
+        It has no tracer: ``peak`` returns the best point."""
         try:
             with np.load(path, allow_pickle=False) as z:
                 head = json.loads(str(z["header"]))
                 if head.get("format") != "casadi_hbm.Branch":
                     raise ValueError("not a casadi_hbm branch file")
-                recs = {k[5:]: z[k] for k in z.files if k.startswith("rec__")}
+                recs = {RENAMED_RECORDS.get(k[5:], k[5:]): z[k] for k in z.files
+                        if k.startswith("rec__")}
+                f_range = head["f_range_hz"] if "f_range_hz" in head else head["f_range"]
                 return cls(omega=z["omega"], X=z["X"], s=z["s"], ds=z["ds"],
                            newton_iterations=z["newton_iterations"],
                            residual_norm=z["residual_norm"], status=head["status"],
-                           message=head["message"], f_range=tuple(head["f_range"]),
+                           message=head["message"], f_range_hz=tuple(f_range),
                            records=recs, meta=head.get("meta", {}),
                            wall_s=head.get("wall_s", float("nan")),
                            Z=z["Z"] if "Z" in z.files else None)
         except (OSError, KeyError, ValueError, json.JSONDecodeError, EOFError) as e:
             raise ValueError(f"cannot load branch from {path!s}: {e}") from None
 
-    def to_csv(self, path):
-        """One row per point: frequency, arc length, step, Newton iterations, residual,
-        scalar records, and per-point vector records flattened (``name[i]``)."""
-        cols = {"freq_hz": self.freq_hz, "omega_rad_s": self.omega, "s": self.s, "ds": self.ds,
-                "newton_iterations": self.newton_iterations, "residual_norm": self.residual_norm}
+    def csv_columns(self) -> dict:
+        """Column name -> 1-D array of :meth:`to_csv`, in order."""
+        cols = {"f_hz": self.freq_hz, "omega_rad_s": self.omega, "arc_length": self.s,
+                "step": self.ds, "newton_iterations": self.newton_iterations,
+                "residual_rel": self.residual_norm}
         for k, v in self.records.items():
             v = np.asarray(v)
             if v.ndim == 1:
                 cols[k] = v
             elif v.ndim == 2 and v.shape[1] <= 64:
                 for i in range(v.shape[1]):
-                    cols[f"{k}[{i}]"] = v[:, i]
+                    cols[f"{k}_{i}"] = v[:, i]
+        return cols
+
+    def to_csv(self, path):
+        """Write the branch as a plain table and its metadata as a JSON sidecar.
+
+        ``path``: one header line (the column names, no comment lines), then one row per
+        point, comma-separated, full precision (``%.17g``); it reads as a table in pandas,
+        ``numpy.genfromtxt(names=True, delimiter=",")`` and ``csv.DictReader``.  Columns:
+        ``f_hz``, ``omega_rad_s``, ``arc_length``, ``step``, ``newton_iterations``,
+        ``residual_rel`` (see ``CSV_COLUMNS``), then every scalar record under its name (e.g.
+        ``tip_amp_m``) and every per-point vector record of at most 64 entries as
+        ``<name>_0``, ``<name>_1``, ... (e.g. ``blade_amp_m_0``); larger records (the
+        hysteresis loop) are left out and listed in the sidecar.
+
+        ``<path>.json`` (e.g. ``b.csv.json``; the full name plus ``.json``, so it never
+        collides with another file of the same stem): :meth:`metadata` (status, message,
+        ``f_range_hz``, parameters by name, nh, nt, solver, versions, timestamp), the column
+        descriptions and the omitted records.  Returns the sidecar's path."""
+        cols = self.csv_columns()
         names = list(cols)
-        data = np.column_stack([np.asarray(cols[n], dtype=float) for n in names]) if names else []
-        header = f"status={self.status}; {self.message}\n" + ",".join(names)
-        np.savetxt(path, data, delimiter=",", header=header, comments="# ", fmt="%.10g")
+        data = np.column_stack([np.asarray(cols[n], dtype=float) for n in names]) \
+            if self.n_points else np.zeros((0, len(names)))
+        np.savetxt(path, data, delimiter=",", header=",".join(names), comments="",
+                   fmt="%.17g")
+        desc = dict(CSV_COLUMNS)
+        for n in names[len(CSV_COLUMNS):]:
+            desc[n] = "record" if n in self.records else "entry of a vector record"
+        side = Path(str(path) + ".json")
+        meta = self.metadata() | {
+            "format": "casadi_hbm.Branch.csv", "csv": Path(path).name, "columns": desc,
+            "omitted_records": {k: list(np.shape(v)[1:]) for k, v in self.records.items()
+                                if k not in cols and not any(c.startswith(k + "_")
+                                                             for c in cols)},
+            "written_utc": _utc_now()}
+        side.write_text(json.dumps(meta, indent=1, default=_json_default) + "\n")
+        return side
+
+
+def _peak_candidates(vals, k):
+    """Point k, then the interior local maxima of the sampled measure, largest first."""
+    v = np.where(np.isfinite(vals), vals, -np.inf)
+    i = np.arange(1, v.size - 1)
+    loc = i[(v[i] >= v[i - 1]) & (v[i] >= v[i + 1]) & (v[i] > -np.inf)]
+    loc = loc[loc != k]
+    return [k] + [int(j) for j in loc[np.argsort(-v[loc], kind="stable")]]
+
+
+def _hump_bound(v, w, s, i, safety=2.0):
+    """How high the measure could rise between the points around local maximum i: on each
+    of its two gaps, ``(v_a + v_b + safety * L * h) / 2`` with L the steepest slope of the gap
+    and its outer neighbour (per Hz where the frequency is monotone there, else per arc)."""
+    lo, hi = max(i - 2, 0), min(i + 2, v.size - 1)
+    x = w[lo:hi + 1]
+    dx = np.diff(x)
+    if not (np.all(dx > 0) or np.all(dx < 0)):
+        x = s[lo:hi + 1]
+    y = v[lo:hi + 1]
+    h = np.abs(np.diff(x))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        d = np.abs(np.diff(y)) / np.where(h > 0, h, np.inf)
+    j = i - lo                                   # gaps j-1 (left of i) and j (right of i)
+    out = y[j]
+    for g, outer in ((j - 1, j - 2), (j, j + 1)):
+        if 0 <= g < h.size:
+            L = max(d[g], d[outer] if 0 <= outer < d.size else 0.0)
+            out = max(out, 0.5 * (y[g] + y[g + 1] + safety * L * h[g]))
+    return float(out)
+
+
+def _json_float(x):
+    x = float(x)
+    return x if math.isfinite(x) else None
+
+
+def _json_default(o):
+    if isinstance(o, np.generic):
+        return o.item()
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    raise TypeError(f"not JSON serialisable: {type(o).__name__}")

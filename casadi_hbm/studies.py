@@ -105,9 +105,9 @@ class _Response:
                                      options=ContinuationOptions(progress=False))
         self.status, self.converged, self.message = br.status, br.converged, br.message
         if br.n_points:
-            k = int(np.nanargmax(br.records["tip_amp"]))
+            k = int(np.nanargmax(br.records["tip_amp_m"]))
             self.interior = 0 < k < br.n_points - 1
-            self.amp, self.freq, self.X, self.omega = br.peak("tip_amp")
+            self.amp, self.freq, self.X, self.omega = br.peak("tip_amp_m")
         else:
             self.interior, self.X, self.omega = False, None, None
             self.amp = self.freq = math.nan

@@ -310,8 +310,8 @@ def _trace(case, options, compile):
            "worst_blade": -1, "n_points": br.n_points,
            "newton_per_point": float(br.newton_iterations.mean()) if br.n_points else math.nan}
     if br.n_points:
-        k = int(np.nanargmax(br.records["tip_amp"]))
-        amp, f_pk, X, w = br.peak("tip_amp")
+        k = int(np.nanargmax(br.records["tip_amp_m"]))
+        amp, f_pk, X, w = br.peak("tip_amp_m")
         out.update(peak_amp_m=float(amp), peak_freq_hz=float(f_pk),
                    peak_at_end=k in (0, br.n_points - 1), worst_blade=worst_blade(recs[1](X, w, p)))
     return out, replace(br, tracer=None), build_s

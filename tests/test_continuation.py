@@ -86,12 +86,12 @@ def test_disk_paper_and_pseudo_agree(disk_branches):
     for s, br in brs.items():
         assert br.converged, br.message
         _invariants(br, res, p, QUIET, paper=(s == "paper"))
-        peaks[s] = br.peak("tip_amp")
+        peaks[s] = br.peak("tip_amp_m")
     (a1, f1, *_), (a2, f2, *_) = peaks["pseudo"], peaks["paper"]
     assert abs(a1 - a2) / a2 < 1e-3
     assert abs(f1 - f2) < 0.02
     # the refined peak is above every traced point and inside the resonance region
-    assert a1 >= brs["pseudo"].records["tip_amp"].max()
+    assert a1 >= brs["pseudo"].records["tip_amp_m"].max()
     assert 549.0 < f1 < 551.8
 
 
@@ -99,7 +99,7 @@ def test_peak_is_resolved_to_1e3_hz(disk_branches):
     """Refining twice (from the refined point's neighbourhood) moves the peak < 1e-3 Hz."""
     res, p, brs = disk_branches
     br = brs["pseudo"]
-    a, f, X, w = br.peak("tip_amp")
+    a, f, X, w = br.peak("tip_amp_m")
     # a dense independent scan by fixed-frequency Newton around the peak
     from casadi_hbm.records import max_amplitude
     rec = max_amplitude(res, "tip")
@@ -120,7 +120,7 @@ def test_full_and_cyclic_peaks_agree(disk):
         res = ch.HBMResidual(disk.system(model), nh=3, nt=60)
         br = trace_frf(res, res.system.p(), 548, 552.5, options=QUIET)
         assert br.converged, br.message
-        pk[model] = br.peak("tip_amp")
+        pk[model] = br.peak("tip_amp_m")
     assert abs(pk["full"][0] - pk["cyclic"][0]) / pk["cyclic"][0] < 1e-6
     assert abs(pk["full"][1] - pk["cyclic"][1]) < 1e-4
 
@@ -144,11 +144,11 @@ def test_save_load_csv(tmp_path, cyclic_small):
     br.save(tmp_path / "b.npz")
     back = ch.Branch.load(tmp_path / "b.npz")
     np.testing.assert_array_equal(back.X, br.X)
-    np.testing.assert_array_equal(back.records["tip_amp"], br.records["tip_amp"])
+    np.testing.assert_array_equal(back.records["tip_amp_m"], br.records["tip_amp_m"])
     assert back.status == br.status and back.converged
-    assert back.peak("tip_amp", refine=False)[0] == br.records["tip_amp"].max()
+    assert back.peak("tip_amp_m", refine=False)[0] == br.records["tip_amp_m"].max()
     br.to_csv(tmp_path / "b.csv")
-    data = np.loadtxt(tmp_path / "b.csv", delimiter=",")
+    data = np.loadtxt(tmp_path / "b.csv", delimiter=",", skiprows=1)
     assert data.shape[0] == br.n_points
     np.testing.assert_allclose(data[:, 0], br.freq_hz, rtol=1e-9)
     (tmp_path / "bad.npz").write_bytes(b"not a file")
@@ -214,5 +214,5 @@ def test_save_keeps_the_given_name(tmp_path, cyclic_small):
 
 
 def test_paper_initial_points_must_fit_the_range(cyclic_small):
-    with pytest.raises(ValueError, match="df_init"):
-        trace_frf(cyclic_small, cyclic_small.system.p(), 545, 546, solver="paper", df_init=1.0)
+    with pytest.raises(ValueError, match="df_init_hz"):
+        trace_frf(cyclic_small, cyclic_small.system.p(), 545, 546, solver="paper", df_init_hz=1.0)

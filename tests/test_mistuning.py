@@ -20,7 +20,7 @@ def _peak(disk, model):
     p = res.system.p(N0=1124.0)
     br = ch.trace_frf(res, p, *F_RANGE, records=recs, options=OPTS)
     assert br.converged, br.message
-    amp, f, X, w = br.peak("tip_amp")
+    amp, f, X, w = br.peak("tip_amp_m")
     return amp, f, recs[1](X, w, p), br
 
 
@@ -59,8 +59,8 @@ def test_uniform_deviation_equals_scaled_tuned_disk():
 def test_random_mistuning_localises(tuned_cyclic):
     disk = ch.BladedDisk.mistuned(level=0.02, seed=3, n_sectors=NB)
     amp, f, blades, br = _peak(disk, "full")
-    assert br.records["blade_amp"].shape == (br.n_points, NB)
-    assert np.allclose(br.records["blade_amp"].max(axis=1), br.records["tip_amp"], rtol=1e-12)
+    assert br.records["blade_amp_m"].shape == (br.n_points, NB)
+    assert np.allclose(br.records["blade_amp_m"].max(axis=1), br.records["tip_amp_m"], rtol=1e-12)
     j = ch.worst_blade(blades)
     assert blades[j] == pytest.approx(amp, rel=1e-12)
     # the worst blade responds more than the tuned disk, the blades no longer agree

@@ -30,7 +30,7 @@ def _peak(res, n0, a0=0.0):
     br = ch.trace_frf(res, res.system.p(N0=n0, A0=a0), 545, 556,
                       options=ch.ContinuationOptions(progress=False))
     assert br.converged
-    amp, f, _, _ = br.peak("tip_amp")
+    amp, f, _, _ = br.peak("tip_amp_m")
     return amp, f
 
 

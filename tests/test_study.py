@@ -83,7 +83,7 @@ def test_rows_equal_single_traces(reference):
     res = ch.HBMResidual(disk.system("full"), nh=2, nt=30)
     br = ch.trace_frf(res, res.system.p(N0=700.0), 577.0, 586.0,
                       options=ch.ContinuationOptions(progress=False))
-    amp, f, X, w = br.peak("tip_amp")
+    amp, f, X, w = br.peak("tip_amp_m")
     assert float(rows[2]["peak_amp_m"]) == pytest.approx(amp, rel=1e-12)
     assert float(rows[2]["peak_freq_hz"]) == pytest.approx(f, rel=1e-12)
     blades = ch.blade_amplitudes(res)(X, w, res.system.p(N0=700.0))
@@ -98,7 +98,7 @@ def test_rows_equal_single_traces(reference):
     # the branch files hold the traced responses, every blade's among them
     b = ch.Branch.load(out / rows[2]["branch_file"])
     assert b.n_points == br.n_points and np.array_equal(b.omega, br.omega)
-    assert b.records["blade_amp"].shape == (b.n_points, 6)
+    assert b.records["blade_amp_m"].shape == (b.n_points, 6)
     assert c.mistuned and json.loads((out / "study.json").read_text())["cases"][2]["case_id"] \
         == rows[2]["case_id"]
 

@@ -1,0 +1,71 @@
+"""One unit convention: trace_frf takes Hz (f_start_hz, f_end_hz) and refuses a range that is
+plainly rad/s; Branch.f_range_hz, Peak.f_hz in Hz and omega in rad/s."""
+import numpy as np
+import pytest
+
+import casadi_hbm as ch
+from casadi_hbm.continuation import ContinuationOptions, natural_frequencies_hz
+from conftest import jenkins_oscillator
+
+QUIET = ContinuationOptions(progress=False)
+
+
+def test_natural_frequencies_are_the_linear_modes(disk):
+    s = disk.system("cyclic")
+    p = s.p()
+    m = disk.modes()
+    free, bonded = natural_frequencies_hz(s, p, 1), natural_frequencies_hz(s, p, 1, bonded=True)
+    assert free[0] == pytest.approx(m["frictionless_hz"][1], rel=1e-9)
+    assert bonded[0] == pytest.approx(m["bonded_hz"][1], rel=1e-9)
+    one = jenkins_oscillator()
+    f0 = np.sqrt(1e4) / (2 * np.pi)
+    fb = np.sqrt(1e4 + 5e4) / (2 * np.pi)
+    assert natural_frequencies_hz(one, one.p())[0] == pytest.approx(f0, rel=1e-12)
+    assert natural_frequencies_hz(one, one.p(), bonded=True)[0] == pytest.approx(fb, rel=1e-12)
+
+
+def test_rad_per_s_passed_as_hz_is_refused(cyclic_small):
+    res = cyclic_small
+    p = res.system.p()
+    lo, hi = 2 * np.pi * 545.0, 2 * np.pi * 556.0            # rad/s values, given as Hz
+    with pytest.raises(ValueError) as e:
+        ch.trace_frf(res, p, lo, hi, options=QUIET)
+    msg = str(e.value)
+    assert "f_start_hz" in msg and "f_end_hz" in msg and "pass frequencies in Hz" in msg
+    assert f"{lo:g}" in msg and "545..556 Hz" in msg and "549.1" in msg
+    # the same range in Hz traces
+    br = ch.trace_frf(res, p, 545.0, 556.0, options=QUIET)
+    assert br.converged and br.f_range_hz == (545.0, 556.0)
+    # and the check can be switched off (it is a Hz range far above every mode)
+    br = ch.trace_frf(res, p, lo, lo + 1.0, options=QUIET, check_units=False)
+    assert br.n_points > 0
+
+
+def test_off_resonance_sweeps_are_not_refused(cyclic_small):
+    res = cyclic_small
+    p = res.system.p()
+    for lo, hi in [(100.0, 120.0), (300.0, 400.0), (2900.0, 3000.0), (20000.0, 20100.0)]:
+        ch.check_frequency_range(res, p, lo, hi)        # no error
+    one = jenkins_oscillator()                          # modes 15.9 Hz (free), 39 Hz (bonded)
+    r1 = ch.HBMResidual(one, nh=3, nt=64)
+    br = ch.trace_frf(r1, one.p(), 1.0, 5.0, options=QUIET)      # quasi-static, below both
+    assert br.converged
+    ch.check_frequency_range(r1, one.p(), 60.0, 70.0)            # within a factor 2 of 39 Hz
+    with pytest.raises(ValueError, match="f_start_hz"):
+        ch.check_frequency_range(r1, one.p(), 2 * np.pi * 14.0, 2 * np.pi * 18.0)
+
+
+def test_peak_units_and_names(cyclic_small):
+    res = cyclic_small
+    br = ch.trace_frf(res, res.system.p(), 548.0, 552.0, options=QUIET)
+    pk = br.peak()
+    assert isinstance(pk, ch.Peak) and pk._fields == ("value", "f_hz", "X", "omega")
+    assert pk.omega == pytest.approx(2 * np.pi * pk.f_hz, rel=1e-15)
+    assert 548.0 < pk.f_hz < 552.0
+    with pytest.raises(ValueError, match="f_start_hz"):
+        ch.trace_frf(res, res.system.p(), -1.0, 552.0)
+    with pytest.raises(ValueError, match="f_start_hz and f_end_hz must differ"):
+        ch.trace_frf(res, res.system.p(), 550.0, 550.0)
+    # keyword callers use the new names
+    b2 = ch.trace_frf(res, res.system.p(), f_start_hz=548.0, f_end_hz=549.0, options=QUIET)
+    assert b2.f_range_hz == (548.0, 549.0)
