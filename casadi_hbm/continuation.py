@@ -186,8 +186,11 @@ class Tracer:
     """Traces frequency responses of one residual at one parameter vector ``p``.
 
     ``records`` are :class:`Record` objects evaluated at every accepted point on the full
-    coefficients X (default: the largest tip amplitude, if the system has a "tip" group, and
-    the hysteresis of contact 0).  With ``options.condense`` the unknowns are the contact
+    coefficients X (default ``records.default_records``: ``tip_amp_m`` if the system has a
+    "tip" group, else ``amp_m``, and the hysteresis of contact 0); ``measure`` (a
+    ``casadi_hbm.measure(...)`` or scalar Record) is added to them and becomes the branch's
+    default measure (``meta["measure"]``, used by ``Branch.peak()``).  Measures are bound to
+    the full residual here.  With ``options.condense`` the unknowns are the contact
     coordinates (``self.res`` is then a :class:`~casadi_hbm.condense.CondensedResidual`) and
     X is recovered at every accepted point.
     """
@@ -784,6 +787,12 @@ def natural_frequencies_hz(system, p, h=1, bonded=False, near_hz=None, k=6) -> n
     (its ``harmonic_terms`` included), with every contact removed (frictionless) or, with
     ``bonded``, replaced by a spring of its kx at ``p``.  Above ``MODES_DENSE_LIMIT`` DOFs
     only the ``k`` modes nearest ``near_hz`` (required then).  Rigid-body modes give 0."""
+    return _modes(system, p, h, bonded, near_hz, k)[0]
+
+
+def _modes(system, p, h, bonded, near_hz=None, k=6):
+    """(frequencies in Hz, modal force of harmonic h's excitation per mode relative to the
+    modal forces' root sum of squares), ascending."""
     import scipy.linalg as sla
     n = system.ndof
     K = system.K + sum(t[2](h) * t[0] for t in system.harmonic_terms)
@@ -792,39 +801,58 @@ def natural_frequencies_hz(system, p, h=1, bonded=False, near_hz=None, k=6) -> n
         B = system.contact_matrix()
         K = K + B.T @ sp.diags(kx) @ B
     if n <= MODES_DENSE_LIMIT:
-        lam = sla.eigh(sp.csr_matrix(K).toarray(), system.M.toarray(), eigvals_only=True,
-                       check_finite=False)
+        lam, V = sla.eigh(sp.csr_matrix(K).toarray(), system.M.toarray(), check_finite=False)
     else:
         if near_hz is None:
             raise ValueError("near_hz is required for a system this large")
-        lam = spla.eigsh(sp.csc_matrix(K), k=min(k, n - 2), M=sp.csc_matrix(system.M),
-                         sigma=(2 * np.pi * near_hz) ** 2, which="LM",
-                         return_eigenvectors=False)
-    return np.sort(np.sqrt(np.clip(lam.real, 0.0, None)) / (2 * np.pi))
+        lam, V = spla.eigsh(sp.csc_matrix(K), k=min(k, n - 2), M=sp.csc_matrix(system.M),
+                            sigma=(2 * np.pi * near_hz) ** 2, which="LM")
+    order = np.argsort(lam.real)
+    lam, V = lam.real[order], V[:, order]
+    vals = system.param_dict(p)
+    F = np.zeros((2, n))
+    for f in system.forcing:
+        if f.harmonic == h:
+            sc = vals[f.scale] if isinstance(f.scale, str) else float(f.scale)
+            F[0] += sc * np.asarray(f.cos_amp, dtype=float)
+            if f.sin_amp is not None:
+                F[1] += sc * np.asarray(f.sin_amp, dtype=float)
+    # V is M-orthonormal: modal forces, relative to their root sum of squares over all
+    # modes, sqrt(F M^-1 F^T)
+    q = np.linalg.norm(F @ V, axis=0)
+    Minv_F = spla.spsolve(sp.csc_matrix(system.M), F.T).reshape(n, 2)
+    ref = float(np.sqrt(max(np.sum(F.T * Minv_F), 0.0)))
+    return np.sqrt(np.clip(lam, 0.0, None)) / (2 * np.pi), q / ref if ref > 0 else q * 0.0
 
 
-def _mode_bands(residual, p, lo, hi):
+def _mode_bands(residual, p, lo, hi, rtol=1e-6):
     """(a, b) Hz intervals where a resonance of a forced harmonic can lie, for ranges near
-    [lo, hi] Hz and near [lo, hi] / (2 pi): per mode, frictionless .. bonded, divided by the harmonic (cached on the
-    residual per harmonic and contact stiffnesses)."""
+    [lo, hi] Hz and near [lo, hi] / (2 pi): per mode that the excitation of harmonic h
+    forces (relative modal force above ``rtol``; the modes of the other nodal diameters
+    of a tuned disk are not), frictionless .. bonded, divided by h (cached on the residual
+    per harmonic and contact stiffnesses)."""
     sysm = residual.system
     kx = tuple(float(v) for v in sysm.contact_values(p)[:, 0]) if sysm.contacts else ()
     cache = residual.__dict__.setdefault("_mode_band_cache", {})
+    key0 = tuple(float(v) for v in p)
     bands = []
     for h in sorted({int(f.harmonic) for f in sysm.forcing if f.harmonic >= 1}):
         big = sysm.ndof > MODES_DENSE_LIMIT
         centres = (np.sqrt(lo * hi) * h, np.sqrt(lo * hi) * h / (2 * np.pi)) if big else (None,)
         for c in centres:
-            key = (h, kx, c)
+            key = (h, kx, c, key0)
             if key not in cache:
-                free = natural_frequencies_hz(sysm, p, h, False, c)
-                bond = natural_frequencies_hz(sysm, p, h, True, c) if kx else free
+                free = _modes(sysm, p, h, False, c)
+                bond = _modes(sysm, p, h, True, c) if kx else free
+                cache.clear() if len(cache) > 64 else None
                 cache[key] = (free, bond)
-            free, bond = cache[key]
-            if big:      # nearest modes only: each mode its own point band
-                bands += [(f / h, f / h) for f in np.concatenate([free, bond])]
+            (ff, qf), (fb, qb) = cache[key]
+            if big:      # nearest modes only: each forced mode its own point band
+                bands += [(f / h, f / h) for f, q in zip(np.r_[ff, fb], np.r_[qf, qb])
+                          if q > rtol]
             else:        # adding the contact springs raises every mode (interlacing)
-                bands += [(a / h, b / h) for a, b in zip(free, bond)]
+                bands += [(a / h, b / h) for a, b, u, v in zip(ff, fb, qf, qb)
+                          if max(u, v) > rtol]
     return bands
 
 
@@ -833,8 +861,9 @@ def check_frequency_range(residual, p, f_start_hz, f_end_hz):
 
     It is refused only when both hold: read in Hz, the range lies farther than a factor
     ``NEAR_FACTOR`` (2) from every possible resonance of a forced harmonic h (the undamped
-    natural frequencies of the system seen by h, from frictionless to bonded contacts,
-    divided by h); read as rad/s (divided by 2 pi), it contains one.  A sweep merely off
+    natural frequencies of the system seen by h whose modes that harmonic's excitation
+    forces, from frictionless to bonded contacts, divided by h); read as rad/s (divided by
+    2 pi), it contains one.  A sweep merely off
     resonance (below the first mode, or within a factor 2 of a mode) always passes.  Systems
     with cubic springs (whose resonances move with the amplitude) or without harmonic forcing
     are not checked.  Raises ValueError naming f_start_hz/f_end_hz with both readings."""

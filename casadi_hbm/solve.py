@@ -91,8 +91,12 @@ def newton(fun_jac, x0, r_scale=1.0, tol=1e-9, max_iter=50, max_backtracks=8):
 
 
 def solve_at(residual, omega, p, x0=None, tol=1e-9, max_iter=50) -> NewtonResult:
-    """Periodic solution at a fixed frequency ``omega`` (rad/s) by Newton from ``x0``
-    (default: the frictionless linear solution).  Tolerance relative to ||Fe||_2."""
+    """Periodic solution at a fixed angular frequency ``omega`` (rad/s, i.e. 2 pi f_hz; unlike
+    ``trace_frf``, which takes Hz) by Newton from ``x0`` (default: the frictionless linear
+    solution).  Tolerance relative to ||Fe||_2.
+
+    No unit check here: a single frequency cannot tell rad/s from Hz (a quasi-static or
+    off-resonance solve is legitimate anywhere)."""
     omega = check_real("omega", omega, lo=0, lo_open=True)
     p = check_array("p", p, shape=(len(residual.system.params),))
     if x0 is None:

@@ -112,27 +112,37 @@ def _fine_max(res, p, rec, f_lo, f_hi, x0, n):
     return best
 
 
-def test_peak_finds_the_highest_tooth_between_branch_points(chain_res):
-    """The issue's case: the third mass's RMS peaks in stick/slip teeth 3e-5 Hz wide; the
-    highest lies between two branch points and was missed (the lower tooth returned)."""
+@pytest.fixture(scope="module")
+def chain_top(chain_res):
+    """Independent reference of the chain's highest RMS of mass 3: a fine trace through the
+    resonance (2e-4 of 0.0008 Hz per step at most), then Newton on a grid of 2e-9 Hz around
+    its best point, each solve from its neighbour."""
     res = chain_res
     p = res.system.p()
-    m = ch.measure("rms", dof=2)
-    br = ch.trace_frf(res, p, 0.05, 0.3, measure=m, options=QUIET)
-    assert br.converged, br.message
-    pk = br.peak()
-    rec = m.bind(res)
-    # independent dense check: a fine trace through the resonance, then Newton on a grid of
-    # 2e-9 Hz around its best point
+    rec = ch.measure("rms", dof=2).bind(res)
     dense = ch.trace_frf(res, p, 0.0700, 0.0708, records=[rec], options=ContinuationOptions(
         progress=False, max_domega=2e-4, ds=1e-3, ds_max=1e-3, max_points=20000))
     assert dense.converged
-    k = int(np.argmax(dense.records[m.name]))
+    k = int(np.argmax(dense.records[rec.name]))
     fk = dense.freq_hz[k]
     v_ref, f_ref = _fine_max(res, p, rec, fk - 4e-7, fk + 4e-7, dense.X[k], 401)
+    return v_ref, f_ref, dense.records[rec.name].max()
+
+
+@pytest.mark.parametrize("f_range", [(0.05, 0.5), (0.04, 0.2)])
+def test_peak_finds_the_highest_tooth_between_branch_points(chain_res, chain_top, f_range):
+    """The issue's case: the third mass's RMS peaks in stick/slip teeth ~3e-5 Hz wide; the
+    highest lies between two branch points.  Over 0.05-0.5 Hz the former refinement returned
+    a lower tooth, 28.1157 at 0.070488 Hz, 4e-4 below the top (28.1270 at 0.070396 Hz)."""
+    res = chain_res
+    m = ch.measure("rms", dof=2)
+    br = ch.trace_frf(res, res.system.p(), *f_range, measure=m, options=QUIET)
+    assert br.converged, br.message
+    pk = br.peak()
+    v_ref, f_ref, dense_max = chain_top
     assert pk.value == pytest.approx(v_ref, rel=1e-6)
     assert abs(pk.f_hz - f_ref) < 1e-8
-    assert pk.value >= dense.records[m.name].max() * (1 - 1e-9)
+    assert pk.value >= dense_max * (1 - 1e-9)
     # the branch's best point sits on another, lower tooth
     kb = int(np.argmax(br.records[m.name]))
     assert abs(br.freq_hz[kb] - pk.f_hz) > 2e-5

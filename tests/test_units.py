@@ -69,3 +69,32 @@ def test_peak_units_and_names(cyclic_small):
     # keyword callers use the new names
     b2 = ch.trace_frf(res, res.system.p(), f_start_hz=548.0, f_end_hz=549.0, options=QUIET)
     assert b2.f_range_hz == (548.0, 549.0)
+
+
+def test_full_model_and_large_systems(disk, monkeypatch):
+    """The full disk: only forced modes count; a mistuned disk (every mode forced, a dense
+    spectrum) cannot tell and passes.  Above MODES_DENSE_LIMIT DOFs only the modes nearest
+    each reading are computed (sparse shift-invert); they are modes of the dense problem and
+    give the same decisions."""
+    import casadi_hbm.continuation as cont
+    s = disk.system("full")                                   # 120 DOFs
+    p = s.p()
+    dense = cont.natural_frequencies_hz(s, p, 1)
+    res = ch.HBMResidual(s, nh=1, nt=30)
+    # dense: every mode, but only the forced ones count (EO 1 forces ND 1 only; the full
+    # disk has modes of other nodal diameters at 3468 Hz)
+    assert np.min(np.abs(dense - 3467.9)) < 0.1
+    with pytest.raises(ValueError, match="pass frequencies in Hz"):
+        ch.check_frequency_range(res, p, 2 * np.pi * 545.0, 2 * np.pi * 556.0)
+    mis = ch.BladedDisk.mistuned(level=0.02, seed=3).system("full")   # every mode forced
+    ch.check_frequency_range(ch.HBMResidual(mis, nh=1, nt=30), mis.p(), 3424.0, 3493.0)
+    monkeypatch.setattr(cont, "MODES_DENSE_LIMIT", 50)
+    near = cont.natural_frequencies_hz(s, p, 1, near_hz=550.0)
+    assert near.size == 6 and np.all(np.min(np.abs(near[:, None] - dense), axis=1) < 1e-6)
+    assert np.all(np.abs(near - 550.0) <= np.sort(np.abs(dense - 550.0))[5] + 1e-6)
+    with pytest.raises(ValueError, match="near_hz"):
+        cont.natural_frequencies_hz(s, p, 1)
+    with pytest.raises(ValueError, match="pass frequencies in Hz"):
+        ch.check_frequency_range(res, p, 2 * np.pi * 545.0, 2 * np.pi * 556.0)
+    ch.check_frequency_range(res, p, 545.0, 556.0)
+    ch.check_frequency_range(res, p, 100.0, 200.0)
