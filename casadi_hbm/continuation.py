@@ -834,17 +834,17 @@ def _mode_bands(residual, p, lo, hi, rtol=1e-6):
     sysm = residual.system
     kx = tuple(float(v) for v in sysm.contact_values(p)[:, 0]) if sysm.contacts else ()
     cache = residual.__dict__.setdefault("_mode_band_cache", {})
-    key0 = tuple(float(v) for v in p)
     bands = []
     for h in sorted({int(f.harmonic) for f in sysm.forcing if f.harmonic >= 1}):
         big = sysm.ndof > MODES_DENSE_LIMIT
         centres = (np.sqrt(lo * hi) * h, np.sqrt(lo * hi) * h / (2 * np.pi)) if big else (None,)
         for c in centres:
-            key = (h, kx, c, key0)
+            key = (h, kx, c)          # relative modal forces do not depend on the scale
             if key not in cache:
                 free = _modes(sysm, p, h, False, c)
                 bond = _modes(sysm, p, h, True, c) if kx else free
-                cache.clear() if len(cache) > 64 else None
+                if len(cache) > 64:
+                    cache.clear()
                 cache[key] = (free, bond)
             (ff, qf), (fb, qb) = cache[key]
             if big:      # nearest modes only: each forced mode its own point band

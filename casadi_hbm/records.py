@@ -93,8 +93,9 @@ def measure(kind="max", *, dof=None, group=None, b=None, contact=None, k=1, name
     is the largest of theirs (the worst DOF).
 
     The default ``name`` says what it is, with its unit: ``<coordinate>_<kind>_m`` with the
-    coordinate ``dof2``, ``dof0_1`` (a list), the group's name, ``rel`` (b), ``contact0``, or
-    nothing (every DOF), and the kind ``amp`` (max), ``rms`` or ``h<k>_amp``: e.g.
+    coordinate ``dof2``, ``dof0_1`` (a list), the group's name (characters other than letters
+    and digits as ``_``), ``rel`` (b), ``contact0``, or nothing (every DOF), and the kind
+    ``amp`` (max), ``rms`` or ``h<k>_amp``: e.g.
     ``tip_amp_m`` (the bladed disk's default record), ``dof2_rms_m``, ``dof0_h1_amp_m``,
     ``contact0_amp_m``, ``amp_m``.  Names are valid CSV column names.
 
@@ -113,10 +114,10 @@ def measure(kind="max", *, dof=None, group=None, b=None, contact=None, k=1, name
             raise ValueError(f"dof = {dof!r} must be a DOF index or a non-empty list of them")
         label = "dof" + "_".join(str(int(d)) for d in idx)
     elif group is not None:
-        if not isinstance(group, str) or not group.isidentifier():
+        if not isinstance(group, str) or not group:
             raise ValueError(f"group = {group!r} must be the name of a DOF group; use dof= "
                              "for indices")
-        label = group
+        label = "".join(c if c.isalnum() else "_" for c in group)    # a valid column name
     elif b is not None:
         label = "rel"
     elif contact is not None:

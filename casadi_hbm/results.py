@@ -174,8 +174,8 @@ class Branch:
         branch (``Tracer.refine_peak``): first around the best point, then around every other
         local maximum of the points whose hump could be higher (a slope bound over its two
         gaps, twice the steepest neighbouring slope, reaches the best so far) and that the
-        first searches did not cover; the largest wins.  Without refinement (or at an end of the range) the best
-        point is returned."""
+        first searches did not cover; the largest wins.  Without refinement (or at an end of
+        the range) the best point is returned."""
         name, vals, rec = self._measure(measure)
         if vals.size == 0:
             raise ValueError("the branch has no points")
