@@ -307,12 +307,10 @@ class Branch:
         for n in names[len(CSV_COLUMNS):]:
             desc[n] = "record" if n in self.records else "entry of a vector record"
         side = Path(str(path) + ".json")
-        meta = self.metadata() | {
-            "format": "casadi_hbm.Branch.csv", "csv": Path(path).name, "columns": desc,
-            "omitted_records": {k: list(np.shape(v)[1:]) for k, v in self.records.items()
-                                if k not in cols and not any(c.startswith(k + "_")
-                                                             for c in cols)},
-            "written_utc": _utc_now()}
+        omitted = {k: list(np.shape(v)[1:]) for k, v in self.records.items()
+                   if k not in cols and not any(c.startswith(k + "_") for c in cols)}
+        meta = {"format": "casadi_hbm.Branch.csv", "csv": Path(path).name} | self.metadata() \
+            | {"columns": desc, "omitted_records": omitted, "written_utc": _utc_now()}
         side.write_text(json.dumps(meta, indent=1, default=_json_default) + "\n")
         return side
 
