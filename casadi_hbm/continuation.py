@@ -856,7 +856,7 @@ def _mode_bands(residual, p, lo, hi, rtol=1e-6):
     return bands
 
 
-def check_frequency_range(residual, p, f_start_hz, f_end_hz):
+def check_frequency_range(residual, p, f_start_hz, f_end_hz, names=("f_start_hz", "f_end_hz")):
     """Refuse a frequency range that is plainly in rad/s although the argument is Hz.
 
     It is refused only when both hold: read in Hz, the range lies farther than a factor
@@ -866,7 +866,8 @@ def check_frequency_range(residual, p, f_start_hz, f_end_hz):
     2 pi), it contains one.  A sweep merely off
     resonance (below the first mode, or within a factor 2 of a mode) always passes.  Systems
     with cubic springs (whose resonances move with the amplitude) or without harmonic forcing
-    are not checked.  Raises ValueError naming f_start_hz/f_end_hz with both readings."""
+    are not checked.  Raises ValueError naming the arguments (``names``, e.g. the CLI's
+    ``("--fmin", "--fmax")``) with both readings."""
     sysm = residual.system
     if sysm.cubic_springs or not any(f.harmonic >= 1 for f in sysm.forcing):
         return
@@ -882,12 +883,13 @@ def check_frequency_range(residual, p, f_start_hz, f_end_hz):
     nearest = min(bands, key=lambda b: min(abs(np.log(b[0] / hi)), abs(np.log(b[1] / lo)))
                   if b[0] > 0 else abs(np.log(b[1] / lo)))
     shown = ", ".join(_band_str(b) for b in in_rad[:3])
+    way_out = ", or check_units=False if the range is meant" \
+        if tuple(names) == ("f_start_hz", "f_end_hz") else ""
     raise ValueError(
-        f"f_start_hz, f_end_hz = {f_start_hz:g}, {f_end_hz:g}: {lo:g}..{hi:g} Hz is more than "
+        f"{names[0]}, {names[1]} = {f_start_hz:g}, {f_end_hz:g}: {lo:g}..{hi:g} Hz is more than "
         f"a factor {NEAR_FACTOR:g} from every natural frequency of the system (nearest "
         f"{_band_str(nearest)}); read as rad/s it would be {rlo:.4g}..{rhi:.4g} Hz, which "
-        f"contains the mode at {shown}: pass frequencies in Hz (omega / 2 pi), or "
-        "check_units=False if the range is meant")
+        f"contains the mode at {shown}: pass frequencies in Hz (omega / 2 pi){way_out}")
 
 
 def _band_str(b):

@@ -53,6 +53,10 @@ def test_off_resonance_sweeps_are_not_refused(cyclic_small):
     ch.check_frequency_range(r1, one.p(), 60.0, 70.0)            # within a factor 2 of 39 Hz
     with pytest.raises(ValueError, match="f_start_hz"):
         ch.check_frequency_range(r1, one.p(), 2 * np.pi * 14.0, 2 * np.pi * 18.0)
+    cli = r"^--fmin, --fmax = 87.9646, 113.097: .*in Hz \(omega / 2 pi\)$"
+    with pytest.raises(ValueError, match=cli):
+        ch.check_frequency_range(r1, one.p(), 2 * np.pi * 14.0, 2 * np.pi * 18.0,
+                                 names=("--fmin", "--fmax"))
 
 
 def test_peak_units_and_names(cyclic_small):
