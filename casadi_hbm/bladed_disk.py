@@ -30,7 +30,7 @@ import numpy as np
 import scipy.linalg as sla
 
 from ._validate import check_int, check_real
-from .system import Contact, Forcing, MechanicalSystem
+from .system import Contact, Forcing, MechanicalSystem, check_contact_param
 
 TIP, MIDDLE, ROOT, DISK = range(4)
 DOF_NAMES = ("tip", "middle", "root", "disk")
@@ -90,9 +90,11 @@ class BladedDisk:
                 continue
             if f.name.startswith("m_"):
                 check_real(f.name, v, lo=0, lo_open=True)
-            elif f.name.startswith(("k_", "c_")) or f.name in ("kx", "mu", "a0"):
+            elif f.name.startswith(("k_", "c_")):
                 check_real(f.name, v, lo=0)
-            elif f.name in ("n0", "e0"):
+            elif f.name in ("kx", "mu", "n0", "a0"):
+                check_contact_param(f.name, v)      # the system's one rule (N0 > 0, ...)
+            elif f.name == "e0":
                 check_real(f.name, v)
         check_int("engine_order", self.engine_order, lo=0, hi=self.n_sectors - 1)
 

@@ -1,14 +1,29 @@
-"""The ``casadi-hbm`` command line.  User errors print one line and exit with status 2."""
+"""casadi-hbm: steady forced vibration of the friction-damped bladed disk of Table 1 by the
+multi-harmonic balance method.
+
+User errors print one line and exit with status 2; Ctrl-C or SIGTERM prints one line and exits
+with status 130 (frf keeps the points traced so far in its output files); a computation that
+does not finish (a trace that does not cover the range, an optimisation that fails) exits with
+status 1.  Output files are written exactly at the path given (missing folders are created);
+--plot takes its format from the extension, a path without one is written as PNG."""
 from __future__ import annotations
 
 import argparse
 import json
+import os
+import signal
 import sys
+import textwrap
+import threading
 import time
 
 import numpy as np
 
+from . import __version__
 from .bladed_disk import BladedDisk
+from ._validate import check_int, check_real
+from .harmonics import NH_MAX, NT_MAX, check_nh_nt
+from .system import check_contact_param
 
 
 class _Parser(argparse.ArgumentParser):
@@ -17,8 +32,24 @@ class _Parser(argparse.ArgumentParser):
         raise SystemExit(2)
 
 
+class _Help(argparse.ArgumentDefaultsHelpFormatter, argparse.RawDescriptionHelpFormatter):
+    """Descriptions as written; "(default: X)" after every option that takes a value and has a
+    default (not after on/off flags, nor after a default of None, which the help explains)."""
+
+    def _get_help_string(self, action):
+        h = action.help or ""
+        if ("%(default)" in h or action.default in (None, argparse.SUPPRESS)
+                or action.nargs == 0 or not action.option_strings):
+            return h
+        return h + " (default: %(default)s)"
+
+
 class UserError(Exception):
     """A bad argument detected by a command: reported in one line, exit status 2."""
+
+
+class Interrupted(Exception):
+    """Ctrl-C/SIGTERM after a command saved what it had: reported in one line, exit status 130."""
 
 
 def _finite(v):
@@ -42,12 +73,23 @@ def _json(out) -> str:
     return json.dumps(_finite(out), allow_nan=False)
 
 
+def _stage(args):
+    """Progress lines on stderr, one per stage, only on a terminal (and never with --json)."""
+    if getattr(args, "json", False) or getattr(args, "quiet", False) or not sys.stderr.isatty():
+        return None
+    t0 = time.perf_counter()
+
+    def say(msg):
+        sys.stderr.write(f"  [{time.perf_counter() - t0:6.1f} s] {msg}\n")
+        sys.stderr.flush()
+    return say
+
+
 def _writable(option, path, is_dir=False):
     """Fail before the computation if an output path cannot be written.  Missing folders are
     created later (``mkdir -p``), so the first *existing* ancestor must be a writable folder;
     the path is made absolute first (the ancestors of a relative path end in the working
     folder, not in "")."""
-    import os
     if path is None:
         return
     target = os.path.abspath(path)
@@ -58,12 +100,49 @@ def _writable(option, path, is_dir=False):
         raise UserError(f"{option} {path}: {probe} is not a writable folder")
 
 
+PLOT_DEFAULT_FORMAT = "png"
+"""Format of a --plot path without an extension."""
+
+
+def plot_formats() -> dict:
+    """The file formats matplotlib can write: extension -> description."""
+    import matplotlib.figure
+    return matplotlib.figure.Figure().canvas.get_supported_filetypes()
+
+
+def _output_file(option, path, formats=None):
+    """Check an output file path before the work starts (the one rule for every output file:
+    written exactly at the path given, missing folders created; ``formats``: the extensions
+    allowed, a path without one taking the default format)."""
+    if path is None:
+        return
+    if not path.strip():
+        raise UserError(f"{option} needs a file path, got an empty one")
+    if path.endswith(("/", os.sep)) or os.path.isdir(path):
+        raise UserError(f"{option} {path}: is a folder; give a file path")
+    _writable(option, path)
+    if os.path.exists(path) and not os.access(path, os.W_OK):
+        raise UserError(f"{option} {path}: the file exists and is not writable")
+    ext = os.path.splitext(path)[1][1:].lower()
+    if formats is not None and ext and ext not in formats:
+        raise UserError(f"{option} {path}: unknown format '.{ext}'; allowed "
+                        f"{', '.join(sorted(formats))} (no extension: {PLOT_DEFAULT_FORMAT})")
+
+
+def _parent_dirs(path):
+    folder = os.path.dirname(os.path.abspath(path))
+    try:
+        os.makedirs(folder, exist_ok=True)
+    except OSError as e:
+        raise UserError(f"{path}: cannot create the folder {folder} ({e.strerror})") from None
+
+
 def _cmd_modes(args):
+    check_int("--sectors", args.sectors, lo=3, hi=100000)
     bd = BladedDisk(n_sectors=args.sectors)
     out = bd.modes()
     if args.nd is not None:
-        if not 0 <= args.nd <= bd.n_sectors // 2:
-            raise UserError(f"--nd = {args.nd} is out of range; allowed [0, {bd.n_sectors // 2}]")
+        check_int("--nd", args.nd, lo=0, hi=bd.n_sectors // 2)
         i = out["nd"].index(args.nd)
         out = {k: [v[i]] for k, v in out.items()}
     if args.json:
@@ -76,24 +155,20 @@ def _cmd_modes(args):
 
 
 def _check_frf_args(args):
-    if not args.fmin > 0:
-        raise UserError(f"--fmin = {args.fmin:g} is out of range; allowed (0, inf)")
+    """Every frf argument by the library's own rules, named by its flag."""
+    check_real("--fmin", args.fmin, lo=0, lo_open=True)
+    check_real("--fmax", args.fmax, lo=0, lo_open=True)
     if not args.fmin < args.fmax:
         raise UserError(f"--fmin = {args.fmin:g} must be below --fmax = {args.fmax:g}")
-    if args.n0 < 0:
-        raise UserError(f"--n0 = {args.n0:g} is out of range; allowed [0, inf)")
-    if args.a0 < 0:
-        raise UserError(f"--a0 = {args.a0:g} is out of range; allowed [0, inf)")
-    if args.nh < 1:
-        raise UserError(f"--nh = {args.nh} is out of range; allowed [1, 200]")
-    if args.nt < 2 * args.nh + 1:
-        raise UserError(f"--nt = {args.nt} is out of range; allowed [2*nh+1 = {2 * args.nh + 1}, inf)")
-    if not args.e0 > 0:
-        raise UserError(f"--e0 = {args.e0:g} is out of range; allowed (0, inf)")
-    if args.max_points < 2:
-        raise UserError(f"--max-points = {args.max_points} is out of range; allowed [2, inf)")
-    for opt, path in (("--csv", args.csv), ("--save", args.save), ("--plot", args.plot)):
-        _writable(opt, path)
+    check_contact_param("n0", args.n0, "--n0")
+    check_contact_param("a0", args.a0, "--a0")
+    check_real("--e0", args.e0, lo=0, lo_open=True)
+    check_nh_nt(args.nh, args.nt, "--nh", "--nt")
+    check_int("--max-points", args.max_points, lo=2)
+    _output_file("--csv", args.csv)
+    _output_file("--save", args.save)
+    if args.plot is not None:
+        _output_file("--plot", args.plot, plot_formats())
 
 
 _SWITCH = {"auto": "auto", "on": True, "off": False}
@@ -144,6 +219,36 @@ def truncation_check(disk, model, res, branch, nh_check=None):
             "check_converged": bool(sol.success)}
 
 
+def _write_frf_files(args, br):
+    """The requested --csv/--save/--plot files, or none if the branch has no points (a failed
+    trace must not replace an earlier result with an empty one).  Returns the paths written."""
+    wanted = [(o, p) for o, p in (("--csv", args.csv), ("--save", args.save),
+                                  ("--plot", args.plot)) if p is not None]
+    if not br.n_points:
+        if wanted:
+            sys.stderr.write(f"casadi-hbm: the trace has no points ({br.status}); "
+                             f"{', '.join(o + ' ' + p for o, p in wanted)} not written\n")
+        return []
+    for _, path in wanted:
+        _parent_dirs(path)
+    if args.csv is not None:
+        br.to_csv(args.csv)
+    if args.save is not None:
+        br.save(args.save)
+    if args.plot is not None:
+        from . import plot
+        title = f"{args.model} model, Nh = {args.nh}, Nt = {args.nt}"
+        if br.status != "completed":
+            title += f" ({br.status})"
+        labels = [f"N0 = {args.n0:g} N, A0 = {args.a0:g} N"]
+        if os.path.splitext(args.plot)[1]:
+            plot.frf([br], labels, path=args.plot, title=title)
+        else:              # matplotlib would append ".png" to a name without an extension
+            with open(args.plot, "wb") as fh:
+                plot.frf([br], labels, path=fh, title=title)
+    return [p for _, p in wanted]
+
+
 def _cmd_frf(args):
     from .continuation import ContinuationOptions
     _check_frf_args(args)
@@ -155,8 +260,12 @@ def _cmd_frf(args):
     br, res, build = run_frf(disk, args.model, args.nh, args.nt, args.fmin, args.fmax,
                              args.solver, opts, stability=args.stability,
                              compile=_SWITCH[args.compile])
-    amp, f_pk, _, _ = br.peak("tip_amp") if br.n_points else (float("nan"),) * 4
     has_points = br.n_points > 0
+    written = _write_frf_files(args, br)      # first: a later Ctrl-C keeps them
+    if br.status == "interrupted":
+        where = f"; the points so far are in {', '.join(written)}" if written else ""
+        raise Interrupted(f"{br.message}{where}")
+    amp, f_pk, _, _ = br.peak("tip_amp") if has_points else (float("nan"),) * 4
     out = {"peak_amp_m": amp, "peak_freq_hz": f_pk, "n_points": br.n_points,
            "wall_s": time.perf_counter() - t0, "build_s": build, "trace_s": br.wall_s,
            "converged": br.converged, "status": br.status, "message": br.message,
@@ -165,52 +274,58 @@ def _cmd_frf(args):
            "condensed": bool(br.meta.get("condensed", False)),
            "unknowns": int(br.meta.get("unknowns", res.nx)),
            "newton_per_point": float(br.newton_iterations.mean()) if br.n_points else 0.0}
-    if args.check and has_points:
-        out.update(truncation_check(disk, args.model, res, br))
     if args.stability:
         from .stability import folds, is_stable
         out["n_unstable"] = int((~is_stable(br)).sum())
         out["folds_hz"] = [float(br.freq_hz[i]) for i in folds(br)]
-    if args.csv:
-        br.to_csv(args.csv)
-    if args.save:
-        br.save(args.save)
-    if args.plot and has_points:
-        from . import plot
-        plot.frf([br], [f"N0 = {args.n0:g} N, A0 = {args.a0:g} N"], path=args.plot,
-                 title=f"{args.model} model, Nh = {args.nh}, Nt = {args.nt}")
+    if args.check and has_points:
+        out.update(truncation_check(disk, args.model, res, br))
     if args.json:
         print(_json(out))
-    else:
-        print(f"{br.status}: {br.message}")
-        print(f"peak tip amplitude {amp * 1e3:.6f} mm at {f_pk:.5f} Hz; {br.n_points} points, "
-              f"{out['newton_per_point']:.2f} Newton iterations/point on {out['unknowns']} "
-              f"{'condensed ' if out['condensed'] else ''}unknowns; "
-              f"build {build:.2f} s, trace {br.wall_s:.2f} s")
-        if args.check and has_points:
+        return 0 if br.converged else 1
+    print(f"{br.status}: {br.message}")
+    peak = (f"peak tip amplitude {amp * 1e3:.6f} mm at {f_pk:.5f} Hz" if has_points
+            else "no points traced, so there is no peak")
+    print(f"{peak}; {br.n_points} points, "
+          f"{out['newton_per_point']:.2f} Newton iterations/point on {out['unknowns']} "
+          f"{'condensed ' if out['condensed'] else ''}unknowns; "
+          f"build {build:.2f} s, trace {br.wall_s:.2f} s")
+    if args.stability:
+        folds_txt = (", ".join(f"{f:.5f}" for f in out["folds_hz"]) + " Hz"
+                     if out["folds_hz"] else "none")
+        print(f"stability (Hill's method): {out['n_unstable']} of {br.n_points} points "
+              f"unstable; folds (turning points): {folds_txt}")
+    if args.check and has_points:
+        if out["check_converged"]:
             print(f"truncation check: Nh = {out['check_nh']} gives "
                   f"{out['check_peak_amp_m'] * 1e3:.6f} mm at the peak frequency; Nh = {args.nh} "
                   f"is {100 * out['truncation_rel_err']:+.2f} % off")
+        else:
+            print(f"truncation check: Newton with Nh = {out['check_nh']} did not converge at the "
+                  "peak frequency; no estimate")
+    for path in written:
+        print(f"wrote {path}")
     return 0 if br.converged else 1
 
 
-def _check_load_range(args):
-    if not 0 <= args.nmin < args.nmax:
-        raise UserError(f"--nmin = {args.nmin:g} and --nmax = {args.nmax:g}: need 0 <= nmin < nmax")
-    if args.nh < 1:
-        raise UserError(f"--nh = {args.nh} is out of range; allowed [1, 200]")
-    if args.nt < 2 * args.nh + 1:
-        raise UserError(f"--nt = {args.nt} is out of range; allowed [2*nh+1 = {2 * args.nh + 1}, inf)")
+_LOAD_FLAGS = {"nmin": "--nmin", "nmax": "--nmax", "nh": "--nh", "nt": "--nt", "eps": "--eps",
+               "a0_max": "--a0-max", "n_a0": "--n-a0", "delta": "--delta"}
+"""The optimisation commands' flags by the library's argument names (its errors name them)."""
+
+
+def _check_load_args(args):
+    from .optimize import F_RANGE, _check_common
+    _check_common(args.nmin, args.nmax, args.nh, args.nt, args.eps, F_RANGE, "time_max",
+                  "auto", names=_LOAD_FLAGS)
 
 
 def _cmd_optimize_load(args):
     from .optimize import optimal_load
-    _check_load_range(args)
-    if args.a0 < 0:
-        raise UserError(f"--a0 = {args.a0:g} is out of range; allowed [0, inf)")
+    _check_load_args(args)
+    check_contact_param("a0", args.a0, "--a0")
     t0 = time.perf_counter()
     r = optimal_load(nmin=args.nmin, nmax=args.nmax, a0=args.a0, nh=args.nh, nt=args.nt,
-                     eps=args.eps)
+                     eps=args.eps, progress=_stage(args))
     out = {"n0_opt": r.n0_opt, "peak_amp_m": r.peak_amp_m, "peak_freq_hz": r.peak_freq_hz,
            "verified_peak_amp_m": r.verified_peak_amp_m,
            "verified_peak_freq_hz": r.verified_peak_freq_hz,
@@ -218,6 +333,9 @@ def _cmd_optimize_load(args):
            "success": r.success, "message": r.message, "wall_s": time.perf_counter() - t0}
     if args.json:
         print(_json(out))
+    elif not r.success:
+        print(f"{r.ipopt_status}: {r.message}")
+        print(f"no optimal N0 ({out['wall_s']:.1f} s)")
     else:
         print(f"{r.ipopt_status}: {r.message}")
         print(f"optimal N0 = {r.n0_opt:.2f} N: NLP peak {r.peak_amp_m * 1e3:.6f} mm at "
@@ -228,13 +346,13 @@ def _cmd_optimize_load(args):
 
 
 def _cmd_robust_load(args):
-    from .optimize import robust_load
-    _check_load_range(args)
-    if args.a0_max < 0 or args.delta < 0:
-        raise UserError("--a0-max and --delta must be >= 0")
+    from .optimize import _check_scenarios, robust_load, scenario_text
+    _check_load_args(args)
+    _check_scenarios(args.a0_max, args.n_a0, args.delta, args.nmin, names=_LOAD_FLAGS)
     t0 = time.perf_counter()
     r = robust_load(nmin=args.nmin, nmax=args.nmax, a0_max=args.a0_max, n_a0=args.n_a0,
-                    delta=args.delta, nh=args.nh, nt=args.nt, eps=args.eps)
+                    delta=args.delta, nh=args.nh, nt=args.nt, eps=args.eps,
+                    progress=_stage(args))
     out = {"n0_robust": r.n0_robust, "worst_peak_amp_m": r.worst_peak_amp_m,
            "verified_worst_peak_amp_m": r.verified_worst_peak_amp_m,
            "verified_worst_scenario": r.verified_worst_scenario,
@@ -247,22 +365,31 @@ def _cmd_robust_load(args):
            "wall_s": time.perf_counter() - t0}
     if args.json:
         print(_json(out))
-    else:
-        print(f"{r.ipopt_status}: {r.message}")
-        print(f"robust N0 = {r.n0_robust:.2f} N: worst exact peak "
-              f"{r.verified_worst_peak_amp_m * 1e3:.6f} mm (nominal N0* = {r.n0_nominal:.2f} N: "
-              f"{r.verified_worst_at_nominal_m * 1e3:.6f} mm); price of robustness "
-              f"{100 * r.price_of_robustness:.2f} %, {out['wall_s']:.1f} s")
-    return 0 if r.success else 1
+        return 0 if r.success else 1
+    print(f"{r.ipopt_status}: {r.message}")
+    if not r.success or not r.verified_worst_scenario:
+        print(f"no robust N0 ({out['wall_s']:.1f} s)")
+        return 1
+    print(f"robust N0 = {r.n0_robust:.2f} N: worst exact peak "
+          f"{r.verified_worst_peak_amp_m * 1e3:.6f} mm, in the scenario "
+          f"{scenario_text(r.verified_worst_scenario, r.n0_robust)}")
+    print(f"nominal optimum N0* = {r.n0_nominal:.2f} N: worst exact peak "
+          f"{r.verified_worst_at_nominal_m * 1e3:.6f} mm over the same scenarios "
+          f"(robustness lowers it by {100 * r.robust_gain:.2f} %)")
+    print(f"price of robustness {100 * r.price_of_robustness:.2f} %: how much higher the "
+          "nominal peak (A0 = 0, no N0 error) is at the robust N0 than at N0*; "
+          f"{out['wall_s']:.1f} s")
+    return 0
 
 
 VERIFY_CASES = ((600.0, 0.0), (1100.0, 0.0), (3000.0, 0.0), (1100.0, 500.0))
 
 
-def verify(quick=False, nh_list=(7, 33), steps_per_period=None, df_hz=1.0):
+def verify(quick=False, nh_list=(7, 33), steps_per_period=None, df_hz=1.0, progress=None):
     """HBM (cyclic model) against a time integration of the FULL model (timesim.py) at the
     Nh = 7 peak and +-df_hz around it, for N0 = 600, 1100, 3000 N and (1100 N, A0 = 500 N);
-    ``quick``: the 1100 N peak only, 512 steps per period.  Returns the --json dict."""
+    ``quick``: the 1100 N peak only, 512 steps per period.  ``progress``: None or a callable
+    taking a one-line message per case.  Returns the --json dict."""
     from .continuation import ContinuationOptions, trace_frf
     from .residual import HBMResidual
     from .timesim import TimeOptions, compare
@@ -274,7 +401,10 @@ def verify(quick=False, nh_list=(7, 33), steps_per_period=None, df_hz=1.0):
     opts = TimeOptions(steps_per_period=steps)
     res = {nh: HBMResidual(disk.system("cyclic"), nh=nh, nt=max(256, 16 * nh)) for nh in nh_list}
     rows = []
-    for n0, a0 in cases:
+    for i, (n0, a0) in enumerate(cases):
+        if progress:
+            progress(f"case {i + 1}/{len(cases)}: N0 = {n0:g} N, A0 = {a0:g} N (HBM trace, "
+                     f"then {len(nh_list)} x time integration of the full disk)")
         r7 = res[nh_list[0]]
         p = r7.system.p(N0=n0, A0=a0)
         br = trace_frf(r7, p, 545.0, 556.0, options=ContinuationOptions(progress=False))
@@ -300,9 +430,9 @@ def _cmd_verify(args):
         nh_list = tuple(int(v) for v in args.nh.split(","))
     except ValueError:
         raise UserError(f"--nh = {args.nh!r} must be a comma-separated list of integers") from None
-    if not nh_list or min(nh_list) < 1:
-        raise UserError("--nh values must be >= 1")
-    out = verify(quick=args.quick, nh_list=nh_list)
+    for v in nh_list:
+        check_int("--nh", v, lo=1, hi=NH_MAX)
+    out = verify(quick=args.quick, nh_list=nh_list, progress=_stage(args))
     if args.json:
         print(_json(out))
         return 0
@@ -320,8 +450,12 @@ def _cmd_verify(args):
 
 def _cmd_reproduce(args):
     from .studies import reproduce
+    if not args.out.strip():
+        raise UserError("--out needs a folder path, got an empty one")
     _writable("--out", args.out, is_dir=True)
-    out = reproduce(args.out, quick=args.quick)
+    if os.path.exists(args.out) and not os.path.isdir(args.out):
+        raise UserError(f"--out {args.out}: is a file; give a folder")
+    out = reproduce(args.out, quick=args.quick, progress=_stage(args))
     print(f"wrote {args.out}/summary.md and {args.out}/summary.json "
           f"({out['wall_s']['total']:.1f} s)")
     md = f"{args.out}/summary.md"
@@ -330,21 +464,27 @@ def _cmd_reproduce(args):
     return 0
 
 
+def _varying(cases) -> list:
+    """The Case fields that differ between the cases (what a progress line must show)."""
+    from .study import CASE_FIELDS
+    return [f for f in CASE_FIELDS if len({getattr(c, f) for c in cases}) > 1]
+
+
 def _cmd_study(args):
     """Run a study grid (casadi_hbm.study); Ctrl-C/SIGTERM keep every finished case."""
-    import os
-    import signal
     from .study import load_grid, run_study
     cases, options = load_grid(args.grid)
     name = os.path.splitext(os.path.basename(args.grid))[0]
     out = args.out or os.path.join("out", "study", name)
+    if not out.strip():
+        raise UserError("--out needs a folder path, got an empty one")
     _writable("--out", out, is_dir=True)
+    if args.workers is not None:
+        check_int("--workers", args.workers, lo=1, hi=4096)
     try:
         os.makedirs(out, exist_ok=True)
     except OSError as e:
         raise UserError(f"--out {out}: cannot create the folder ({e.strerror})") from None
-    if args.workers is not None and args.workers < 1:
-        raise UserError(f"--workers = {args.workers} is out of range; allowed [1, inf)")
     executor = client = None
     if args.dask:
         try:
@@ -357,26 +497,27 @@ def _cmd_study(args):
         except (OSError, TimeoutError) as e:
             raise UserError(f"--dask {args.dask}: cannot connect ({e})") from None
         executor = client.get_executor()
+    shown = _varying(cases)
 
     def show(n, total, row):
-        sys.stderr.write(f"[{n}/{total}] N0 = {row.get('n0', float('nan')):g} N: "
-                         f"{row['status']}, peak {row['peak_amp_m'] * 1e3:.6f} mm, "
-                         f"x{row['magnification']:.4f}, {row['wall_s']:.1f} s\n")
+        inputs = ", ".join(f"{k} = {row[k]:g}" if isinstance(row[k], float) else
+                           f"{k} = {row[k]}" for k in shown)
+        if np.isfinite(row["peak_amp_m"]):
+            result = f"peak {row['peak_amp_m'] * 1e3:.6f} mm"
+            if np.isfinite(row["magnification"]):
+                result += f", x{row['magnification']:.4f}"
+        else:
+            result = "no peak"
+        sys.stderr.write(f"[{n}/{total}] {inputs + ': ' if inputs else ''}{row['status']}, "
+                         f"{result}, {row['wall_s']:.1f} s\n")
 
-    def on_term(signum, frame):
-        raise KeyboardInterrupt
-
-    old = signal.signal(signal.SIGTERM, on_term)
+    args.on_interrupt = (f"; the finished cases are kept in {out}; rerun the same command to "
+                         "resume")
     try:
         r = run_study(cases, out, executor=executor, workers=args.workers, options=options,
                       compile=_SWITCH[args.compile],
                       progress=None if (args.json or args.quiet) else show)
-    except KeyboardInterrupt:
-        sys.stderr.write(f"casadi-hbm: interrupted; the finished cases are kept in {out}; "
-                         "rerun the same command to resume\n")
-        return 130
     finally:
-        signal.signal(signal.SIGTERM, old)
         if client is not None:
             client.close()
     failed = sum(1 for row in r.rows if row["status"] != "completed")
@@ -390,104 +531,196 @@ def _cmd_study(args):
     return 0 if failed == 0 else 1
 
 
+_SWITCH_HELP = {
+    "compile": "generated C for the contact march, compiled once and cached on disk: auto = "
+               "for the full model, if a compiler works; on; off",
+    "condense": "solve on the contact coordinates (exact condensation): auto = when it pays; "
+                "on; off",
+}
+
+
+def _sub(sub, name, help, description):
+    return sub.add_parser(name, help=help, description=textwrap.fill(description, 88),
+                          formatter_class=_Help)
+
+
+def _add_json(p, what="the result"):
+    p.add_argument("--json", action="store_true", help=f"print {what} as one JSON line")
+
+
 def _add_study_parser(sub):
-    st = sub.add_parser("study", help="run a grid of frequency responses (TOML) into one table")
+    st = _sub(sub, "study", "run a grid of frequency responses (TOML) into one table",
+              "Run many frequency responses of the bladed disk, a grid of cases read from a TOML "
+              "file, into one table (results.csv) with each branch saved. Finished cases are "
+              "kept: an interrupted study resumes where it stopped when the command is run "
+              "again.")
     st.add_argument("grid", help="study file (TOML; see studies/grids/example.toml)")
-    st.add_argument("--out", default=None, help="output folder (out/study/<grid name>)")
-    st.add_argument("--workers", type=int, default=None,
-                    help="local worker processes (default: all cores; 1: in this process)")
+    st.add_argument("--out", metavar="DIR", default=None,
+                    help="output folder, created if missing (default: out/study/<grid name>)")
+    st.add_argument("--workers", metavar="N", type=int, default=None,
+                    help="local worker processes, >= 1; 1 runs the cases in this process "
+                         "(default: all cores)")
     st.add_argument("--dask", metavar="ADDRESS", default=None,
-                    help="run on the Dask scheduler at ADDRESS (optional extra 'dask')")
+                    help="run on the Dask scheduler at ADDRESS (optional extra 'dask') "
+                         "(default: local processes)")
     st.add_argument("--compile", nargs="?", const="on", default="auto",
                     choices=("auto", "on", "off"),
-                    help="generated C for the contact march, cached on disk, loaded once per "
-                         "worker: auto (default: full-model cases, if a compiler works), on, off")
-    st.add_argument("--json", action="store_true", help="print one JSON line")
+                    help=_SWITCH_HELP["compile"] + " (loaded once per worker)")
+    _add_json(st, "a summary")
     st.add_argument("--quiet", action="store_true", help="no progress lines")
     st.set_defaults(func=_cmd_study)
 
 
 def build_parser() -> argparse.ArgumentParser:
-    ap = _Parser(prog="casadi-hbm", description=__doc__)
-    sub = ap.add_subparsers(dest="command", required=True, parser_class=_Parser)
-    m = sub.add_parser("modes", help="linear natural frequencies per nodal diameter")
-    m.add_argument("--nd", type=int, default=None, help="only this nodal diameter")
-    m.add_argument("--sectors", type=int, default=30, help="number of sectors (default 30)")
-    m.add_argument("--json", action="store_true", help="print one JSON line")
+    ap = _Parser(prog="casadi-hbm", description=__doc__, formatter_class=_Help)
+    ap.add_argument("--version", action="version", version=f"casadi-hbm {__version__}",
+                    help="print the version and exit")
+    sub = ap.add_subparsers(dest="command", required=True, parser_class=_Parser,
+                            metavar="COMMAND")
+    m = _sub(sub, "modes", "linear natural frequencies per nodal diameter",
+             "Natural frequencies (Hz) of the first mode family of the linear bladed disk per "
+             "nodal diameter, with the contact removed (frictionless) and stuck (bonded).")
+    m.add_argument("--nd", type=int, default=None,
+                   help="only this nodal diameter, 0 to sectors/2 (default: all)")
+    m.add_argument("--sectors", type=int, default=30, help="number of sectors (blades), >= 3")
+    _add_json(m)
     m.set_defaults(func=_cmd_modes)
 
-    f = sub.add_parser("frf", help="frequency response of the friction-damped bladed disk")
-    f.add_argument("--n0", type=float, default=1100.0, help="static normal load N0, N (1100)")
-    f.add_argument("--a0", type=float, default=0.0, help="normal-load fluctuation A0, N (0)")
-    f.add_argument("--e0", type=float, default=5.0, help="excitation amplitude E0, N (5)")
-    f.add_argument("--nh", type=int, default=7, help="retained harmonics Nh (7)")
-    f.add_argument("--nt", type=int, default=256, help="AFT time samples Nt (256)")
-    f.add_argument("--fmin", type=float, default=545.0, help="start frequency, Hz (545)")
-    f.add_argument("--fmax", type=float, default=556.0, help="end frequency, Hz (556)")
-    f.add_argument("--model", choices=("cyclic", "full"), default="cyclic")
-    f.add_argument("--solver", choices=("pseudo", "paper"), default="pseudo")
-    f.add_argument("--max-points", type=int, default=5000, help="point limit (5000)")
-    f.add_argument("--csv", metavar="PATH", help="write the branch as CSV")
-    f.add_argument("--save", metavar="PATH", help="write the branch as .npz")
-    f.add_argument("--plot", metavar="PATH", help="write a PNG of the response")
+    f = _sub(sub, "frf", "frequency response of the friction-damped bladed disk",
+             "Trace the frequency response of the friction-damped bladed disk (Table 1) by "
+             "harmonic balance and continuation, and report its peak tip amplitude. Ctrl-C "
+             "keeps the points traced so far in the --csv/--save/--plot files (status "
+             "interrupted).")
+    f.add_argument("--n0", type=float, default=1100.0, help="static normal load N0, N, > 0")
+    f.add_argument("--a0", type=float, default=0.0,
+                   help="normal-load fluctuation amplitude A0, N, >= 0 (A0 > N0: the contact "
+                        "separates for part of the period)")
+    f.add_argument("--e0", type=float, default=5.0, help="excitation amplitude E0, N, > 0")
+    f.add_argument("--nh", type=int, default=7, help=f"retained harmonics Nh, 1 to {NH_MAX}")
+    f.add_argument("--nt", type=int, default=256,
+                   help=f"AFT time samples per period Nt, 2 Nh + 1 to {NT_MAX}")
+    f.add_argument("--fmin", type=float, default=545.0, help="start frequency, Hz")
+    f.add_argument("--fmax", type=float, default=556.0, help="end frequency, Hz, > --fmin")
+    f.add_argument("--model", choices=("cyclic", "full"), default="cyclic",
+                   help="cyclic: one sector (exact for the tuned disk); full: all sectors")
+    f.add_argument("--solver", choices=("pseudo", "paper"), default="pseudo",
+                   help="pseudo: pseudo-arclength continuation; paper: the paper's arc-length "
+                        "solver with Lagrange predictor (Section 2)")
+    f.add_argument("--max-points", type=int, default=5000,
+                   help="most points of the branch, >= 2 (status max_points when reached)")
+    f.add_argument("--csv", metavar="PATH", default=None,
+                   help="write the branch as CSV, one row per point (default: not written)")
+    f.add_argument("--save", metavar="PATH", default=None,
+                   help="write the branch in NumPy .npz format, for casadi_hbm.Branch.load "
+                        "(default: not written)")
+    f.add_argument("--plot", metavar="PATH", default=None,
+                   help="write a figure of the response; format from the extension (png, pdf, "
+                        "svg, ...; none: PNG) (default: not written)")
     f.add_argument("--check", action="store_true",
-                   help="re-solve the peak with many more harmonics and report the truncation error")
+                   help="re-solve the peak with many more harmonics and report the truncation "
+                        "error")
     f.add_argument("--stability", action="store_true",
-                   help="Floquet exponents by Hill's method at every point (unstable dashed)")
-    f.add_argument("--compile", nargs="?", const="on", default="auto", choices=("auto", "on", "off"),
-                   help="generated C for the contact march, compiled once and cached on disk: "
-                        "auto (default: for the full model, if a compiler works), on, off")
+                   help="Floquet exponents by Hill's method at every point: unstable points "
+                        "and folds (unstable parts dashed in --plot)")
+    f.add_argument("--compile", nargs="?", const="on", default="auto",
+                   choices=("auto", "on", "off"), help=_SWITCH_HELP["compile"])
     f.add_argument("--condense", choices=("auto", "on", "off"), default="auto",
-                   help="solve on the contact coordinates (exact condensation): auto (default: "
-                        "when it pays), on, off")
-    f.add_argument("--json", action="store_true", help="print one JSON line")
+                   help=_SWITCH_HELP["condense"])
+    _add_json(f)
     f.add_argument("--quiet", action="store_true", help="no progress line")
     f.set_defaults(func=_cmd_frf)
 
-    o = sub.add_parser("optimize-load", help="Ipopt: the N0 that minimises the resonance peak")
-    o.add_argument("--nmin", type=float, default=600.0, help="lower bound of N0, N (600)")
-    o.add_argument("--nmax", type=float, default=3000.0, help="upper bound of N0, N (3000)")
-    o.add_argument("--a0", type=float, default=0.0, help="normal-load fluctuation A0, N (0)")
-    o.add_argument("--nh", type=int, default=7)
-    o.add_argument("--nt", type=int, default=256)
-    o.add_argument("--eps", type=float, default=1e-3, help="smoothing width of the NLP law (1e-3)")
-    o.add_argument("--json", action="store_true")
+    o = _sub(sub, "optimize-load", "Ipopt: the N0 that minimises the resonance peak",
+             "The static normal load N0 in [--nmin, --nmax] that minimises the resonance peak "
+             "of the tip amplitude, as one Ipopt NLP on the smoothed friction law, verified "
+             "with the exact law by continuation.")
+    o.add_argument("--nmin", type=float, default=600.0, help="lower bound of N0, N, > 0")
+    o.add_argument("--nmax", type=float, default=3000.0, help="upper bound of N0, N, > --nmin")
+    o.add_argument("--a0", type=float, default=0.0,
+                   help="normal-load fluctuation amplitude A0, N, >= 0")
+    o.add_argument("--nh", type=int, default=7, help=f"retained harmonics Nh, 1 to {NH_MAX}")
+    o.add_argument("--nt", type=int, default=256,
+                   help=f"AFT time samples per period Nt, 2 Nh + 1 to {NT_MAX}")
+    o.add_argument("--eps", type=float, default=1e-3,
+                   help="width of the smoothed friction law of the NLP, relative to mu N, "
+                        "in (0, 1]")
+    _add_json(o)
     o.set_defaults(func=_cmd_optimize_load)
 
-    rb = sub.add_parser("robust-load", help="Ipopt: the N0 minimising the worst peak over "
-                                            "A0 in [0, a0-max] and an N0 tolerance +-delta")
-    rb.add_argument("--nmin", type=float, default=600.0)
-    rb.add_argument("--nmax", type=float, default=3000.0)
-    rb.add_argument("--a0-max", type=float, default=1000.0, help="largest fluctuation A0, N")
-    rb.add_argument("--n-a0", type=int, default=3, help="A0 samples in [0, a0-max] (3)")
-    rb.add_argument("--delta", type=float, default=50.0, help="N0 tolerance, N (50)")
-    rb.add_argument("--nh", type=int, default=7)
-    rb.add_argument("--nt", type=int, default=256)
-    rb.add_argument("--eps", type=float, default=1e-3)
-    rb.add_argument("--json", action="store_true")
+    rb = _sub(sub, "robust-load", "Ipopt: the N0 minimising the worst peak over scenarios",
+              "The static normal load N0 that minimises the worst resonance peak over the "
+              "scenarios A0 in [0, --a0-max] (--n-a0 samples) and an N0 error of -delta, 0, "
+              "+delta (min-max design, one Ipopt NLP from the nominal optimum), verified with "
+              "the exact law. Reports the worst scenario and the price of robustness: how much "
+              "higher the nominal peak (A0 = 0, no N0 error) is at the robust N0 than at the "
+              "nominal optimum.")
+    rb.add_argument("--nmin", type=float, default=600.0, help="lower bound of N0, N, > 0")
+    rb.add_argument("--nmax", type=float, default=3000.0,
+                    help="upper bound of N0, N, > --nmin")
+    rb.add_argument("--a0-max", type=float, default=1000.0,
+                    help="largest normal-load fluctuation A0 of the scenarios, N, >= 0")
+    rb.add_argument("--n-a0", type=int, default=3,
+                    help="A0 samples evenly spaced in [0, --a0-max], 1 to 50 (1: --a0-max only)")
+    rb.add_argument("--delta", type=float, default=50.0,
+                    help="N0 tolerance of the clamp: scenarios at N0 - delta, N0, N0 + delta, "
+                         "N, in [0, --nmin)")
+    rb.add_argument("--nh", type=int, default=7, help=f"retained harmonics Nh, 1 to {NH_MAX}")
+    rb.add_argument("--nt", type=int, default=256,
+                    help=f"AFT time samples per period Nt, 2 Nh + 1 to {NT_MAX}")
+    rb.add_argument("--eps", type=float, default=1e-3,
+                    help="width of the smoothed friction law of the NLP, relative to mu N, "
+                         "in (0, 1]")
+    _add_json(rb)
     rb.set_defaults(func=_cmd_robust_load)
 
-    v = sub.add_parser("verify", help="HBM against time integration of the full disk")
-    v.add_argument("--quick", action="store_true", help="the N0 = 1100 N peak only")
-    v.add_argument("--nh", default="7,33", help="HBM harmonic counts to compare (7,33)")
-    v.add_argument("--json", action="store_true")
+    v = _sub(sub, "verify", "HBM against time integration of the full disk",
+             "Check the harmonic balance (cyclic model) against a time integration of the full "
+             "30-sector disk at the Nh = 7 peak and 1 Hz either side, for N0 = 600, 1100, "
+             "3000 N and (1100 N, A0 = 500 N).")
+    v.add_argument("--quick", action="store_true",
+                   help="the N0 = 1100 N peak only, 512 time steps per period")
+    v.add_argument("--nh", default="7,33",
+                   help="comma-separated harmonic counts Nh of the HBM, each 1 to "
+                        f"{NH_MAX}; the first one locates the peak")
+    _add_json(v)
     v.set_defaults(func=_cmd_verify)
 
-    r = sub.add_parser("reproduce", help="the paper's studies (Figs. 2-4) and a comparison table")
-    r.add_argument("--out", default="out/reproduce", help="output folder (out/reproduce)")
-    r.add_argument("--quick", action="store_true", help="reduced settings (smoke test)")
+    r = _sub(sub, "reproduce", "the paper's studies (Figs. 2-4) and a comparison table",
+             "Reproduce the paper's studies (Figs. 2-4) into a folder: figures (PNG), the data "
+             "behind them (CSV/JSON) and summary.md/summary.json, a table that puts the "
+             "paper's quoted numbers beside ours.")
+    r.add_argument("--out", metavar="DIR", default="out/reproduce",
+                   help="output folder, created if missing")
+    r.add_argument("--quick", action="store_true",
+                   help="reduced settings (a smoke test, seconds)")
     r.set_defaults(func=_cmd_reproduce)
     _add_study_parser(sub)
     return ap
 
 
+def _term_as_interrupt(signum, frame):
+    raise KeyboardInterrupt
+
+
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
+    # SIGTERM ends a command like Ctrl-C: one line, status 130, partial results kept
+    in_main = threading.current_thread() is threading.main_thread()
+    old = signal.signal(signal.SIGTERM, _term_as_interrupt) if in_main else None
     try:
         rc = args.func(args)
+    except Interrupted as e:
+        sys.stderr.write(f"casadi-hbm: {e}\n")
+        return 130
+    except KeyboardInterrupt:
+        sys.stderr.write(f"casadi-hbm: interrupted{getattr(args, 'on_interrupt', '')}\n")
+        return 130
     except (UserError, ValueError, OSError) as e:
         sys.stderr.write(f"casadi-hbm: error: {e}\n")
         return 2
+    finally:
+        if in_main:
+            signal.signal(signal.SIGTERM, old)
     return int(rc or 0)
 
 

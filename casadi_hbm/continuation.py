@@ -11,6 +11,7 @@ normalised by ``||Fe||_2``; a point is accepted when ``||R||_2 / ||Fe||_2 <= tol
 """
 from __future__ import annotations
 
+import functools
 import sys
 import time
 from dataclasses import dataclass
@@ -101,6 +102,31 @@ class IterationStepRule:
 
     def after_failure(self, ds):
         return 0.5 * ds
+
+
+def _keeps_partial(solver):
+    """A tracing method that, on Ctrl-C (KeyboardInterrupt; the CLI turns SIGTERM into one),
+    returns the points accepted so far with status "interrupted" instead of losing them.  The
+    method registers its point list as ``self._live`` and its progress line as ``self._prog``."""
+    def wrap(method):
+        @functools.wraps(method)
+        def traced(self, f_start, f_end, *args, **kw):
+            self._live = self._prog = None
+            t_wall = time.perf_counter()
+            try:
+                return method(self, f_start, f_end, *args, **kw)
+            except KeyboardInterrupt:
+                if self._prog is not None:
+                    self._prog.close()
+                pts = self._live if self._live is not None else _Points(self)
+                pts.trim()
+                where = f", the last at {pts.last_f:.6f} Hz" if pts.n else ""
+                return pts.branch("interrupted", f"interrupted after {pts.n} points{where}",
+                                  (float(f_start), float(f_end)), solver, t_wall)
+            finally:
+                self._live = self._prog = None
+        return traced
+    return wrap
 
 
 class _Progress:
@@ -295,6 +321,7 @@ class Tracer:
         return first, ""
 
     # -- pseudo-arclength ---------------------------------------------------------------------
+    @_keeps_partial("pseudo")
     def pseudo_arclength(self, f_start, f_end, x0=None) -> Branch:
         """Trace from ``f_start`` to ``f_end`` (Hz; either direction) by pseudo-arclength
         continuation: predictor (tangent by default), corrector on the hyperplane through the
@@ -316,11 +343,11 @@ class Tracer:
         e = np.zeros_like(y)
         e[-1] = direction
         t = self._tangent(Jy, e)
-        pts = _Points(self)
+        pts = self._live = _Points(self)
         pts.add(y, 0.0, first.iterations, first.residual_norm)
         ys, ts = [y], [t]
         ds = self.opt.ds
-        prog = _Progress(self.opt.progress)
+        prog = self._prog = _Progress(self.opt.progress)
         status, message = "max_points", f"stopped at max_points = {self.opt.max_points}"
         while pts.n < self.opt.max_points:
             yp = self.predictor(ys, ts, ds)
@@ -385,6 +412,7 @@ class Tracer:
         return self._pack(sol.x, self.w0 + w_end * self.ws), sol.iterations, sol.residual_norm
 
     # -- the paper's solver -------------------------------------------------------------------
+    @_keeps_partial("paper")
     def paper(self, f_start, f_end, m: int = 4, df_init: float | None = None, x0=None) -> Branch:
         """The arc-length solver of Section 2, step by step.
 
@@ -418,7 +446,7 @@ class Tracer:
         df_init = direction * abs(check_real(
             "df_init", df_init, lo=0, lo_open=True, hi=abs(f_end - f_start) / (m - 1),
             hi_open=True, hint="the m initial solutions must lie inside the range"))
-        pts = _Points(self)
+        pts = self._live = _Points(self)
         Ys, S = [], []
         x = first.x
         for q in range(m):                                   # step 1
@@ -436,7 +464,7 @@ class Tracer:
         w_end = (2 * np.pi * f_end - self.w0) / self.ws
         w_beg = 0.0
         ds0 = ds = self.opt.ds
-        prog = _Progress(self.opt.progress)
+        prog = self._prog = _Progress(self.opt.progress)
         status, message = "max_points", f"stopped at max_points = {self.opt.max_points}"
         while pts.n < self.opt.max_points:
             s_j = S[-1] + ds                                               # Eq. 11
@@ -583,6 +611,12 @@ class _Points:
     @property
     def last_f(self):
         return self.tr._unpack(self.y[-1])[1] / (2 * np.pi) if self.y else float("nan")
+
+    def trim(self):
+        """Drop a point whose add() was cut short (by an interrupt): all lists equally long."""
+        n = min(map(len, [self.y, self.X, self.ds, self.it, self.nr, *self.rec.values()]))
+        for v in [self.y, self.X, self.ds, self.it, self.nr, *self.rec.values()]:
+            del v[n:]
 
     def add(self, y, ds, its, nr):
         self.y.append(y)

@@ -20,6 +20,20 @@ import scipy.sparse as sp
 
 from ._validate import check_int
 
+NH_MAX = 200
+"""Largest number of retained harmonics Nh."""
+NT_MAX = 1 << 16
+"""Largest number of AFT time samples Nt."""
+
+
+def check_nh_nt(nh, nt, nh_name="nh", nt_name="nt"):
+    """The one rule for Nh and Nt (layouts, studies, optimisation, the CLI with its flag names):
+    Nh in [1, NH_MAX], Nt in [2 Nh + 1, NT_MAX]."""
+    nh = check_int(nh_name, nh, lo=1, hi=NH_MAX)
+    nt = check_int(nt_name, nt, lo=2 * nh + 1, hi=NT_MAX,
+                   hint=f"Nt must be >= 2*Nh+1 = {2 * nh + 1} to avoid aliasing")
+    return nh, nt
+
 
 @dataclass(frozen=True)
 class HarmonicLayout:
@@ -31,9 +45,7 @@ class HarmonicLayout:
     """Time samples per period for the AFT (>= 2*Nh+1; generously more for friction)."""
 
     def __post_init__(self):
-        check_int("nh", self.nh, lo=1, hi=200)
-        check_int("nt", self.nt, lo=2 * self.nh + 1, hi=1 << 16,
-                  hint=f"Nt must be >= 2*Nh+1 = {2 * self.nh + 1} to avoid aliasing")
+        check_nh_nt(self.nh, self.nt)
 
     @property
     def ncoef(self) -> int:

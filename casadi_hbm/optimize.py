@@ -53,7 +53,12 @@ Public functions: :func:`optimal_load`, :func:`robust_load`, :func:`peak_sensiti
 """
 from __future__ import annotations
 
+import contextlib
+import io
 import math
+import signal
+import sys
+import threading
 import time
 import weakref
 from dataclasses import asdict, dataclass, field
@@ -68,9 +73,10 @@ from scipy.signal import find_peaks
 from ._validate import check_int, check_real
 from .bladed_disk import BladedDisk
 from .continuation import ContinuationOptions, trace_frf
-from .harmonics import basis
+from .harmonics import basis, check_nh_nt
 from .residual import HBMResidual
 from .solve import lin_solve
+from .system import check_contact_param
 
 F_RANGE = (545.0, 556.0)
 """Default frequency range, Hz (the paper's figures, around the ND1 resonance)."""
@@ -514,7 +520,9 @@ class _PeakNLP:
         return np.clip(x, self.lbx, self.ubx)
 
     def solve(self, n0):
-        sol = self.solver(x0=self.x0(n0), lbx=self.lbx, ubx=self.ubx, lbg=self.lbg, ubg=self.ubg)
+        with _interruptible():
+            sol = self.solver(x0=self.x0(n0), lbx=self.lbx, ubx=self.ubx, lbg=self.lbg,
+                              ubg=self.ubg)
         st = self.solver.stats()
         x = np.asarray(sol["x"]).ravel()
         return x, st.get("return_status", "unknown"), int(st.get("iter_count", -1)), \
@@ -537,6 +545,43 @@ class _PeakNLP:
         return n0, t, out
 
 
+@contextlib.contextmanager
+def _interruptible():
+    """Ctrl-C during an Ipopt solve raises KeyboardInterrupt, as anywhere else.  CasADi checks
+    for signals inside Ipopt's iterations, and Ipopt catches the resulting exception and returns
+    "NonIpopt_Exception_Thrown" (with a CasADi warning on stderr): an interrupt looked like a
+    solver failure.  So, while the solve runs, the Python handlers of SIGINT and SIGTERM (if
+    callable, e.g. the CLI's) are wrapped to note the signal and CasADi's messages are held
+    back; after a noted signal KeyboardInterrupt is raised, else the messages are passed on.
+    Outside the main thread (no signal handlers there) the solve runs as it is."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    seen, old = [], {}
+
+    def note(signum, frame):
+        seen.append(signum)
+        old[signum](signum, frame)
+
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        h = signal.getsignal(sig)
+        if callable(h):
+            old[sig] = h
+            signal.signal(sig, note)
+    held, stderr = io.StringIO(), sys.stderr
+    sys.stderr = held
+    try:
+        yield
+    finally:
+        sys.stderr = stderr
+        for sig, h in old.items():
+            signal.signal(sig, h)
+        if not seen:
+            stderr.write(held.getvalue())
+    if seen:
+        raise KeyboardInterrupt
+
+
 def _ipopt_opts(user):
     """User options: bare Ipopt names get the ``ipopt.`` prefix; ``defaults | user``."""
     return {(k if k.startswith("ipopt.") or k in ("print_time", "expand") else f"ipopt.{k}"): v
@@ -544,15 +589,17 @@ def _ipopt_opts(user):
 
 
 # -- argument checks ----------------------------------------------------------------------------
-def _check_common(nmin, nmax, nh, nt, eps, f_range, measure, hessian):
-    nmin = check_real("nmin", nmin, lo=0, lo_open=True)
-    nmax = check_real("nmax", nmax, lo=0, lo_open=True)
+def _check_common(nmin, nmax, nh, nt, eps, f_range, measure, hessian, names=None):
+    """The argument rules of optimal_load and robust_load; ``names`` maps an argument to the
+    name errors give it (the CLI passes its flags: "--nmin", ...)."""
+    n = (names or {}).get
+    nmin = check_real(n("nmin", "nmin"), nmin, lo=0, lo_open=True)
+    nmax = check_real(n("nmax", "nmax"), nmax, lo=0, lo_open=True)
     if nmin >= nmax:
-        raise ValueError(f"nmin = {nmin:g} must be < nmax = {nmax:g}; allowed 0 < nmin < nmax")
-    nh = check_int("nh", nh, lo=1, hi=200)
-    nt = check_int("nt", nt, lo=2 * nh + 1, hi=1 << 16,
-                   hint=f"Nt must be >= 2*Nh+1 = {2 * nh + 1}")
-    eps = check_real("eps", eps, lo=0, lo_open=True, hi=1.0,
+        raise ValueError(f"{n('nmin', 'nmin')} = {nmin:g} must be < {n('nmax', 'nmax')} = "
+                         f"{nmax:g}; allowed 0 < {n('nmin', 'nmin')} < {n('nmax', 'nmax')}")
+    nh, nt = check_nh_nt(nh, nt, n("nh", "nh"), n("nt", "nt"))
+    eps = check_real(n("eps", "eps"), eps, lo=0, lo_open=True, hi=1.0,
                      hint="the NLP needs the smoothed (C2) law, eps > 0")
     if len(f_range) != 2:
         raise ValueError("f_range must be (f_lo, f_hi) in Hz")
@@ -564,6 +611,26 @@ def _check_common(nmin, nmax, nh, nt, eps, f_range, measure, hessian):
     if hessian not in HESSIANS:
         raise ValueError(f"hessian = {hessian!r} is not allowed; allowed {HESSIANS}")
     return nmin, nmax, nh, nt, eps, (f_lo, f_hi)
+
+
+def _check_scenarios(a0_max, n_a0, delta, nmin, names=None):
+    """The scenario rules of robust_load (``names`` as in :func:`_check_common`)."""
+    n = (names or {}).get
+    a0_max = check_contact_param("a0", a0_max, n("a0_max", "a0_max"))
+    n_a0 = check_int(n("n_a0", "n_a0"), n_a0, lo=1, hi=50)
+    delta = check_real(n("delta", "delta"), delta, lo=0, hi=nmin, hi_open=True,
+                       hint=f"the scenario load {n('nmin', 'nmin')} - {n('delta', 'delta')} "
+                            "must stay positive")
+    return a0_max, n_a0, delta
+
+
+def scenario_text(scenario: dict, n0: float | None = None) -> str:
+    """A robust_load scenario in words: its A0, its N0 offset (and the load it gives at ``n0``),
+    and E0 and mu."""
+    d = scenario["delta"]
+    load = f" (N0 = {n0 + d:.2f} N)" if n0 is not None and np.isfinite(n0) else ""
+    return (f"A0 = {scenario['a0']:g} N, N0 offset {d:+g} N{load}, E0 = {scenario['e0']:g} N, "
+            f"mu = {scenario['mu']:g}")
 
 
 def _n0_index(system):
@@ -597,12 +664,13 @@ def _solve_nlp(reso, cands, n0_idx, bounds, f_range, ipopt, hessian, n0):
 
 
 def _solve_exchange(reso, res_exact, cands, n0_start, bounds, f_range, ipopt, max_rounds,
-                    scenario_ps, tol_hz, hessian):
+                    scenario_ps, tol_hz, hessian, say=lambda msg: None):
     """NLP + exact-law verification + candidate exchange.  Returns a dict of outcomes."""
     n0_idx = _n0_index(reso.res.system)
     iters, rounds, n0 = 0, 0, n0_start
     while True:
         rounds += 1
+        say(f"Ipopt, round {rounds}: {len(cands)} peak candidate(s)")
         n0, t, sols, status, it, ok = _solve_nlp(reso, cands, n0_idx, bounds, f_range, ipopt,
                                                  hessian, n0)
         iters += it
@@ -623,6 +691,7 @@ def _solve_exchange(reso, res_exact, cands, n0_start, bounds, f_range, ipopt, ma
         # exact-law verification of every scenario at the new N0
         ver = []
         for j, (p_s, delta) in enumerate(scenario_ps):
+            say(f"exact-law check at N0 = {n0 + delta:.2f} N ({j + 1}/{len(scenario_ps)})")
             p = p_s.copy()
             p[n0_idx] = n0 + delta
             br = _trace(res_exact, p, f_range)
@@ -663,7 +732,7 @@ def _solve_exchange(reso, res_exact, cands, n0_start, bounds, f_range, ipopt, ma
 def optimal_load(nmin=600.0, nmax=3000.0, a0=0.0, nh=7, nt=256, eps=EPS, f_range=F_RANGE,
                  e0=None, disk: BladedDisk | None = None, n_scan=5, n0_start=None,
                  measure="time_max", ipopt=None, max_rounds=3, verify=True,
-                 tol_hz=None, hessian="limited-memory") -> OptimalLoadResult:
+                 tol_hz=None, hessian="limited-memory", progress=None) -> OptimalLoadResult:
     """The static normal load N0* in [nmin, nmax] minimising the resonance peak (max over
     frequency and over one period of |x_tip(t)|) of the tuned bladed disk (cyclic model).
 
@@ -675,16 +744,18 @@ def optimal_load(nmin=600.0, nmax=3000.0, a0=0.0, nh=7, nt=256, eps=EPS, f_range
     (at most ``max_rounds`` solves; ``verify=False`` skips (3) and leaves ``verified_*`` NaN).
     ``ipopt`` are extra Ipopt options (``defaults | ipopt``, bare names get ``ipopt.``);
     ``hessian`` is ``"limited-memory"`` (default), ``"exact"`` (see _PeakNLP) or ``"auto"``
-    (both in turn, see _solve_nlp).
+    (both in turn, see _solve_nlp).  ``progress``: None or a callable taking a one-line
+    message at each stage (start traces, Ipopt rounds, exact-law checks).
 
     Failures are reported, not raised: ``success`` is False and ``ipopt_status``/``message`` say
     why (Ipopt's return status, a start trace without a peak in the range, a resonance pushed to
     the end of the frequency range, a failed verification).
     """
     t_wall = time.perf_counter()
+    say = progress or (lambda msg: None)
     nmin, nmax, nh, nt, eps, f_range = _check_common(nmin, nmax, nh, nt, eps, f_range, measure,
                                                      hessian)
-    a0 = check_real("a0", a0, lo=0)
+    a0 = check_contact_param("a0", a0)
     n_scan = check_int("n_scan", n_scan, lo=1, hi=100)
     max_rounds = check_int("max_rounds", max_rounds, lo=1, hi=20)
     if n0_start is not None:
@@ -693,6 +764,7 @@ def optimal_load(nmin=600.0, nmax=3000.0, a0=0.0, nh=7, nt=256, eps=EPS, f_range
         check_real("tol_hz", tol_hz, lo=0, lo_open=True)
     disk = disk or BladedDisk()
     t0 = time.perf_counter()
+    say(f"building the residuals (Nh = {nh}, Nt = {nt})")
     res = _residual(disk, nh, nt, eps)
     res_exact = _residual(disk, nh, nt, None)
     reso = _resonance(res, 0, measure)
@@ -712,7 +784,8 @@ def optimal_load(nmin=600.0, nmax=3000.0, a0=0.0, nh=7, nt=256, eps=EPS, f_range
     t0 = time.perf_counter()
     loads = [n0_start] if n0_start is not None else list(np.linspace(nmin, nmax, n_scan))
     scan, best = [], None
-    for n0 in loads:
+    for i, n0 in enumerate(loads):
+        say(f"start: response at N0 = {n0:.2f} N ({i + 1}/{len(loads)}, smoothed law)")
         p = system.p(N0=n0, **over)
         br = _trace(res, p, f_range)
         a = np.asarray(br.records["tip_amp"]) if br.n_points else np.array([np.nan])
@@ -736,7 +809,7 @@ def optimal_load(nmin=600.0, nmax=3000.0, a0=0.0, nh=7, nt=256, eps=EPS, f_range
     t0 = time.perf_counter()
     out = _solve_exchange(reso, res_exact, cands, row["n0"], (nmin, nmax), f_range, ipopt,
                           max_rounds if verify else 1,
-                          [(p, 0.0)] if verify else [], tol_hz, hessian)
+                          [(p, 0.0)] if verify else [], tol_hz, hessian, say)
     timings["nlp_and_verify_s"] = time.perf_counter() - t0
     sols = out["sols"]
     k = int(np.argmax([s[2] for s in sols]))
@@ -781,7 +854,7 @@ def optimal_load(nmin=600.0, nmax=3000.0, a0=0.0, nh=7, nt=256, eps=EPS, f_range
 def robust_load(nmin=600.0, nmax=3000.0, a0_max=1000.0, n_a0=3, delta=50.0, e0=None, mu=None,
                 nh=7, nt=256, eps=EPS, f_range=F_RANGE, disk: BladedDisk | None = None,
                 nominal: OptimalLoadResult | None = None, measure="time_max", ipopt=None,
-                max_rounds=3, tol_hz=None, hessian="auto") -> RobustLoadResult:
+                max_rounds=3, tol_hz=None, hessian="auto", progress=None) -> RobustLoadResult:
     """The N0 minimising the worst resonance peak over scenarios (min-max design).
 
     Scenarios: A0 in ``n_a0`` samples of [0, a0_max] x the clamp tolerance N0 - delta, N0,
@@ -798,24 +871,24 @@ def robust_load(nmin=600.0, nmax=3000.0, a0_max=1000.0, n_a0=3, delta=50.0, e0=N
     "Solved_To_Acceptable_Level" 8 N short of it (Nh = 7, Nt = 256, 9 scenarios), the exact
     Hessian alone converged there (55 iterations, both peaks equal) but reported
     Infeasible_Problem_Detected from the start of a coarser model (Nh = 3, Nt = 64, 6 scenarios).
+    ``progress`` as in :func:`optimal_load`.
     """
     t_wall = time.perf_counter()
+    say = progress or (lambda msg: None)
     nmin, nmax, nh, nt, eps, f_range = _check_common(nmin, nmax, nh, nt, eps, f_range, measure,
                                                      hessian)
-    a0_max = check_real("a0_max", a0_max, lo=0)
-    n_a0 = check_int("n_a0", n_a0, lo=1, hi=50)
-    delta = check_real("delta", delta, lo=0, hi=nmin, hi_open=True,
-                       hint="the scenario load nmin - delta must stay positive")
+    a0_max, n_a0, delta = _check_scenarios(a0_max, n_a0, delta, nmin)
     e0s = [None] if e0 is None else [check_real("e0", v, lo=0, lo_open=True)
                                      for v in np.atleast_1d(e0)]
-    mus = [None] if mu is None else [check_real("mu", v, lo=0, lo_open=True)
+    mus = [None] if mu is None else [check_contact_param("mu", v)
                                      for v in np.atleast_1d(mu)]
     tol_hz = 0.01 * (f_range[1] - f_range[0]) if tol_hz is None else \
         check_real("tol_hz", tol_hz, lo=0, lo_open=True)
     disk = disk or BladedDisk()
     if nominal is None:
+        say("nominal optimum (A0 = 0) first")
         nominal = optimal_load(nmin, nmax, 0.0, nh, nt, eps, f_range, disk=disk, measure=measure,
-                               ipopt=ipopt)
+                               ipopt=ipopt, progress=progress)
     settings = {"nmin": nmin, "nmax": nmax, "a0_max": a0_max, "n_a0": n_a0, "delta": delta,
                 "e0": e0, "mu": mu, "nh": nh, "nt": nt, "eps": eps, "f_range": list(f_range),
                 "measure": measure, "hessian": hessian}
@@ -849,6 +922,8 @@ def robust_load(nmin=600.0, nmax=3000.0, a0_max=1000.0, n_a0=3, delta=50.0, e0=N
     # start: every scenario traced at the nominal optimum
     cands = []
     for j, (p0, d) in enumerate(scen_ps):
+        say(f"start: scenario {j + 1}/{len(scen_ps)} at the nominal optimum "
+            f"({scenario_text(scen[j], n0s)})")
         p = p0.copy()
         p[n0_idx] = n0s + d
         c, msg = _make_candidates(reso, _trace(res, p, f_range), p, d, j)
@@ -858,7 +933,7 @@ def robust_load(nmin=600.0, nmax=3000.0, a0_max=1000.0, n_a0=3, delta=50.0, e0=N
             ci.p = p0
         cands += c
     out = _solve_exchange(reso, res_exact, cands, n0s, (nmin, nmax), f_range, ipopt, max_rounds,
-                          scen_ps, tol_hz, hessian)
+                          scen_ps, tol_hz, hessian, say)
     sols = out["sols"]
     problems = []
     if not out["ipopt_ok"]:
@@ -874,7 +949,8 @@ def robust_load(nmin=600.0, nmax=3000.0, a0_max=1000.0, n_a0=3, delta=50.0, e0=N
         problems.append("an exact-law verification trace failed")
     # exact-law peaks of every scenario at the nominal optimum (the price/gain of robustness)
     at_nom = []
-    for (p0, d) in scen_ps:
+    for j, (p0, d) in enumerate(scen_ps):
+        say(f"exact law at the nominal N0* = {n0s:.2f} N: scenario {j + 1}/{len(scen_ps)}")
         p = p0.copy()
         p[n0_idx] = n0s + d
         br = _trace(res_exact, p, f_range)
@@ -901,8 +977,10 @@ def robust_load(nmin=600.0, nmax=3000.0, a0_max=1000.0, n_a0=3, delta=50.0, e0=N
     success = not problems
     message = ("; ".join(problems) if problems else
                f"robust N0 = {out['n0']:.2f} N: worst exact peak {1e3 * worst_rob:.6f} mm "
-               f"(scenario {scen[jw]}) vs {1e3 * worst_nom:.6f} mm at the nominal "
-               f"N0* = {n0s:.2f} N; price of robustness {100 * price:.3f} %")
+               f"(scenario {scenario_text(scen[jw], out['n0'])}) vs {1e3 * worst_nom:.6f} mm "
+               f"at the nominal N0* = {n0s:.2f} N; price of robustness {100 * price:.3f} % "
+               "(the nominal peak, A0 = 0 and no N0 error, at the robust N0 against the "
+               "nominal optimum's)")
     return RobustLoadResult(
         n0_robust=out["n0"], worst_peak_amp_m=out["t"] ** 0.5,
         verified_worst_peak_amp_m=worst_rob, verified_worst_scenario=scen[jw],
@@ -929,7 +1007,7 @@ def peak_sensitivity(res: HBMResidual, n0, p=None, f_range=F_RANGE, x0=None, ome
     """
     if not isinstance(res, HBMResidual):
         raise ValueError("res must be a casadi_hbm.HBMResidual")
-    n0 = check_real("n0", n0, lo=0, lo_open=True)
+    n0 = check_contact_param("n0", n0)
     if measure not in MEASURES:
         raise ValueError(f"measure = {measure!r} is not allowed; allowed {MEASURES}")
     system = res.system

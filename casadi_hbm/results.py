@@ -6,8 +6,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-STATUSES = ("completed", "max_points", "step_too_small", "left_range", "start_failed", "failed")
-"""``completed`` is the only status whose branch covers the whole requested range."""
+STATUSES = ("completed", "max_points", "step_too_small", "left_range", "start_failed", "failed",
+            "interrupted")
+"""``completed`` is the only status whose branch covers the whole requested range;
+``interrupted``: stopped by Ctrl-C (or SIGTERM under the CLI), the points traced so far."""
 
 
 @dataclass

@@ -401,12 +401,17 @@ def fig4_fluctuation(out_dir, quick: bool = False, n0_opt: float | None = None) 
     return _dump(out / "fig4.json", result)
 
 
-def reproduce(out_dir, quick: bool = False) -> dict:
-    """Figs. 2-4 (Fig. 4 at the optimum of Fig. 3) and ``summary.json`` / ``summary.md``."""
+def reproduce(out_dir, quick: bool = False, progress=None) -> dict:
+    """Figs. 2-4 (Fig. 4 at the optimum of Fig. 3) and ``summary.json`` / ``summary.md``.
+    ``progress``: None or a callable taking a one-line message as each figure starts."""
     t0 = time.perf_counter()
+    say = progress or (lambda msg: None)
     out = _out(out_dir)
+    say("Fig. 2: harmonic convergence (1/3)")
     r2 = fig2_harmonics(out, quick)
+    say("Fig. 3: peak against the normal load N0 and the optimal N0 (2/3)")
     r3 = fig3_normal_load(out, quick)
+    say(f"Fig. 4: normal-load fluctuation A0 at N0 = {r3['n0_opt']:.1f} N (3/3)")
     r4 = fig4_fluctuation(out, quick, n0_opt=r3["n0_opt"])
     summary = {"rows": _rows(r3, r4), "claims": _claims(r2, r3, r4),
                "wall_s": {"fig2": r2["wall_s"], "fig3": r3["wall_s"], "fig4": r4["wall_s"],
@@ -549,8 +554,9 @@ def _cell(v) -> str:
 
 
 def _markdown(summary) -> str:
+    kind = "quick (reduced) settings" if summary["settings"]["quick"] else "full settings"
     lines = ["# Reproduction of the paper's Figs. 2-4", "",
-             f"Settings: {'quick (reduced)' if summary['settings']['quick'] else 'full'}; "
+             f"Settings: {kind}; "
              f"{summary['settings']['model']} model, {summary['settings']['solver']} "
              f"continuation, E0 = {summary['settings']['e0']:g} N, "
              f"{summary['settings']['f_range'][0]:g}-{summary['settings']['f_range'][1]:g} Hz. "

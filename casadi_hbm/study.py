@@ -51,9 +51,11 @@ import numpy as np
 from ._validate import check_int, check_real
 from .bladed_disk import BladedDisk
 from .continuation import ContinuationOptions, trace_frf
+from .harmonics import check_nh_nt
 from .mistuning import blade_amplitudes, magnification_factor, worst_blade
 from .records import max_amplitude
 from .residual import HBMResidual
+from .system import check_contact_param
 
 MODELS = ("cyclic", "full")
 SOLVERS = ("pseudo", "paper")
@@ -64,7 +66,7 @@ class Case:
     """One frequency response of the bladed disk (Table 1 for every field not given here)."""
 
     n0: float = 1100.0
-    """Static normal load N0, N."""
+    """Static normal load N0, N, > 0."""
     a0: float = 0.0
     """Normal-load fluctuation A0, N, >= 0."""
     e0: float = 5.0
@@ -72,7 +74,7 @@ class Case:
     mu: float = 0.3
     """Friction coefficient, >= 0."""
     kx: float = 2e8
-    """Tangential contact stiffness, N/m, >= 0."""
+    """Tangential contact stiffness, N/m, > 0."""
     mistuning_level: float = 0.0
     """Standard deviation of the blade stiffness deviations (BladedDisk.mistuned), [0, 0.2]."""
     mistuning_seed: int = 0
@@ -84,7 +86,7 @@ class Case:
     nh: int = 7
     """Retained harmonics Nh."""
     nt: int = 256
-    """AFT time samples Nt (>= 2 Nh + 1)."""
+    """AFT time samples Nt, in [2 Nh + 1, 65536]."""
     f_start: float = 545.0
     """Start of the frequency range, Hz."""
     f_end: float = 556.0
@@ -98,15 +100,13 @@ class Case:
             set_(self, name, check_real(name, getattr(self, name)))
         for name in ("mistuning_seed", "n_sectors", "nh", "nt"):
             set_(self, name, check_int(name, getattr(self, name)))
-        check_real("a0", self.a0, lo=0)
+        for name in ("n0", "a0", "mu", "kx"):           # the system's one rule (N0 > 0, ...)
+            check_contact_param(name, getattr(self, name))
         check_real("e0", self.e0, lo=0, lo_open=True)
-        check_real("mu", self.mu, lo=0)
-        check_real("kx", self.kx, lo=0)
         check_real("mistuning_level", self.mistuning_level, lo=0, hi=0.2)
         check_int("mistuning_seed", self.mistuning_seed, lo=0)
         check_int("n_sectors", self.n_sectors, lo=3, hi=100000)
-        check_int("nh", self.nh, lo=1, hi=200)
-        check_int("nt", self.nt, lo=2 * self.nh + 1, hint="Nt >= 2 Nh + 1")
+        check_nh_nt(self.nh, self.nt)
         check_real("f_start", self.f_start, lo=0, lo_open=True)
         check_real("f_end", self.f_end, lo=0, lo_open=True)
         if self.f_start == self.f_end:
@@ -431,6 +431,14 @@ class StudyResult:
     wall_s: float
 
 
+def _file_mode() -> int:
+    """The mode ``open()`` gives a new file: 0o666 less the umask (mkstemp's 0o600 would make
+    the study's files private, unlike every other file the user writes)."""
+    mask = os.umask(0)
+    os.umask(mask)
+    return 0o666 & ~mask
+
+
 def _atomic_write(path: Path, data: bytes):
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
@@ -438,6 +446,7 @@ def _atomic_write(path: Path, data: bytes):
             fh.write(data)
             fh.flush()
             os.fsync(fh.fileno())
+        os.chmod(tmp, _file_mode())
         os.replace(tmp, path)
     except BaseException:
         with contextlib.suppress(OSError):
@@ -458,6 +467,7 @@ def _save_branch(path: Path, branch):
         branch.save(tmp)
         with open(tmp, "rb") as fh:
             os.fsync(fh.fileno())
+        os.chmod(tmp, _file_mode())
         os.replace(tmp, path)
     except BaseException:
         with contextlib.suppress(OSError):

@@ -17,9 +17,21 @@ from .friction import CONTACT_PARAMS
 
 ParamRef = Union[float, str]
 
-# Allowed ranges of the contact parameters (checked for constants and for parameter values).
-CONTACT_RANGES = {"kx": (0.0, None), "mu": (0.0, None), "n0": (None, None),
-                  "a0": (0.0, None), "phase": (None, None)}
+CONTACT_RANGES = {"kx": (0.0, None, True), "mu": (0.0, None, False), "n0": (0.0, None, True),
+                  "a0": (0.0, None, False), "phase": (None, None, False)}
+"""The one rule for the physical contact parameters, ``name -> (lo, hi, lo_open)``: kx > 0
+(a Jenkins element without stiffness transmits nothing), mu >= 0, N0 > 0 (a static load that
+presses the surfaces together), A0 >= 0 (A0 > N0 is allowed: the contact then separates for part
+of the period, Eq. 19), any phase.  It is checked for contact constants, for parameter values
+(:meth:`MechanicalSystem.p`), by ``BladedDisk``, by study cases and by the CLI (with its flag
+names), all through :func:`check_contact_param`."""
+
+
+def check_contact_param(pname: str, value, label: str | None = None, hint: str = "") -> float:
+    """``value`` of the contact parameter ``pname`` (one of CONTACT_PARAMS) checked against
+    :data:`CONTACT_RANGES`; errors name ``label`` (default ``pname``), e.g. the CLI's "--n0"."""
+    lo, hi, lo_open = CONTACT_RANGES[pname]
+    return check_real(label or pname, value, lo=lo, hi=hi, lo_open=lo_open, hint=hint)
 
 
 @dataclass(frozen=True)
@@ -32,11 +44,11 @@ class Contact:
     b: np.ndarray
     """Row vector (ndof,) giving r = b . x (e.g. +1 on the root DOF, -1 on the disk DOF)."""
     kx: ParamRef
-    """Tangential (stick) stiffness, N/m, >= 0."""
+    """Tangential (stick) stiffness, N/m, > 0."""
     mu: ParamRef
     """Friction coefficient, >= 0."""
     n0: ParamRef
-    """Static normal load N0, N (N <= 0 means separation)."""
+    """Static normal load N0, N, > 0 (the instantaneous load N(t) <= 0 means separation)."""
     a0: ParamRef = 0.0
     """Amplitude of the normal-load fluctuation A0, N, >= 0 (Eq. 19)."""
     phase: ParamRef = 0.0
@@ -100,7 +112,7 @@ class MechanicalSystem:
                 raise ValueError(f"contacts[{i}] must be a casadi_hbm.Contact")
             check_array(f"contacts[{i}].b", c.b, shape=(n,))
             for pname in CONTACT_PARAMS:
-                self._check_ref(f"contacts[{i}].{pname}", c.ref(pname), *CONTACT_RANGES[pname])
+                self._check_ref(f"contacts[{i}].{pname}", c.ref(pname), pname)
         self.cubic_springs = tuple(self.cubic_springs)
         for i, c in enumerate(self.cubic_springs):
             if not isinstance(c, CubicSpring):
@@ -128,14 +140,17 @@ class MechanicalSystem:
                 raise ValueError(f"dof_groups[{k!r}] has indices outside [0, {n - 1}]")
         self.check_params(self.params)
 
-    def _check_ref(self, label, value, lo=None, hi=None):
-        """A number in [lo, hi], or the name of one of ``params``."""
+    def _check_ref(self, label, value, contact_param=None):
+        """A number (in the range of ``contact_param``, if given), or the name of one of
+        ``params``."""
         if isinstance(value, str):
             if value not in self.params:
                 raise ValueError(f"{label} names parameter {value!r}, which is not in params "
                                  f"{sorted(self.params)}")
+        elif contact_param is not None:
+            check_contact_param(contact_param, value, label)
         else:
-            check_real(label, value, lo=lo, hi=hi)
+            check_real(label, value)
 
     @property
     def ndof(self) -> int:
@@ -168,9 +183,8 @@ class MechanicalSystem:
             for pname in CONTACT_PARAMS:
                 ref = c.ref(pname)
                 if isinstance(ref, str):
-                    lo, hi = CONTACT_RANGES[pname]
-                    check_real(ref, vals[ref], lo=lo, hi=hi,
-                               hint=f"used as {pname} of contact {i}")
+                    check_contact_param(pname, vals[ref], ref,
+                                        hint=f"used as {pname} of contact {i}")
 
     def contact_values(self, p) -> np.ndarray:
         """(ncontacts, 5) numeric contact parameters (kx, mu, n0, a0, phase) for p."""

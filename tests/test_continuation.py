@@ -198,11 +198,12 @@ def test_cli_json_never_writes_nan():
     assert out == {"a": None, "b": [1.0, None], "c": 2.5}
 
 
-def test_cli_bad_output_path_fails_before_tracing():
+def test_cli_bad_output_path_fails_before_tracing(tmp_path):
     import subprocess
     import sys
-    p = subprocess.run([sys.executable, "-m", "casadi_hbm", "frf", "--csv", "/nonexistent/x.csv"],
-                       capture_output=True, text=True)
+    (tmp_path / "f").write_text("a file, not a folder")
+    p = subprocess.run([sys.executable, "-m", "casadi_hbm", "frf", "--csv",
+                        str(tmp_path / "f" / "x.csv")], capture_output=True, text=True)
     assert p.returncode == 2 and "Traceback" not in p.stderr and "--csv" in p.stderr
 
 

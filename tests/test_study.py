@@ -18,6 +18,7 @@ import pytest
 import casadi_hbm as ch
 from casadi_hbm import study as st
 from casadi_hbm.cli import main
+from casadi_hbm.harmonics import NT_MAX
 
 ROOT = Path(__file__).resolve().parents[1]
 SMALL = {"n_sectors": 6, "nh": 2, "nt": 30, "f_start": 577.0, "f_end": 586.0, "model": "full"}
@@ -192,7 +193,7 @@ def test_dask_local_cluster(reference, tmp_path):
      ["mistuning_level", "full"]),
     ({"grid": {"mistuning_level": [0.5]}, "defaults": {"model": "full"}},
      ["mistuning_level = 0.5", "[0, 0.2]"]),
-    ({"grid": {"nt": [5]}, "defaults": {"nh": 3}}, ["nt = 5", "[7, inf]", "2 Nh + 1"]),
+    ({"grid": {"nt": [5]}, "defaults": {"nh": 3}}, ["nt = 5", f"[7, {NT_MAX}]", "2*Nh+1"]),
     ({"grid": {"n0": {"start": 600, "stop": 900}}}, ["n0", "start, stop, num"]),
     ({"grid": {"n0": []}}, ["n0", "empty"]),
     ({"options": {"tol": 1.0}, "grid": {"n0": [600.0]}}, ["tol = 1", "0.01]"]),
@@ -223,7 +224,9 @@ def test_grid_ranges_and_stable_ids():
     ("[grid]\nn0 = [600.0]\nfoo = 1\n", [], ["unknown key 'foo'"]),
     ("[grid\n", [], ["not valid TOML"]),
     ("[grid]\nn0 = [600.0]\n", ["--out", "{tmp}/g.toml/sub"], ["--out", "not a writable folder"]),
-    ("[grid]\nn0 = [-1.0]\na0 = [-2.0]\n", [], ["a0 = -2", "[0, inf]"]),
+    ("[grid]\nn0 = [600.0]\na0 = [-2.0]\n", [], ["a0 = -2", "[0, inf]"]),
+    ("[grid]\nn0 = [-600.0]\n", [], ["n0 = -600", "(0, inf]"]),
+    ("[grid]\nn0 = [0.0]\n", [], ["n0 = 0", "(0, inf]"]),
     ("[grid]\nn0 = [600.0]\n", ["--workers", "0"], ["--workers"]),
 ])
 def test_cli_bad_input_one_line_status_2(tmp_path, capsys, content, args, words):

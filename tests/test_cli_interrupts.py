@@ -1,0 +1,111 @@
+"""Ctrl-C (SIGINT) and SIGTERM in every command: one line on stderr, exit status 130, never a
+traceback; frf keeps the points traced so far in its --csv/--save files, status "interrupted".
+The installed console script runs in a temporary folder with stderr on a pseudo-terminal, so
+that its progress display is on: the signal is sent once the command shows it is working (a
+progress line), not at a guessed moment."""
+import os
+import pty
+import select
+import shutil
+import signal
+import subprocess
+import time
+
+import pytest
+
+import casadi_hbm as ch
+
+SLOW_FRF = ["frf", "--model", "full", "--nh", "15", "--nt", "256", "--fmin", "530",
+            "--fmax", "570", "--compile", "off", "--condense", "off"]
+"""A full-model trace that runs for several seconds (about 10 s on the 2-core machine)."""
+
+
+def _run_and_signal(args, cwd, sig, ready, timeout=600):
+    """Start the console script, wait until its stderr (a pty) shows ``ready``, send ``sig``;
+    returns (returncode, stdout, stderr lines other than progress lines, seen before)."""
+    exe = shutil.which("casadi-hbm")
+    assert exe, "the console script casadi-hbm is not installed"
+    master, slave = pty.openpty()
+    env = os.environ | {"MPLBACKEND": "Agg"}
+    p = subprocess.Popen([exe, *args], cwd=cwd, env=env, stdout=subprocess.PIPE,
+                         stderr=slave, stdin=subprocess.DEVNULL, text=True)
+    os.close(slave)
+    buf, sent, t0 = b"", False, time.monotonic()
+    while True:
+        if not sent and ready in buf.decode(errors="replace"):
+            p.send_signal(sig)
+            sent = True
+        r, _, _ = select.select([master], [], [], 0.2)
+        if r:
+            try:
+                chunk = os.read(master, 4096)
+            except OSError:                   # EIO: the child closed the terminal
+                chunk = b""
+            if not chunk:
+                break
+            buf += chunk
+        elif p.poll() is not None:
+            break
+        assert time.monotonic() - t0 < timeout, "the command did not end"
+    os.close(master)
+    with p.stdout:
+        out = p.stdout.read()
+    p.wait(timeout=60)
+    text = buf.decode(errors="replace").replace("\r\n", "\n")
+    lines = [ln.strip() for part in text.split("\n") for ln in part.split("\r")]
+    lines = [ln for ln in lines if ln and not ln.startswith(("points ", "["))]
+    return p.returncode, out, lines, sent
+
+
+def _assert_one_line_130(rc, lines, sent):
+    assert sent, "the command ended before it showed progress"
+    assert rc == 130, lines
+    assert not any("Traceback" in ln for ln in lines), lines
+    assert len(lines) == 1 and lines[0].startswith("casadi-hbm: interrupted"), lines
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+def test_frf_interrupted_keeps_its_points(tmp_path, sig):
+    (tmp_path / "old.csv").write_text("an earlier result\n")
+    rc, out, lines, sent = _run_and_signal(
+        SLOW_FRF + ["--csv", "res/b.csv", "--save", "res/b.npz"], tmp_path, sig, "points ")
+    _assert_one_line_130(rc, lines, sent)
+    br = ch.Branch.load(tmp_path / "res/b.npz")
+    assert br.status == "interrupted" and not br.converged
+    assert br.n_points >= 2
+    assert br.freq_hz.max() < 570.0                # stopped before the end of the range
+    assert f"{br.n_points} points" in lines[0] and "res/b.csv" in lines[0]
+    rows = [ln for ln in (tmp_path / "res/b.csv").read_text().splitlines()
+            if ln.strip() and not ln.startswith("#")]
+    assert len(rows) >= br.n_points                # the CSV has the rows (its layout aside)
+
+
+@pytest.mark.parametrize("args, ready", [
+    (["optimize-load"], "Ipopt"),
+    (["robust-load", "--n-a0", "2"], "Ipopt"),
+    (["verify", "--quick"], "case 1/1"),
+    (["reproduce", "--quick", "--out", "rep"], "Fig. 3"),
+])
+def test_long_commands_interrupted_in_one_line(tmp_path, args, ready):
+    rc, out, lines, sent = _run_and_signal(args, tmp_path, signal.SIGINT, ready)
+    _assert_one_line_130(rc, lines, sent)
+    assert "NonIpopt" not in out and "nan" not in out
+
+
+def test_robust_load_sigterm_is_not_a_solver_failure(tmp_path):
+    rc, out, lines, sent = _run_and_signal(["robust-load", "--n-a0", "2"], tmp_path,
+                                           signal.SIGTERM, "Ipopt")
+    _assert_one_line_130(rc, lines, sent)
+    assert out == ""
+
+
+def test_study_interrupted_keeps_finished_cases(tmp_path):
+    (tmp_path / "g.toml").write_text(
+        '[defaults]\nmodel = "full"\nnh = 7\nnt = 240\nf_start = 530.0\nf_end = 570.0\n'
+        '[grid]\nn0 = [600.0, 800.0, 1000.0, 1200.0, 1400.0, 1600.0]\n')
+    rc, out, lines, sent = _run_and_signal(["study", "g.toml", "--workers", "1", "--compile",
+                                            "off", "--out", "res"], tmp_path, signal.SIGTERM,
+                                           "[1/6]")
+    _assert_one_line_130(rc, lines, sent)
+    assert "rerun the same command" in lines[0]
+    assert len(list((tmp_path / "res/cases").glob("*.json"))) >= 1
