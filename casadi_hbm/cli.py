@@ -221,14 +221,13 @@ def truncation_check(disk, model, res, branch, nh_check=None):
 
 def _write_frf_files(args, br):
     """The requested --csv/--save/--plot files, or none if the branch has no points (a failed
-    trace must not replace an earlier result with an empty one).  Returns the paths written."""
+    trace must not replace an earlier result with an empty one).  Returns the paths written
+    and a note on the files not written ("" if none)."""
     wanted = [(o, p) for o, p in (("--csv", args.csv), ("--save", args.save),
                                   ("--plot", args.plot)) if p is not None]
     if not br.n_points:
-        if wanted:
-            sys.stderr.write(f"casadi-hbm: the trace has no points ({br.status}); "
-                             f"{', '.join(o + ' ' + p for o, p in wanted)} not written\n")
-        return []
+        return [], (f"the trace has no points; {', '.join(o + ' ' + p for o, p in wanted)} "
+                    "not written" if wanted else "")
     for _, path in wanted:
         _parent_dirs(path)
     if args.csv is not None:
@@ -246,7 +245,7 @@ def _write_frf_files(args, br):
         else:              # matplotlib would append ".png" to a name without an extension
             with open(args.plot, "wb") as fh:
                 plot.frf([br], labels, path=fh, title=title)
-    return [p for _, p in wanted]
+    return [p for _, p in wanted], ""
 
 
 def _cmd_frf(args):
@@ -261,10 +260,12 @@ def _cmd_frf(args):
                              args.solver, opts, stability=args.stability,
                              compile=_SWITCH[args.compile])
     has_points = br.n_points > 0
-    written = _write_frf_files(args, br)      # first: a later Ctrl-C keeps them
+    written, not_written = _write_frf_files(args, br)      # first: a later Ctrl-C keeps them
     if br.status == "interrupted":
         where = f"; the points so far are in {', '.join(written)}" if written else ""
-        raise Interrupted(f"{br.message}{where}")
+        raise Interrupted(f"{br.message}{where}{'; ' + not_written if not_written else ''}")
+    if not_written:
+        sys.stderr.write(f"casadi-hbm: {not_written}\n")
     amp, f_pk, _, _ = br.peak("tip_amp") if has_points else (float("nan"),) * 4
     out = {"peak_amp_m": amp, "peak_freq_hz": f_pk, "n_points": br.n_points,
            "wall_s": time.perf_counter() - t0, "build_s": build, "trace_s": br.wall_s,
@@ -337,7 +338,7 @@ def _cmd_optimize_load(args):
         print(f"{r.ipopt_status}: {r.message}")
         print(f"no optimal N0 ({out['wall_s']:.1f} s)")
     else:
-        print(f"{r.ipopt_status}: {r.message}")
+        print(f"Ipopt: {r.ipopt_status}, {r.rounds} round(s)")
         print(f"optimal N0 = {r.n0_opt:.2f} N: NLP peak {r.peak_amp_m * 1e3:.6f} mm at "
               f"{r.peak_freq_hz:.4f} Hz; exact-law peak {r.verified_peak_amp_m * 1e3:.6f} mm at "
               f"{r.verified_peak_freq_hz:.4f} Hz; {r.ipopt_iterations} Ipopt iterations, "
@@ -366,10 +367,12 @@ def _cmd_robust_load(args):
     if args.json:
         print(_json(out))
         return 0 if r.success else 1
-    print(f"{r.ipopt_status}: {r.message}")
     if not r.success or not r.verified_worst_scenario:
+        print(f"{r.ipopt_status}: {r.message}")
         print(f"no robust N0 ({out['wall_s']:.1f} s)")
         return 1
+    print(f"Ipopt: {r.ipopt_status}, {r.ipopt_iterations} iterations, {r.rounds} round(s), "
+          f"{len(r.scenarios)} scenarios")
     print(f"robust N0 = {r.n0_robust:.2f} N: worst exact peak "
           f"{r.verified_worst_peak_amp_m * 1e3:.6f} mm, in the scenario "
           f"{scenario_text(r.verified_worst_scenario, r.n0_robust)}")
