@@ -178,11 +178,12 @@ _SWITCH = {"auto": "auto", "on": True, "off": False}
 def run_frf(disk: BladedDisk, model="cyclic", nh=7, nt=256, fmin=545.0, fmax=556.0,
             solver="pseudo", options=None, stability=False, compile=False):
     """Build the residual and trace one frequency response of the bladed disk; returns
-    (branch, residual, build_s).  ``compile``: True, False, or "auto" = generated C when the
-    model has more than one contact (the full model: 1.7x faster; the one-sector model gains
-    1.3x on a ~50 ms response, less than its first compile of ~5-10 s; benchmarks/bench.py),
-    if a compiler works."""
-    from .continuation import trace_frf
+    (branch, residual, build_s), the branch of an interrupted trace too (status
+    "interrupted").  ``compile``: True, False, or "auto" = generated C when the model has more
+    than one contact (the full model: 1.7x faster; the one-sector model gains 1.3x on a ~50 ms
+    response, less than its first compile of ~5-10 s; benchmarks/bench.py), if a compiler
+    works."""
+    from .continuation import TraceInterrupted, trace_frf
     from .records import default_records
     from .residual import HBMResidual
     from .stability import stability_record
@@ -192,7 +193,11 @@ def run_frf(disk: BladedDisk, model="cyclic", nh=7, nt=256, fmin=545.0, fmax=556
         res.compile()
     build = time.perf_counter() - t0
     recs = default_records(res) + ([stability_record(res)] if stability else [])
-    br = trace_frf(res, res.system.p(), fmin, fmax, solver=solver, options=options, records=recs)
+    try:
+        br = trace_frf(res, res.system.p(), fmin, fmax, solver=solver, options=options,
+                       records=recs)
+    except TraceInterrupted as e:
+        br = e.branch
     return br, res, build
 
 

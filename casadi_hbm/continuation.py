@@ -104,10 +104,20 @@ class IterationStepRule:
         return 0.5 * ds
 
 
+class TraceInterrupted(KeyboardInterrupt):
+    """Ctrl-C (or SIGTERM under the CLI) during a trace: a KeyboardInterrupt, so that a loop of
+    traces stops as Python code expects, that carries the points traced so far as ``branch``
+    (status "interrupted"): ``except TraceInterrupted as e: e.branch.save(...)``."""
+
+    def __init__(self, branch):
+        super().__init__(branch.message)
+        self.branch = branch
+
+
 def _keeps_partial(solver):
-    """A tracing method that, on Ctrl-C (KeyboardInterrupt; the CLI turns SIGTERM into one),
-    returns the points accepted so far with status "interrupted" instead of losing them.  The
-    method registers its point list as ``self._live`` and its progress line as ``self._prog``."""
+    """A tracing method that, on Ctrl-C (KeyboardInterrupt), raises :class:`TraceInterrupted`
+    with the points accepted so far (status "interrupted") instead of losing them.  The method
+    registers its point list as ``self._live`` and its progress line as ``self._prog``."""
     def wrap(method):
         @functools.wraps(method)
         def traced(self, f_start, f_end, *args, **kw):
@@ -121,8 +131,9 @@ def _keeps_partial(solver):
                 pts = self._live if self._live is not None else _Points(self)
                 pts.trim()
                 where = f", the last at {pts.last_f:.6f} Hz" if pts.n else ""
-                return pts.branch("interrupted", f"interrupted after {pts.n} points{where}",
-                                  (float(f_start), float(f_end)), solver, t_wall)
+                raise TraceInterrupted(pts.branch(
+                    "interrupted", f"interrupted after {pts.n} points{where}",
+                    (float(f_start), float(f_end)), solver, t_wall)) from None
             finally:
                 self._live = self._prog = None
         return traced
@@ -139,9 +150,9 @@ class _Progress:
     def __call__(self, n, f_hz, ds):
         if not self.enabled or (self.auto and time.perf_counter() - self.t0 < 1.0):
             return
+        self.shown = True             # first: an interrupt during the write still ends the line
         sys.stderr.write(f"\r  points {n:5d}   f = {f_hz:10.4f} Hz   ds = {ds:9.3g}  ")
         sys.stderr.flush()
-        self.shown = True
 
     def close(self):
         if self.shown:

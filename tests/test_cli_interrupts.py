@@ -29,24 +29,21 @@ def _run_and_signal(args, cwd, sig, ready, timeout=600):
     env = os.environ | {"MPLBACKEND": "Agg"}
     p = subprocess.Popen([exe, *args], cwd=cwd, env=env, stdout=subprocess.PIPE,
                          stderr=slave, stdin=subprocess.DEVNULL, text=True)
-    os.close(slave)
+    # the slave stays open here too: the terminal never hangs up, so nothing the child wrote
+    # before it exited can be discarded; read until it has exited and the terminal is drained
     buf, sent, t0 = b"", False, time.monotonic()
     while True:
         if not sent and ready in buf.decode(errors="replace"):
             p.send_signal(sig)
             sent = True
+        done = p.poll() is not None             # checked before the read: no output lost
         r, _, _ = select.select([master], [], [], 0.2)
         if r:
-            try:
-                chunk = os.read(master, 4096)
-            except OSError:                   # EIO: the child closed the terminal
-                chunk = b""
-            if not chunk:
-                break
-            buf += chunk
-        elif p.poll() is not None:
+            buf += os.read(master, 4096)
+        elif done:
             break
         assert time.monotonic() - t0 < timeout, "the command did not end"
+    os.close(slave)
     os.close(master)
     with p.stdout:
         out = p.stdout.read()
@@ -109,3 +106,34 @@ def test_study_interrupted_keeps_finished_cases(tmp_path):
     _assert_one_line_130(rc, lines, sent)
     assert "rerun the same command" in lines[0]
     assert len(list((tmp_path / "res/cases").glob("*.json"))) >= 1
+
+
+@pytest.mark.parametrize("solver", ["pseudo", "paper"])
+def test_trace_interrupted_carries_its_points(cyclic_small, solver):
+    """In the library, Ctrl-C during a trace is a KeyboardInterrupt (a loop of traces stops)
+    that carries the points accepted so far: each one a solution to the tolerance."""
+    import numpy as np
+    from casadi_hbm.continuation import TraceInterrupted
+    from casadi_hbm.records import Record
+    k_stop = 7
+
+    def ctrl_c_at(X, omega, p, seen=[]):
+        seen.append(omega)
+        if len(seen) == k_stop:
+            os.kill(os.getpid(), signal.SIGINT)    # a real SIGINT, handled by Python's default
+        return 0.0
+
+    res = cyclic_small
+    p = res.system.p()
+    opts = ch.ContinuationOptions(progress=False)
+    with pytest.raises(KeyboardInterrupt) as e:
+        ch.trace_frf(res, p, 545.0, 556.0, solver=solver, options=opts,
+                     records=[Record("ctrl_c", ctrl_c_at)])
+    assert isinstance(e.value, TraceInterrupted)
+    br = e.value.branch
+    assert br.status == "interrupted" and not br.converged
+    assert k_stop - 1 <= br.n_points <= k_stop + 1
+    assert f"after {br.n_points} points" in br.message
+    fe = np.linalg.norm(res.excitation(p))
+    for X, w in zip(br.X, br.omega):
+        assert np.linalg.norm(res.residual(X, w, p)) / fe < 1e-8
