@@ -723,9 +723,15 @@ def main(argv=None) -> int:
     except KeyboardInterrupt:
         sys.stderr.write(f"casadi-hbm: interrupted{getattr(args, 'on_interrupt', '')}\n")
         return 130
-    except (UserError, ValueError, OSError) as e:
-        sys.stderr.write(f"casadi-hbm: error: {e}\n")
-        return 2
+    except Exception as e:
+        from .continuation import caused_by_interrupt
+        if caused_by_interrupt(e):        # Ctrl-C inside CasADi surfaces as a SystemError
+            sys.stderr.write(f"casadi-hbm: interrupted{getattr(args, 'on_interrupt', '')}\n")
+            return 130
+        if isinstance(e, (UserError, ValueError, OSError)):
+            sys.stderr.write(f"casadi-hbm: error: {e}\n")
+            return 2
+        raise
     finally:
         if in_main:
             signal.signal(signal.SIGTERM, old)

@@ -114,6 +114,19 @@ class TraceInterrupted(KeyboardInterrupt):
         self.branch = branch
 
 
+def caused_by_interrupt(exc: BaseException) -> bool:
+    """True if ``exc`` is, or was raised from, a KeyboardInterrupt.  CasADi checks for signals
+    inside its evaluations; when it swallows the KeyboardInterrupt that Ctrl-C raised there,
+    Python reports "SystemError: ... returned a result with an exception set", caused by it."""
+    seen = set()
+    while exc is not None and id(exc) not in seen:
+        if isinstance(exc, KeyboardInterrupt):
+            return True
+        seen.add(id(exc))
+        exc = exc.__cause__ or exc.__context__
+    return False
+
+
 def _keeps_partial(solver):
     """A tracing method that, on Ctrl-C (KeyboardInterrupt), raises :class:`TraceInterrupted`
     with the points accepted so far (status "interrupted") instead of losing them.  The method
@@ -125,19 +138,28 @@ def _keeps_partial(solver):
             t_wall = time.perf_counter()
             try:
                 return method(self, f_start, f_end, *args, **kw)
+            except Exception as e:
+                if not caused_by_interrupt(e):
+                    raise
+                _interrupted(self, f_start, f_end, solver, t_wall)
             except KeyboardInterrupt:
-                if self._prog is not None:
-                    self._prog.close()
-                pts = self._live if self._live is not None else _Points(self)
-                pts.trim()
-                where = f", the last at {pts.last_f:.6f} Hz" if pts.n else ""
-                raise TraceInterrupted(pts.branch(
-                    "interrupted", f"interrupted after {pts.n} points{where}",
-                    (float(f_start), float(f_end)), solver, t_wall)) from None
+                _interrupted(self, f_start, f_end, solver, t_wall)
             finally:
                 self._live = self._prog = None
         return traced
     return wrap
+
+
+def _interrupted(tracer, f_start, f_end, solver, t_wall):
+    """Raise TraceInterrupted with the tracer's points so far (see _keeps_partial)."""
+    if tracer._prog is not None:
+        tracer._prog.close()
+    pts = tracer._live if tracer._live is not None else _Points(tracer)
+    pts.trim()
+    where = f", the last at {pts.last_f:.6f} Hz" if pts.n else ""
+    raise TraceInterrupted(pts.branch(
+        "interrupted", f"interrupted after {pts.n} points{where}",
+        (float(f_start), float(f_end)), solver, t_wall)) from None
 
 
 class _Progress:

@@ -50,7 +50,7 @@ import numpy as np
 
 from ._validate import check_int, check_real
 from .bladed_disk import BladedDisk
-from .continuation import ContinuationOptions, trace_frf
+from .continuation import ContinuationOptions, caused_by_interrupt, trace_frf
 from .harmonics import check_nh_nt
 from .mistuning import blade_amplitudes, magnification_factor, worst_blade
 from .records import max_amplitude
@@ -74,7 +74,7 @@ class Case:
     mu: float = 0.3
     """Friction coefficient, >= 0."""
     kx: float = 2e8
-    """Tangential contact stiffness, N/m, > 0."""
+    """Tangential contact stiffness, N/m, >= 0."""
     mistuning_level: float = 0.0
     """Standard deviation of the blade stiffness deviations (BladedDisk.mistuned), [0, 0.2]."""
     mistuning_seed: int = 0
@@ -343,6 +343,8 @@ def run_case(case: Case, options: ContinuationOptions | None = None, compile=Fal
         else:
             tuned = _tuned_peak(case, options, compile)
     except Exception as e:            # noqa: BLE001 -- one bad case must not end the study
+        if caused_by_interrupt(e):    # Ctrl-C inside CasADi: an interrupt, not a failed case
+            raise KeyboardInterrupt from None
         out = {"status": "error", "converged": False, "message": f"{type(e).__name__}: {e}",
                "peak_amp_m": math.nan, "peak_freq_hz": math.nan, "peak_at_end": False,
                "worst_blade": -1, "n_points": 0, "newton_per_point": math.nan}

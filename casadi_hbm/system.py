@@ -17,12 +17,12 @@ from .friction import CONTACT_PARAMS
 
 ParamRef = Union[float, str]
 
-CONTACT_RANGES = {"kx": (0.0, None, True), "mu": (0.0, None, False), "n0": (0.0, None, True),
+CONTACT_RANGES = {"kx": (0.0, None, False), "mu": (0.0, None, False), "n0": (0.0, None, True),
                   "a0": (0.0, None, False), "phase": (None, None, False)}
-"""The one rule for the physical contact parameters, ``name -> (lo, hi, lo_open)``: kx > 0
-(a Jenkins element without stiffness transmits nothing), mu >= 0, N0 > 0 (a static load that
-presses the surfaces together), A0 >= 0 (A0 > N0 is allowed: the contact then separates for part
-of the period, Eq. 19), any phase.  It is checked for contact constants, for parameter values
+"""The one rule for the physical contact parameters, ``name -> (lo, hi, lo_open)``: kx >= 0
+(kx = 0: the element transmits no force, e.g. to switch a contact off), mu >= 0, N0 > 0 (a
+static load that presses the surfaces together), A0 >= 0 (A0 > N0 is allowed: the contact then
+separates for part of the period, Eq. 19), any phase.  It is checked for contact constants, for parameter values
 (:meth:`MechanicalSystem.p`), by ``BladedDisk``, by study cases and by the CLI (with its flag
 names), all through :func:`check_contact_param`."""
 
@@ -44,7 +44,7 @@ class Contact:
     b: np.ndarray
     """Row vector (ndof,) giving r = b . x (e.g. +1 on the root DOF, -1 on the disk DOF)."""
     kx: ParamRef
-    """Tangential (stick) stiffness, N/m, > 0."""
+    """Tangential (stick) stiffness, N/m, >= 0."""
     mu: ParamRef
     """Friction coefficient, >= 0."""
     n0: ParamRef

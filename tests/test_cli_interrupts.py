@@ -137,3 +137,18 @@ def test_trace_interrupted_carries_its_points(cyclic_small, solver):
     fe = np.linalg.norm(res.excitation(p))
     for X, w in zip(br.X, br.omega):
         assert np.linalg.norm(res.residual(X, w, p)) / fe < 1e-8
+
+
+def test_an_interrupt_swallowed_inside_casadi_is_still_an_interrupt():
+    """CasADi may swallow the KeyboardInterrupt raised inside an evaluation and return with
+    the error still set: Python then raises SystemError *from* it; that is an interrupt too."""
+    from casadi_hbm.continuation import caused_by_interrupt
+    try:
+        try:
+            raise KeyboardInterrupt
+        except KeyboardInterrupt as ki:
+            raise SystemError("<built-in function ...> returned a result with an exception "
+                              "set") from ki
+    except SystemError as e:
+        assert caused_by_interrupt(e)
+    assert not caused_by_interrupt(RuntimeError("a real failure"))
