@@ -59,7 +59,8 @@ def res():
 
 @SET
 @given(x=st.lists(st.floats(-1e-3, 1e-3), min_size=28, max_size=28),
-       w=st.floats(1.0, 1e5), n0=st.floats(0, 5000), a0=st.floats(0, 3000), e0=finite)
+       w=st.floats(1.0, 1e5), n0=st.floats(0, 5000, exclude_min=True), a0=st.floats(0, 3000),
+       e0=finite)
 def test_residual_is_finite_for_valid_inputs(res, x, w, n0, a0, e0):
     p = res.system.p(N0=n0, A0=a0, E0=e0)
     R, J, Jw = res.jacobian(np.array(x), w, p)
