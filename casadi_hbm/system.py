@@ -22,9 +22,9 @@ CONTACT_RANGES = {"kx": (0.0, None, False), "mu": (0.0, None, False), "n0": (0.0
 """The one rule for the physical contact parameters, ``name -> (lo, hi, lo_open)``: kx >= 0
 (kx = 0: the element transmits no force, e.g. to switch a contact off), mu >= 0, N0 > 0 (a
 static load that presses the surfaces together), A0 >= 0 (A0 > N0 is allowed: the contact then
-separates for part of the period, Eq. 19), any phase.  It is checked for contact constants, for parameter values
-(:meth:`MechanicalSystem.p`), by ``BladedDisk``, by study cases and by the CLI (with its flag
-names), all through :func:`check_contact_param`."""
+separates for part of the period, Eq. 19), any phase.  It is checked for contact constants,
+for parameter values (:meth:`MechanicalSystem.p`), by ``BladedDisk``, by study cases and by the
+CLI (with its flag names), all through :func:`check_contact_param`."""
 
 
 def check_contact_param(pname: str, value, label: str | None = None, hint: str = "") -> float:
