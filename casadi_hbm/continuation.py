@@ -11,6 +11,7 @@ normalised by ``||Fe||_2``; a point is accepted when ``||R||_2 / ||Fe||_2 <= tol
 """
 from __future__ import annotations
 
+import functools
 import sys
 import time
 from dataclasses import dataclass
@@ -104,6 +105,64 @@ class IterationStepRule:
         return 0.5 * ds
 
 
+class TraceInterrupted(KeyboardInterrupt):
+    """Ctrl-C (or SIGTERM under the CLI) during a trace: a KeyboardInterrupt, so that a loop of
+    traces stops as Python code expects, that carries the points traced so far as ``branch``
+    (status "interrupted"): ``except TraceInterrupted as e: e.branch.save(...)``."""
+
+    def __init__(self, branch):
+        super().__init__(branch.message)
+        self.branch = branch
+
+
+def caused_by_interrupt(exc: BaseException) -> bool:
+    """True if ``exc`` is, or was raised from, a KeyboardInterrupt.  CasADi checks for signals
+    inside its evaluations; when it swallows the KeyboardInterrupt that Ctrl-C raised there,
+    Python reports "SystemError: ... returned a result with an exception set", caused by it."""
+    seen = set()
+    while exc is not None and id(exc) not in seen:
+        if isinstance(exc, KeyboardInterrupt):
+            return True
+        seen.add(id(exc))
+        exc = exc.__cause__ or exc.__context__
+    return False
+
+
+def _keeps_partial(solver):
+    """A tracing method that, on Ctrl-C (KeyboardInterrupt), raises :class:`TraceInterrupted`
+    with the points accepted so far (status "interrupted") instead of losing them.  The method
+    registers its point list as ``self._live`` and its progress line as ``self._prog``."""
+    def wrap(method):
+        @functools.wraps(method)
+        def traced(self, f_start, f_end, *args, **kw):
+            self._live = self._prog = None
+            t_wall = time.perf_counter()
+            try:
+                return method(self, f_start, f_end, *args, **kw)
+            except Exception as e:
+                if not caused_by_interrupt(e):
+                    raise
+                _interrupted(self, f_start, f_end, solver, t_wall)
+            except KeyboardInterrupt:
+                _interrupted(self, f_start, f_end, solver, t_wall)
+            finally:
+                self._live = self._prog = None
+        return traced
+    return wrap
+
+
+def _interrupted(tracer, f_start, f_end, solver, t_wall):
+    """Raise TraceInterrupted with the tracer's points so far (see _keeps_partial)."""
+    if tracer._prog is not None:
+        tracer._prog.close()
+    pts = tracer._live if tracer._live is not None else _Points(tracer)
+    pts.trim()
+    where = f", the last at {pts.last_f:.6f} Hz" if pts.n else ""
+    raise TraceInterrupted(pts.branch(
+        "interrupted", f"interrupted after {pts.n} points{where}",
+        (float(f_start), float(f_end)), solver, t_wall)) from None
+
+
 class _Progress:
     def __init__(self, enabled):
         self.enabled = sys.stderr.isatty() if enabled is None else bool(enabled)
@@ -114,9 +173,9 @@ class _Progress:
     def __call__(self, n, f_hz, ds):
         if not self.enabled or (self.auto and time.perf_counter() - self.t0 < 1.0):
             return
+        self.shown = True             # first: an interrupt during the write still ends the line
         sys.stderr.write(f"\r  points {n:5d}   f = {f_hz:10.4f} Hz   ds = {ds:9.3g}  ")
         sys.stderr.flush()
-        self.shown = True
 
     def close(self):
         if self.shown:
@@ -310,6 +369,7 @@ class Tracer:
 
     # -- pseudo-arclength ---------------------------------------------------------------------
     @limit_blas
+    @_keeps_partial("pseudo")
     def pseudo_arclength(self, f_start_hz, f_end_hz, x0=None) -> Branch:
         """Trace from ``f_start_hz`` to ``f_end_hz`` (Hz; either direction) by pseudo-arclength
         continuation: predictor (tangent by default), corrector on the hyperplane through the
@@ -331,11 +391,11 @@ class Tracer:
         e = np.zeros_like(y)
         e[-1] = direction
         t = self._tangent(Jy, e)
-        pts = _Points(self)
+        pts = self._live = _Points(self)
         pts.add(y, 0.0, first.iterations, first.residual_norm)
         ys, ts = [y], [t]
         ds = self.opt.ds
-        prog = _Progress(self.opt.progress)
+        prog = self._prog = _Progress(self.opt.progress)
         status, message = "max_points", f"stopped at max_points = {self.opt.max_points}"
         while pts.n < self.opt.max_points:
             yp = self.predictor(ys, ts, ds)
@@ -401,6 +461,7 @@ class Tracer:
 
     # -- the paper's solver -------------------------------------------------------------------
     @limit_blas
+    @_keeps_partial("paper")
     def paper(self, f_start_hz, f_end_hz, m: int = 4, df_init_hz: float | None = None,
               x0=None) -> Branch:
         """The arc-length solver of Section 2, step by step.
@@ -435,7 +496,7 @@ class Tracer:
         df_init = direction * abs(check_real(
             "df_init_hz", df_init_hz, lo=0, lo_open=True, hi=abs(f_end - f_start) / (m - 1),
             hi_open=True, hint="the m initial solutions must lie inside the range"))
-        pts = _Points(self)
+        pts = self._live = _Points(self)
         Ys, S = [], []
         x = first.x
         for q in range(m):                                   # step 1
@@ -453,7 +514,7 @@ class Tracer:
         w_end = (2 * np.pi * f_end - self.w0) / self.ws
         w_beg = 0.0
         ds0 = ds = self.opt.ds
-        prog = _Progress(self.opt.progress)
+        prog = self._prog = _Progress(self.opt.progress)
         status, message = "max_points", f"stopped at max_points = {self.opt.max_points}"
         while pts.n < self.opt.max_points:
             s_j = S[-1] + ds                                               # Eq. 11
@@ -668,6 +729,12 @@ class _Points:
     @property
     def last_f(self):
         return self.tr._unpack(self.y[-1])[1] / (2 * np.pi) if self.y else float("nan")
+
+    def trim(self):
+        """Drop a point whose add() was cut short (by an interrupt): all lists equally long."""
+        n = min(map(len, [self.y, self.X, self.ds, self.it, self.nr, *self.rec.values()]))
+        for v in [self.y, self.X, self.ds, self.it, self.nr, *self.rec.values()]:
+            del v[n:]
 
     def add(self, y, ds, its, nr):
         self.y.append(y)

@@ -202,8 +202,9 @@ def test_cli_bad_output_path_fails_before_tracing(tmp_path):
     import subprocess
     import sys
     (tmp_path / "f").write_text("a file, not a folder")
-    p = subprocess.run([sys.executable, "-m", "casadi_hbm", "frf", "--csv", str(tmp_path / "f/x.csv")],
-                       capture_output=True, text=True, timeout=60)
+    p = subprocess.run([sys.executable, "-m", "casadi_hbm", "frf", "--csv",
+                        str(tmp_path / "f" / "x.csv")], capture_output=True, text=True,
+                       timeout=60)
     assert p.returncode == 2 and "Traceback" not in p.stderr and "--csv" in p.stderr
 
 
