@@ -1,5 +1,5 @@
 # The project's documentation: `mkdocs serve` (live at http://127.0.0.1:8000/) or
-# `mkdocs build --strict` (into site/).  tests/test_docs.py builds it with --strict and runs
+# `mkdocs build --strict` (into site/; open site/index.html).  tests/test_docs.py builds it with --strict and runs
 # every code block of the tutorials.  Everything needed is in the `test` extra.
 site_name: casadi_hbm
 site_description: Multi-harmonic balance of friction-damped structures (bladed disks) on CasADi
@@ -8,6 +8,7 @@ copyright: Copyright (c) 2026 The casadi_hbm developers, MIT License
 docs_dir: docs
 site_dir: site
 strict: true
+use_directory_urls: false   # site/index.html opens from disk, no server needed
 
 theme:
   name: mkdocs

@@ -7,7 +7,7 @@ middle-root, root-disk (the blade-root joint, in parallel with the Jenkins conta
 ``E0 cos(w t + 2 pi j EO/Nb)`` acts on the middle DOF of blade j, the normal load is
 ``N0 + A0 cos(w t + 2 pi j EO/Nb)`` (Eq. 19; the fluctuation travels with the excitation).
 
-Cyclic reduction (MODEL.md): for the tuned disk the response is a travelling wave,
+Cyclic reduction (docs/model.md): for the tuned disk the response is a travelling wave,
 ``x_{j+1}(t) = x_j(t + T*EO/Nb)``, so one sector carries it and harmonic h sees the disk-disk
 coupling of nodal diameter h*EO: ``k_d*(2 - 2 cos(2 pi h EO/Nb))`` (and the same for c_d).
 The full and the cyclic residuals sample the friction law at the same instants only when Nt

@@ -1,4 +1,4 @@
-"""Exact condensation of the HBM residual onto the contact coordinates (MODEL.md).
+"""Exact condensation of the HBM residual onto the contact coordinates (docs/model.md).
 
 The friction forces depend only on the relative coordinates ``Z = Bh X`` (``r_c = b_c . x``
 per contact, all 2Nh+1 coefficients).  The linear part ``A(w) X + Bh^T F(Z) = Fe`` is block

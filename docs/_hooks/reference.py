@@ -160,8 +160,9 @@ def api_page() -> str:
              "rad/s (see [the model](../model.md#units)).", ""]
     for mod in order:
         module = _import(f"casadi_hbm.{mod}")
-        lines += [f"## {titles.get(mod, mod)}", "",
-                  f"Module `casadi_hbm.{mod}`: {_first_line(module)}", ""]
+        lines += [f"## {titles.get(mod, mod)}", "", f"Module `casadi_hbm.{mod}`:", "",
+                  f"::: casadi_hbm.{mod}", "    options:", "      members: false",
+                  "      show_root_heading: false", "      show_root_toc_entry: false", ""]
         for name in by_module[mod]:
             lines += [f"::: casadi_hbm.{name}", ""]
     for mod, title, names in EXTRA:
