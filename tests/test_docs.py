@@ -19,6 +19,7 @@ How the pages' code is run, as a user would run it:
 from __future__ import annotations
 
 import importlib.util
+from html import escape as html_escape
 import os
 import re
 import shlex
@@ -54,11 +55,9 @@ RUN = {
 }
 """Shell commands of the pages that are cheap enough to run (seconds); the others are parsed."""
 
-EXPECT = {
-    "casadi-hbm study mistuning.toml --workers 2 --out out/mistuning":
-        "(0 run, 3 already finished",
-}
-"""What the page says a command prints (the study resumes what study_pool.py finished)."""
+RESUMES = {"casadi-hbm study mistuning.toml --workers 2 --out out/mistuning": "out/mistuning"}
+"""Commands the page says compute nothing, as every case in that study folder is finished (by
+study_pool.py): its finished-case records must stay untouched."""
 
 FENCE = re.compile(r"^```(\w+)[^\n]*\n(.*?)^```", re.M | re.S)
 HAS_DASK = importlib.util.find_spec("distributed") is not None
@@ -126,7 +125,8 @@ def test_cli_reference_covers_the_parser(site):
             for opt in a.option_strings:
                 if opt not in ("-h", "--help"):
                     assert f"<code>{opt}</code>" in html, f"{name} {opt}"
-    assert "&lt;grid name&gt;" in html         # help text is text, not HTML
+            if a.help and "<" in a.help:     # help text is text, not HTML: <x> stays visible
+                assert html_escape(" ".join(a.help.split()), quote=False) in html, a.help
 
 
 def test_api_reference_covers_all(site):
@@ -155,6 +155,10 @@ def _needs_dask(code):
     return re.search(r"^\s*(import|from) distributed\b", code, re.M) is not None
 
 
+def _finished_cases(study_dir):
+    return sorted((f.name, f.stat().st_mtime_ns) for f in (study_dir / "cases").glob("*.json"))
+
+
 @pytest.fixture(scope="module")
 def run_page(tmp_path_factory):
     done = {}
@@ -178,12 +182,15 @@ def run_page(tmp_path_factory):
         assert exe, "the console script casadi-hbm is not installed"
         for cmd in RUN.get(page, []):
             assert cmd in _commands(page), f"{cmd!r} is no longer on {page}"
+            finished = _finished_cases(cwd / RESUMES[cmd]) if cmd in RESUMES else None
+            if cmd in RESUMES:
+                assert finished, f"{cmd}: no finished cases to resume in {RESUMES[cmd]}"
             p = subprocess.run([exe, *shlex.split(cmd)[1:]], cwd=cwd, env=_env(),
                                capture_output=True, text=True, timeout=600)
             assert p.returncode == 0, f"{cmd}: exit {p.returncode}\n{p.stdout}\n{p.stderr}"
             assert "Traceback" not in p.stderr
-            if cmd in EXPECT:
-                assert EXPECT[cmd] in p.stdout, p.stdout
+            if cmd in RESUMES:
+                assert _finished_cases(cwd / RESUMES[cmd]) == finished, f"{cmd} recomputed cases"
             words = shlex.split(cmd)
             for opt in ("--csv", "--save", "--plot"):
                 if opt in words:
