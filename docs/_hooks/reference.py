@@ -43,6 +43,7 @@ MODULE_ORDER = (
     ("timesim", "Time integration (verification)"),
     ("stability", "Stability"),
     ("optimize", "Damper design by optimisation"),
+    ("_threads", "BLAS threads"),
 )
 """Sections of the API page: (module, title), in the order a computation flows."""
 
