@@ -31,8 +31,8 @@ def _range(name, v, lo, hi, hint, lo_open=False, hi_open=False):
     bad = ((lo is not None and (v < lo or (lo_open and v == lo)))
            or (hi is not None and (v > hi or (hi_open and v == hi))))
     if bad:
-        left = "(" if lo_open else "["
-        right = ")" if hi_open else "]"
+        left = "(" if lo_open or lo is None else "["        # an infinite end is open
+        right = ")" if hi_open or hi is None else "]"
         lo_s = "-inf" if lo is None else f"{lo:g}"
         hi_s = "inf" if hi is None else f"{hi:g}"
         msg = f"{name} = {v:g} is out of range; allowed {left}{lo_s}, {hi_s}{right}"

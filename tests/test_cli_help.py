@@ -70,7 +70,7 @@ def _error(tmp_path, *args):
 
 @pytest.mark.parametrize("args, words", [
     (["frf", "--n0", "nan"], ["--n0 must be finite"]),
-    (["frf", "--n0", "0"], ["--n0 = 0", "(0, inf]"]),
+    (["frf", "--n0", "0"], ["--n0 = 0", "(0, inf)"]),
     (["frf", "--e0", "inf"], ["--e0 must be finite"]),
     (["frf", "--max-points", "1"], ["--max-points = 1"]),
     (["optimize-load", "--nmin", "900", "--nmax", "800"], ["--nmin = 900", "--nmax = 800"]),
@@ -110,7 +110,7 @@ def test_n0_rule_is_the_same_for_cli_api_and_study(tmp_path):
     (tmp_path / "g.toml").write_text("[grid]\nn0 = [-1.0]\n")
     msgs.append(_error(tmp_path, "study", "g.toml", "--out", "res"))
     msgs.append(_error(tmp_path, "frf", "--n0", "-1"))
-    assert all("= -1 is out of range; allowed (0, inf]" in m for m in msgs), msgs
+    assert all("= -1 is out of range; allowed (0, inf)" in m for m in msgs), msgs
     assert not (tmp_path / "res" / "results.csv").exists()
     with pytest.raises(ValueError, match=r"N0 = 0 is out of range"):
         sys_.p(N0=0.0)

@@ -97,7 +97,7 @@ def test_mistuned_stiffness_matrix():
 
 @pytest.mark.parametrize("kw, words", [
     ({"blade_stiffness_dev": (0.0,) * 5}, ["blade_stiffness_dev", "6"]),
-    ({"blade_stiffness_dev": (0.0,) * 5 + (-1.0,)}, ["blade_stiffness_dev[5]", "(-1, inf]"]),
+    ({"blade_stiffness_dev": (0.0,) * 5 + (-1.0,)}, ["blade_stiffness_dev[5]", "(-1, inf)"]),
     ({"blade_mass_dev": (0.0,) * 5 + (float("nan"),)}, ["blade_mass_dev[5]", "finite"]),
     ({"blade_mass_dev": 0.1}, ["blade_mass_dev", "sequence"]),
 ])

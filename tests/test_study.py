@@ -224,9 +224,9 @@ def test_grid_ranges_and_stable_ids():
     ("[grid]\nn0 = [600.0]\nfoo = 1\n", [], ["unknown key 'foo'"]),
     ("[grid\n", [], ["not valid TOML"]),
     ("[grid]\nn0 = [600.0]\n", ["--out", "{tmp}/g.toml/sub"], ["--out", "not a writable folder"]),
-    ("[grid]\nn0 = [600.0]\na0 = [-2.0]\n", [], ["a0 = -2", "[0, inf]"]),
-    ("[grid]\nn0 = [-600.0]\n", [], ["n0 = -600", "(0, inf]"]),
-    ("[grid]\nn0 = [0.0]\n", [], ["n0 = 0", "(0, inf]"]),
+    ("[grid]\nn0 = [600.0]\na0 = [-2.0]\n", [], ["a0 = -2", "[0, inf)"]),
+    ("[grid]\nn0 = [-600.0]\n", [], ["n0 = -600", "(0, inf)"]),
+    ("[grid]\nn0 = [0.0]\n", [], ["n0 = 0", "(0, inf)"]),
     ("[grid]\nn0 = [600.0]\n", ["--workers", "0"], ["--workers"]),
 ])
 def test_cli_bad_input_one_line_status_2(tmp_path, capsys, content, args, words):

@@ -34,7 +34,7 @@ def test_system_rejects_bad_matrices():
 
 def test_contact_parameter_ranges():
     s = jenkins_oscillator()
-    with pytest.raises(ValueError, match=r"kx = -1 is out of range; allowed \[0, inf\]"):
+    with pytest.raises(ValueError, match=r"kx = -1 is out of range; allowed \[0, inf\)"):
         s.p(kx=-1.0)
     with pytest.raises(ValueError, match="mu"):
         s.p(mu=-0.3)
