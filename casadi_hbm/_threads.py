@@ -22,14 +22,26 @@ import functools
 import os
 import threading
 
-from threadpoolctl import threadpool_limits
+from threadpoolctl import ThreadpoolController
 
 ENV = "CASADI_HBM_BLAS_THREADS"
 """Environment variable: BLAS threads inside casadi_hbm calls (an integer >= 1, or ``none``)."""
 DEFAULT = 1
 """BLAS threads inside casadi_hbm calls unless overridden (see the module docstring)."""
 
-_state = threading.local()
+_state = threading.local()   # per thread: how deep in casadi_hbm calls it is
+_controller = None    # cached: a new ThreadpoolController scans the loaded libraries (~2 ms)
+_n_libraries = -1
+
+
+def _blas_controller():
+    """The cached controller, rebuilt when another library has been loaded meanwhile."""
+    global _controller, _n_libraries
+    import sys
+    n = len(sys.modules)
+    if _controller is None or n != _n_libraries:
+        _controller, _n_libraries = ThreadpoolController(), n
+    return _controller
 
 
 def _parse(value, source):
@@ -57,11 +69,14 @@ def blas_threads() -> int | None:
 
 def set_blas_threads(n: int | None) -> int | None:
     """Set the BLAS threads of casadi_hbm's calls (an integer >= 1, or None to leave the BLAS
-    as the process has it); returns the previous setting.  It is stored in the environment
-    variable ``CASADI_HBM_BLAS_THREADS``, so worker processes started afterwards (studies)
-    inherit it."""
-    previous = blas_threads()
+    as the process has it); returns the previous setting (None also when it was invalid).
+    It is stored in the environment variable ``CASADI_HBM_BLAS_THREADS``, so worker processes
+    started afterwards (studies) inherit it."""
     n = _parse(n, "n")
+    try:
+        previous = blas_threads()
+    except ValueError:                      # an invalid value is what this call repairs
+        previous = None
     os.environ[ENV] = "none" if n is None else str(n)
     return previous
 
@@ -72,20 +87,24 @@ def limited():
 
 
 class _Limit:
+    """The outermost casadi_hbm call of a thread sets the limit and restores the caller's
+    setting on return, through threadpoolctl's context protocol (which also hands the control
+    of a process-wide OpenBLAS pool back: with OpenBLAS's pthreads layer only one thread at a
+    time can change the pool, and the others' limits are no-ops meanwhile)."""
+
     def __enter__(self):
+        n = blas_threads()                  # may raise (a bad variable) before any state change
         depth = getattr(_state, "depth", 0)
-        _state.depth = depth + 1
         self._ctx = None
-        if depth == 0:
-            n = blas_threads()
-            if n is not None:
-                self._ctx = threadpool_limits(limits=n, user_api="blas")
+        if depth == 0 and n is not None:
+            self._ctx = _blas_controller().limit(limits=n, user_api="blas").__enter__()
+        _state.depth = depth + 1
         return self
 
     def __exit__(self, *exc):
         _state.depth -= 1
         if self._ctx is not None:
-            self._ctx.restore_original_limits()
+            self._ctx.__exit__(*exc)
         return False
 
 

@@ -180,7 +180,7 @@ _SWITCH = {"auto": "auto", "on": True, "off": False}
 
 
 def run_frf(disk: BladedDisk, model="cyclic", nh=7, nt=256, fmin=545.0, fmax=556.0,
-            solver="pseudo", options=None, stability=False, compile=False):
+            solver="pseudo", options=None, stability=False, compile=False, check_units=True):
     """Build the residual and trace one frequency response of the bladed disk; returns
     (branch, residual, build_s), the branch of an interrupted trace too (status
     "interrupted").  ``compile``: True, False, or "auto" = generated C when the model has more
@@ -197,7 +197,8 @@ def run_frf(disk: BladedDisk, model="cyclic", nh=7, nt=256, fmin=545.0, fmax=556
         res.compile()
     build = time.perf_counter() - t0
     recs = default_records(res) + ([stability_record(res)] if stability else [])
-    check_frequency_range(res, res.system.p(), fmin, fmax, names=("--fmin", "--fmax"))
+    if check_units:
+        check_frequency_range(res, res.system.p(), fmin, fmax, names=("--fmin", "--fmax"))
     try:
         br = trace_frf(res, res.system.p(), fmin, fmax, solver=solver, options=options,
                        records=recs, check_units=False)
@@ -268,7 +269,7 @@ def _cmd_frf(args):
                                condense=_SWITCH[args.condense])
     br, res, build = run_frf(disk, args.model, args.nh, args.nt, args.fmin, args.fmax,
                              args.solver, opts, stability=args.stability,
-                             compile=_SWITCH[args.compile])
+                             compile=_SWITCH[args.compile], check_units=args.unit_check)
     has_points = br.n_points > 0
     written, not_written = _write_frf_files(args, br)      # first: a later Ctrl-C keeps them
     if br.status == "interrupted":
@@ -641,6 +642,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help=_SWITCH_HELP["condense"])
     _add_json(f)
     f.add_argument("--quiet", action="store_true", help="no progress line")
+    f.add_argument("--no-unit-check", dest="unit_check", action="store_false",
+                   help="trace the range even if it looks like rad/s passed as Hz (a range far "
+                        "from every natural frequency whose rad/s reading is a sweep around "
+                        "one)")
     f.set_defaults(func=_cmd_frf)
 
     o = _sub(sub, "optimize-load", "Ipopt: the N0 that minimises the resonance peak",

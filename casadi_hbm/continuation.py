@@ -548,11 +548,11 @@ class Tracer:
     WINDOW_FRACTION = 5e-3
     """Half-width of the band scanned around a peak, as a fraction of the range."""
 
-    @limit_blas
     def peak_band(self, branch) -> float:
         """Half-width (rad/s) of the frequency band one ``refine_peak`` scans."""
         return self.WINDOW_FRACTION * float(branch.meta["omega_scale"])
 
+    @limit_blas
     def refine_peak(self, branch, record, k, window_fraction=None, grid_fraction=2e-4,
                     max_extra=200) -> Peak:
         """Maximise a scalar record (a name or a bound Record) along the branch around
@@ -851,7 +851,14 @@ MODES_DENSE_LIMIT = 1000
 few modes nearest each reading (scipy.sparse.linalg.eigsh, shift-invert)."""
 
 NEAR_FACTOR = 2.0
-"""A range within this factor of a natural frequency counts as plausible in Hz."""
+"""A range within this factor of a natural frequency counts as plausible in Hz.  (Not its
+superharmonic fractions 1/k: the wide frictionless-to-bonded bands of stiff contact modes,
+e.g. the disk's 8.5-14.7 kHz root modes, divided by k = 2..Nh cover every frequency, and the
+check could never tell.  A sweep around a superharmonic resonance of a high mode far from
+every mode may therefore be refused: ``check_units=False``, or ``--no-unit-check``.)"""
+SWEEP_SPAN = 0.5
+"""The rad/s reading must be a sweep around a mode: its span at most this fraction of the
+mode's (bonded) frequency, as a resonance sweep is."""
 
 
 def natural_frequencies_hz(system, p, h=1, bonded=False, near_hz=None, k=6) -> np.ndarray:
@@ -935,8 +942,9 @@ def check_frequency_range(residual, p, f_start_hz, f_end_hz, names=("f_start_hz"
     ``NEAR_FACTOR`` (2) from every possible resonance of a forced harmonic h (the undamped
     natural frequencies of the system seen by h whose modes that harmonic's excitation
     forces, from frictionless to bonded contacts, divided by h); read as rad/s (divided by
-    2 pi), it contains one.  A sweep merely off
-    resonance (below the first mode, or within a factor 2 of a mode) always passes.  Systems
+    2 pi), it is a sweep around one of them (an elastic mode inside it, the span at most
+    ``SWEEP_SPAN`` of its frequency).  A sweep merely off resonance (below the first mode,
+    within a factor 2 of a mode, or wide above all modes) passes.  Systems
     with cubic springs (whose resonances move with the amplitude) or without harmonic forcing
     are not checked.  Raises ValueError naming the arguments (``names``, e.g. the CLI's
     ``("--fmin", "--fmax")``) with both readings."""
@@ -949,14 +957,18 @@ def check_frequency_range(residual, p, f_start_hz, f_end_hz, names=("f_start_hz"
     if not bands:
         return
     near_hz = [b for b in bands if b[0] / NEAR_FACTOR <= hi and b[1] * NEAR_FACTOR >= lo]
-    in_rad = [b for b in bands if b[0] <= rhi and b[1] >= rlo]
+    # a rad/s reading "contains a mode" only for an elastic mode (not a rigid-body one, 0 Hz
+    # while frictionless) and a sweep around it, not a wide range that happens to cover it
+    in_rad = [b for b in bands if 0 < b[0] <= rhi and b[1] >= rlo
+              and rhi - rlo <= SWEEP_SPAN * b[1]]
     if near_hz or not in_rad:
         return
     nearest = min(bands, key=lambda b: min(abs(np.log(b[0] / hi)), abs(np.log(b[1] / lo)))
                   if b[0] > 0 else abs(np.log(b[1] / lo)))
     shown = ", ".join(_band_str(b) for b in in_rad[:3])
-    way_out = ", or check_units=False if the range is meant" \
-        if tuple(names) == ("f_start_hz", "f_end_hz") else ""
+    way_out = (", or check_units=False if the range is meant"
+               if tuple(names) == ("f_start_hz", "f_end_hz")
+               else ", or --no-unit-check if the range is meant")
     raise ValueError(
         f"{names[0]}, {names[1]} = {f_start_hz:g}, {f_end_hz:g}: {lo:g}..{hi:g} Hz is more than "
         f"a factor {NEAR_FACTOR:g} from every natural frequency of the system (nearest "

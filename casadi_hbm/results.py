@@ -15,6 +15,8 @@ from typing import NamedTuple
 
 import numpy as np
 
+from ._threads import limit_blas
+
 STATUSES = ("completed", "max_points", "step_too_small", "left_range", "start_failed", "failed",
             "interrupted")
 """``completed`` is the only status whose branch covers the whole requested range;
@@ -165,6 +167,7 @@ class Branch:
         raise ValueError(f"measure {name!r} is not a record of this branch{hint}; its scalar "
                          f"measures are {self.measures}")
 
+    @limit_blas
     def peak(self, measure=None, refine: bool = True) -> Peak:
         """The largest value of a scalar measure along the whole branch, as a :class:`Peak`
         ``(value, f_hz, X, omega)``.

@@ -109,3 +109,30 @@ def test_results_do_not_depend_on_the_thread_count(restore_setting):
         sol = ch.solve_at(res, 2 * np.pi * 11.0, res.system.p())
         out.append(sol.x)
     assert np.allclose(out[0], out[1], rtol=1e-12, atol=1e-15)
+
+
+def test_a_call_hands_the_blas_control_back(restore_setting):
+    """With OpenBLAS's process-wide pool only the thread that last limited it may change it
+    until it releases it: after a casadi_hbm call, another thread can set limits again."""
+    import threading
+    _trace_seen_threads()
+    seen = []
+
+    def other():
+        with threadpool_limits(2, user_api="blas"):
+            seen.append(_blas())
+
+    t = threading.Thread(target=other)
+    t.start()
+    t.join()
+    assert seen == [[2]]
+
+
+def test_a_bad_variable_does_not_disable_later_limits(restore_setting, monkeypatch):
+    monkeypatch.setenv(_threads.ENV, "0")
+    with pytest.raises(ValueError):
+        with _threads.limited():
+            pass
+    assert ch.set_blas_threads(1) is None          # repairs the invalid value
+    with threadpool_limits(2, user_api="blas"):
+        assert _trace_seen_threads() == {1}

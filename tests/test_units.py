@@ -1,5 +1,7 @@
 """One unit convention: trace_frf takes Hz (f_start_hz, f_end_hz) and refuses a range that is
 plainly rad/s; Branch.f_range_hz, Peak.f_hz in Hz and omega in rad/s."""
+import re
+
 import numpy as np
 import pytest
 
@@ -53,10 +55,38 @@ def test_off_resonance_sweeps_are_not_refused(cyclic_small):
     ch.check_frequency_range(r1, one.p(), 60.0, 70.0)            # within a factor 2 of 39 Hz
     with pytest.raises(ValueError, match="f_start_hz"):
         ch.check_frequency_range(r1, one.p(), 2 * np.pi * 14.0, 2 * np.pi * 18.0)
-    cli = r"^--fmin, --fmax = 87.9646, 113.097: .*in Hz \(omega / 2 pi\)$"
+    lo, hi = 2 * np.pi * 14.0, 2 * np.pi * 18.0
+    cli = (rf"^--fmin, --fmax = {re.escape(f'{lo:g}, {hi:g}')}: .*in Hz \(omega / 2 pi\), "
+           r"or --no-unit-check if the range is meant$")
     with pytest.raises(ValueError, match=cli):
-        ch.check_frequency_range(r1, one.p(), 2 * np.pi * 14.0, 2 * np.pi * 18.0,
-                                 names=("--fmin", "--fmax"))
+        ch.check_frequency_range(r1, one.p(), lo, hi, names=("--fmin", "--fmax"))
+
+
+def test_wide_high_and_rigid_body_sweeps_pass():
+    """A wide sweep above every mode and a structure held only by its friction contact (a
+    rigid-body mode while frictionless) are not mistaken for rad/s."""
+    w = 2 * np.pi * 10.0
+    one = ch.MechanicalSystem(M=np.eye(1), C=0.01 * w * np.eye(1), K=w ** 2 * np.eye(1),
+                              contacts=[ch.Contact(b=np.ones(1), kx=0.5 * w ** 2, mu=1.0, n0=1.0)],
+                              forcing=[ch.Forcing(1, np.ones(1))])
+    ch.check_frequency_range(ch.HBMResidual(one, nh=3, nt=32), one.p(), 30.0, 80.0)
+    held = ch.MechanicalSystem(M=np.eye(1), C=np.zeros((1, 1)), K=np.zeros((1, 1)),
+                               contacts=[ch.Contact(b=np.ones(1), kx=w ** 2, mu=1.0, n0=1.0)],
+                               forcing=[ch.Forcing(1, np.ones(1))])
+    ch.check_frequency_range(ch.HBMResidual(held, nh=3, nt=32), held.p(), 30.0, 50.0)
+
+
+def test_cli_refuses_rad_per_s_and_no_unit_check_traces(tmp_path):
+    import shutil
+    import subprocess
+    lo, hi = (f"{2 * np.pi * f:.1f}" for f in (545.0, 556.0))
+    cmd = [shutil.which("casadi-hbm"), "frf", "--fmin", lo, "--fmax", hi, "--nh", "1",
+           "--nt", "32", "--json"]
+    p = subprocess.run(cmd, cwd=tmp_path, capture_output=True, text=True, timeout=120)
+    assert p.returncode == 2 and "--fmin, --fmax" in p.stderr and "--no-unit-check" in p.stderr
+    p = subprocess.run(cmd + ["--no-unit-check"], cwd=tmp_path, capture_output=True, text=True,
+                       timeout=120)
+    assert p.returncode == 0, p.stderr
 
 
 def test_peak_units_and_names(cyclic_small):
