@@ -85,13 +85,19 @@ def _stage(args):
     return say
 
 
+def _user_path(text):
+    """A path option's value with ``~`` expanded (the shell leaves it in ``--csv=~/x``)."""
+    return os.path.expanduser(text)
+
+
 def _writable(option, path, is_dir=False):
     """Check an output path before the computation and create its missing folders
     (``mkdir -p``: the folder itself, or a file's parent folder).  The path is made absolute
-    first: the ancestors of a relative path end in the working folder, not in ""."""
+    first (the ancestors of a relative path end in the working folder, not in "") and
+    symbolic links are followed (a link's target is what gets written)."""
     if path is None:
         return
-    folder = os.path.abspath(path) if is_dir else os.path.dirname(os.path.abspath(path))
+    folder = os.path.realpath(path) if is_dir else os.path.dirname(os.path.realpath(path))
     probe = folder
     while not os.path.exists(probe):             # terminates: the root exists
         probe = os.path.dirname(probe)
@@ -131,14 +137,6 @@ def _output_file(option, path, formats=None):
     if formats is not None and ext and ext not in formats:
         raise UserError(f"{option} {path}: unknown format '.{ext}'; allowed "
                         f"{', '.join(sorted(formats))} (no extension: {PLOT_DEFAULT_FORMAT})")
-
-
-def _parent_dirs(path):
-    folder = os.path.dirname(os.path.abspath(path))
-    try:
-        os.makedirs(folder, exist_ok=True)
-    except OSError as e:
-        raise UserError(f"{path}: cannot create the folder {folder} ({e.strerror})") from None
 
 
 def _cmd_modes(args):
@@ -239,8 +237,6 @@ def _write_frf_files(args, br):
     if not br.n_points:
         return [], (f"the trace has no points; {', '.join(o + ' ' + p for o, p in wanted)} "
                     "not written" if wanted else "")
-    for _, path in wanted:
-        _parent_dirs(path)
     if args.csv is not None:
         br.to_csv(args.csv)
     if args.save is not None:
@@ -466,9 +462,9 @@ def _cmd_reproduce(args):
     from .studies import reproduce
     if not args.out.strip():
         raise UserError("--out needs a folder path, got an empty one")
-    _writable("--out", args.out, is_dir=True)
     if os.path.exists(args.out) and not os.path.isdir(args.out):
         raise UserError(f"--out {args.out}: is a file; give a folder")
+    _writable("--out", args.out, is_dir=True)
     out = reproduce(args.out, quick=args.quick, progress=_stage(args))
     print(f"wrote {args.out}/summary.md and {args.out}/summary.json "
           f"({out['wall_s']['total']:.1f} s)")
@@ -495,10 +491,6 @@ def _cmd_study(args):
     _writable("--out", out, is_dir=True)
     if args.workers is not None:
         check_int("--workers", args.workers, lo=1, hi=4096)
-    try:
-        os.makedirs(out, exist_ok=True)
-    except OSError as e:
-        raise UserError(f"--out {out}: cannot create the folder ({e.strerror})") from None
     executor = client = None
     if args.dask:
         try:
@@ -568,8 +560,9 @@ def _add_study_parser(sub):
               "file, into one table (results.csv) with each branch saved. Finished cases are "
               "kept: an interrupted study resumes where it stopped when the command is run "
               "again.")
-    st.add_argument("grid", help="study file (TOML; see studies/grids/example.toml)")
-    st.add_argument("--out", metavar="DIR", default=None,
+    st.add_argument("grid", type=_user_path,
+                    help="study file (TOML; see studies/grids/example.toml)")
+    st.add_argument("--out", metavar="DIR", type=_user_path, default=None,
                     help="output folder, created if missing (default: out/study/<grid name>)")
     st.add_argument("--workers", metavar="N", type=int, default=None,
                     help="local worker processes, >= 1; 1 runs the cases in this process "
@@ -622,12 +615,12 @@ def build_parser() -> argparse.ArgumentParser:
                         "solver with Lagrange predictor (Section 2)")
     f.add_argument("--max-points", type=int, default=5000,
                    help="most points of the branch, >= 2 (status max_points when reached)")
-    f.add_argument("--csv", metavar="PATH", default=None,
+    f.add_argument("--csv", metavar="PATH", type=_user_path, default=None,
                    help="write the branch as CSV, one row per point (default: not written)")
-    f.add_argument("--save", metavar="PATH", default=None,
+    f.add_argument("--save", metavar="PATH", type=_user_path, default=None,
                    help="write the branch in NumPy .npz format, for casadi_hbm.Branch.load "
                         "(default: not written)")
-    f.add_argument("--plot", metavar="PATH", default=None,
+    f.add_argument("--plot", metavar="PATH", type=_user_path, default=None,
                    help="write a figure of the response; format from the extension (png, pdf, "
                         "svg, ...; none: PNG) (default: not written)")
     f.add_argument("--check", action="store_true",
@@ -707,7 +700,7 @@ def build_parser() -> argparse.ArgumentParser:
              "Reproduce the paper's studies (Figs. 2-4) into a folder: figures (PNG), the data "
              "behind them (CSV/JSON) and summary.md/summary.json, a table that puts the "
              "paper's quoted numbers beside ours.")
-    r.add_argument("--out", metavar="DIR", default="out/reproduce",
+    r.add_argument("--out", metavar="DIR", type=_user_path, default="out/reproduce",
                    help="output folder, created if missing")
     r.add_argument("--quick", action="store_true",
                    help="reduced settings (a smoke test, seconds)")

@@ -110,3 +110,23 @@ def test_study_files_respect_the_umask(tmp_path, umask):
     assert any(f.suffix == ".npz" for f in files) and any(f.suffix == ".json" for f in files)
     for f in files:
         assert stat.S_IMODE(f.stat().st_mode) == want, (f, oct(f.stat().st_mode))
+
+
+def test_tilde_and_symbolic_links(tmp_path):
+    """`--csv=~/x` (which the shell leaves alone) is the home folder's; a link to a file in a
+    missing folder writes the target, creating its folder."""
+    home = tmp_path / "home"
+    home.mkdir()
+    (tmp_path / "link.csv").symlink_to("missing/target.csv")
+    exe = shutil.which("casadi-hbm")
+    p = subprocess.run([exe, *SMALL, "--csv=~/r/b.csv", "--save", "link.csv"], cwd=tmp_path,
+                       env=os.environ | {"HOME": str(home)}, capture_output=True, text=True,
+                       timeout=300)
+    assert p.returncode == 0, p.stderr
+    assert (home / "r" / "b.csv").is_file() and not (tmp_path / "~").exists()
+    assert ch.Branch.load(tmp_path / "missing" / "target.csv").converged
+
+
+def test_reproduce_out_that_is_a_file(tmp_path):
+    (tmp_path / "afile").write_text("x")
+    _one_line_error(_cli(["reproduce", "--out", "afile"], tmp_path), "--out afile", "is a file")
