@@ -408,8 +408,8 @@ class _Candidate:
     scenario: int = 0
 
 
-def _trace(res, p, f_range):
-    return trace_frf(res, p, f_range[0], f_range[1],
+def _trace(res, p, f_range_hz):
+    return trace_frf(res, p, f_range_hz[0], f_range_hz[1],
                      options=ContinuationOptions(progress=False))
 
 
@@ -434,7 +434,7 @@ def _make_candidates(reso, branch, p, delta, scenario, fraction=0.8):
     idx, end_max = _branch_candidates(branch, fraction)
     if not idx:
         return None, (f"no resonance peak inside {branch.f_range_hz[0]:g}-{branch.f_range_hz[1]:g} Hz "
-                      f"(the response is largest at the end of the range); widen f_range")
+                      f"(the response is largest at the end of the range); widen f_range_hz")
     cands = [_Candidate(p=p, delta=delta, z=reso.start(branch.X[i], branch.omega[i], p),
                         scales=reso.scales(branch.X[i], branch.omega[i], p), scenario=scenario)
              for i in idx]
@@ -456,13 +456,13 @@ class _PeakNLP:
     Hessian ~4e6 nodes per candidate (20 s to build, >4 GB for 9 scenarios): avoided.
     """
 
-    def __init__(self, reso: _Resonance, cands, n0_index, n0_bounds, f_range, ipopt=None,
+    def __init__(self, reso: _Resonance, cands, n0_index, n0_bounds, f_range_hz, ipopt=None,
                  hessian="exact"):
         self.reso, self.cands = reso, cands
         nx, nc, ndof = reso.nx, reso.nc, reso.res.system.ndof
         K = self.K = len(cands)
-        self.w_mid = np.pi * (f_range[0] + f_range[1])
-        self.w_half = np.pi * abs(f_range[1] - f_range[0])
+        self.w_mid = np.pi * (f_range_hz[0] + f_range_hz[1])
+        self.w_half = np.pi * abs(f_range_hz[1] - f_range_hz[0])
         # per-DOF scales of X and V from the start guesses (floored: some DOFs barely move)
         Z = [reso.unpack(c.z) for c in cands]
         Xs = np.array([z[0] for z in Z]).reshape(K, ndof, nc)
@@ -590,7 +590,7 @@ def _ipopt_opts(user):
 
 
 # -- argument checks ----------------------------------------------------------------------------
-def _check_common(nmin, nmax, nh, nt, eps, f_range, measure, hessian, names=None):
+def _check_common(nmin, nmax, nh, nt, eps, f_range_hz, measure, hessian, names=None):
     """The argument rules of optimal_load and robust_load; ``names`` maps an argument to the
     name errors give it (the CLI passes its flags: "--nmin", ...)."""
     n = (names or {}).get
@@ -602,11 +602,11 @@ def _check_common(nmin, nmax, nh, nt, eps, f_range, measure, hessian, names=None
     nh, nt = check_nh_nt(nh, nt, n("nh", "nh"), n("nt", "nt"))
     eps = check_real(n("eps", "eps"), eps, lo=0, lo_open=True, hi=1.0,
                      hint="the NLP needs the smoothed (C2) law, eps > 0")
-    if len(f_range) != 2:
-        raise ValueError("f_range must be (f_lo, f_hi) in Hz")
-    f_lo = check_real("f_range[0]", f_range[0], lo=0, lo_open=True)
-    f_hi = check_real("f_range[1]", f_range[1], lo=f_lo, lo_open=True,
-                      hint="need 0 < f_range[0] < f_range[1]")
+    if len(f_range_hz) != 2:
+        raise ValueError("f_range_hz must be (f_lo, f_hi) in Hz")
+    f_lo = check_real("f_range_hz[0]", f_range_hz[0], lo=0, lo_open=True)
+    f_hi = check_real("f_range_hz[1]", f_range_hz[1], lo=f_lo, lo_open=True,
+                      hint="need 0 < f_range_hz[0] < f_range_hz[1]")
     if measure not in MEASURES:
         raise ValueError(f"measure = {measure!r} is not allowed; allowed {MEASURES}")
     if hessian not in HESSIANS:
@@ -639,7 +639,7 @@ def _n0_index(system):
 
 
 # -- core solve loop ----------------------------------------------------------------------------
-def _solve_nlp(reso, cands, n0_idx, bounds, f_range, ipopt, hessian, n0):
+def _solve_nlp(reso, cands, n0_idx, bounds, f_range_hz, ipopt, hessian, n0):
     """One NLP solve: (n0, t, sols, status, iterations, ok).  ``hessian="auto"``: L-BFGS first
     (robust far from the optimum), then the exact Hessian warm-started from its solution (fast
     and accurate near it, e.g. at a min-max kink); if that second solve fails, the L-BFGS answer
@@ -647,7 +647,7 @@ def _solve_nlp(reso, cands, n0_idx, bounds, f_range, ipopt, hessian, n0):
     phases = ["limited-memory", "exact"] if hessian == "auto" else [hessian]
     best, iters = None, 0
     for h in phases:
-        nlp = _PeakNLP(reso, cands, n0_idx, bounds, f_range, ipopt, h)
+        nlp = _PeakNLP(reso, cands, n0_idx, bounds, f_range_hz, ipopt, h)
         x, status, it, ok = nlp.solve(n0)
         iters += max(it, 0)
         ok = ok and status in IPOPT_SUCCESS
@@ -664,7 +664,7 @@ def _solve_nlp(reso, cands, n0_idx, bounds, f_range, ipopt, hessian, n0):
     return n0_b, t, sols, status, iters, ok
 
 
-def _solve_exchange(reso, res_exact, cands, n0_start, bounds, f_range, ipopt, max_rounds,
+def _solve_exchange(reso, res_exact, cands, n0_start, bounds, f_range_hz, ipopt, max_rounds,
                     scenario_ps, tol_hz, hessian, say=lambda msg: None):
     """NLP + exact-law verification + candidate exchange.  Returns a dict of outcomes."""
     n0_idx = _n0_index(reso.res.system)
@@ -672,7 +672,7 @@ def _solve_exchange(reso, res_exact, cands, n0_start, bounds, f_range, ipopt, ma
     while True:
         rounds += 1
         say(f"Ipopt, round {rounds}: {len(cands)} peak candidate(s)")
-        n0, t, sols, status, it, ok = _solve_nlp(reso, cands, n0_idx, bounds, f_range, ipopt,
+        n0, t, sols, status, it, ok = _solve_nlp(reso, cands, n0_idx, bounds, f_range_hz, ipopt,
                                                  hessian, n0)
         iters += it
         out = {"n0": n0, "t": t, "sols": sols, "status": status, "iters": iters,
@@ -695,7 +695,7 @@ def _solve_exchange(reso, res_exact, cands, n0_start, bounds, f_range, ipopt, ma
             say(f"exact-law check at N0 = {n0 + delta:.2f} N ({j + 1}/{len(scenario_ps)})")
             p = p_s.copy()
             p[n0_idx] = n0 + delta
-            br = _trace(res_exact, p, f_range)
+            br = _trace(res_exact, p, f_range_hz)
             if br.n_points:
                 amp, f, X, w = br.peak("tip_amp_m")
             else:
@@ -731,7 +731,7 @@ def _solve_exchange(reso, res_exact, cands, n0_start, bounds, f_range, ipopt, ma
 
 # -- public API ---------------------------------------------------------------------------------
 @limit_blas
-def optimal_load(nmin=600.0, nmax=3000.0, a0=0.0, nh=7, nt=256, eps=EPS, f_range=F_RANGE,
+def optimal_load(nmin=600.0, nmax=3000.0, a0=0.0, nh=7, nt=256, eps=EPS, f_range_hz=F_RANGE,
                  e0=None, disk: BladedDisk | None = None, n_scan=5, n0_start=None,
                  measure="time_max", ipopt=None, max_rounds=3, verify=True,
                  tol_hz=None, hessian="limited-memory", progress=None) -> OptimalLoadResult:
@@ -755,14 +755,14 @@ def optimal_load(nmin=600.0, nmax=3000.0, a0=0.0, nh=7, nt=256, eps=EPS, f_range
     """
     t_wall = time.perf_counter()
     say = progress or (lambda msg: None)
-    nmin, nmax, nh, nt, eps, f_range = _check_common(nmin, nmax, nh, nt, eps, f_range, measure,
-                                                     hessian)
+    nmin, nmax, nh, nt, eps, f_range_hz = _check_common(nmin, nmax, nh, nt, eps, f_range_hz,
+                                                         measure, hessian)
     a0 = check_contact_param("a0", a0)
     n_scan = check_int("n_scan", n_scan, lo=1, hi=100)
     max_rounds = check_int("max_rounds", max_rounds, lo=1, hi=20)
     if n0_start is not None:
         n0_start = check_real("n0_start", n0_start, lo=nmin, hi=nmax)
-    tol_hz = 0.01 * (f_range[1] - f_range[0]) if tol_hz is None else \
+    tol_hz = 0.01 * (f_range_hz[1] - f_range_hz[0]) if tol_hz is None else \
         check_real("tol_hz", tol_hz, lo=0, lo_open=True)
     disk = disk or BladedDisk()
     t0 = time.perf_counter()
@@ -774,7 +774,7 @@ def optimal_load(nmin=600.0, nmax=3000.0, a0=0.0, nh=7, nt=256, eps=EPS, f_range
     system = res.system
     over = {"A0": a0} | ({"E0": check_real("e0", e0)} if e0 is not None else {})
     settings = {"nmin": nmin, "nmax": nmax, "a0": a0, "nh": nh, "nt": nt, "eps": eps,
-                "f_range": list(f_range), "measure": measure, "n_scan": n_scan,
+                "f_range_hz": list(f_range_hz), "measure": measure, "n_scan": n_scan,
                 "hessian": hessian, "p": system.param_dict(system.p(**over))}
 
     def fail(status, message, n0s=math.nan, scan=()):
@@ -789,7 +789,7 @@ def optimal_load(nmin=600.0, nmax=3000.0, a0=0.0, nh=7, nt=256, eps=EPS, f_range
     for i, n0 in enumerate(loads):
         say(f"start: response at N0 = {n0:.2f} N ({i + 1}/{len(loads)}, smoothed law)")
         p = system.p(N0=n0, **over)
-        br = _trace(res, p, f_range)
+        br = _trace(res, p, f_range_hz)
         a = np.asarray(br.records["tip_amp_m"]) if br.n_points else np.array([np.nan])
         k = int(np.nanargmax(a)) if np.any(np.isfinite(a)) else 0
         row = {"n0": float(n0), "peak_amp_m": float(a[k]),
@@ -809,7 +809,7 @@ def optimal_load(nmin=600.0, nmax=3000.0, a0=0.0, nh=7, nt=256, eps=EPS, f_range
 
     # (2)-(3) NLP, verification, exchange
     t0 = time.perf_counter()
-    out = _solve_exchange(reso, res_exact, cands, row["n0"], (nmin, nmax), f_range, ipopt,
+    out = _solve_exchange(reso, res_exact, cands, row["n0"], (nmin, nmax), f_range_hz, ipopt,
                           max_rounds if verify else 1,
                           [(p, 0.0)] if verify else [], tol_hz, hessian, say)
     timings["nlp_and_verify_s"] = time.perf_counter() - t0
@@ -826,7 +826,7 @@ def optimal_load(nmin=600.0, nmax=3000.0, a0=0.0, nh=7, nt=256, eps=EPS, f_range
     else:
         if any(s[3] for s in sols):
             problems.append("a resonance was pushed to the end of the frequency range "
-                            f"{f_range[0]:g}-{f_range[1]:g} Hz; widen f_range")
+                            f"{f_range_hz[0]:g}-{f_range_hz[1]:g} Hz; widen f_range_hz")
         if ver is not None:
             if not ver["branch"].converged:
                 problems.append(f"exact-law verification trace failed: {ver['branch'].status} "
@@ -855,7 +855,7 @@ def optimal_load(nmin=600.0, nmax=3000.0, a0=0.0, nh=7, nt=256, eps=EPS, f_range
 
 @limit_blas
 def robust_load(nmin=600.0, nmax=3000.0, a0_max=1000.0, n_a0=3, delta=50.0, e0=None, mu=None,
-                nh=7, nt=256, eps=EPS, f_range=F_RANGE, disk: BladedDisk | None = None,
+                nh=7, nt=256, eps=EPS, f_range_hz=F_RANGE, disk: BladedDisk | None = None,
                 nominal: OptimalLoadResult | None = None, measure="time_max", ipopt=None,
                 max_rounds=3, tol_hz=None, hessian="auto", progress=None) -> RobustLoadResult:
     """The N0 minimising the worst resonance peak over scenarios (min-max design).
@@ -878,22 +878,22 @@ def robust_load(nmin=600.0, nmax=3000.0, a0_max=1000.0, n_a0=3, delta=50.0, e0=N
     """
     t_wall = time.perf_counter()
     say = progress or (lambda msg: None)
-    nmin, nmax, nh, nt, eps, f_range = _check_common(nmin, nmax, nh, nt, eps, f_range, measure,
-                                                     hessian)
+    nmin, nmax, nh, nt, eps, f_range_hz = _check_common(nmin, nmax, nh, nt, eps, f_range_hz,
+                                                         measure, hessian)
     a0_max, n_a0, delta = _check_scenarios(a0_max, n_a0, delta, nmin)
     e0s = [None] if e0 is None else [check_real("e0", v, lo=0, lo_open=True)
                                      for v in np.atleast_1d(e0)]
     mus = [None] if mu is None else [check_contact_param("mu", v)
                                      for v in np.atleast_1d(mu)]
-    tol_hz = 0.01 * (f_range[1] - f_range[0]) if tol_hz is None else \
+    tol_hz = 0.01 * (f_range_hz[1] - f_range_hz[0]) if tol_hz is None else \
         check_real("tol_hz", tol_hz, lo=0, lo_open=True)
     disk = disk or BladedDisk()
     if nominal is None:
         say("nominal optimum (A0 = 0) first")
-        nominal = optimal_load(nmin, nmax, 0.0, nh, nt, eps, f_range, disk=disk, measure=measure,
+        nominal = optimal_load(nmin, nmax, 0.0, nh, nt, eps, f_range_hz, disk=disk, measure=measure,
                                ipopt=ipopt, progress=progress)
     settings = {"nmin": nmin, "nmax": nmax, "a0_max": a0_max, "n_a0": n_a0, "delta": delta,
-                "e0": e0, "mu": mu, "nh": nh, "nt": nt, "eps": eps, "f_range": list(f_range),
+                "e0": e0, "mu": mu, "nh": nh, "nt": nt, "eps": eps, "f_range_hz": list(f_range_hz),
                 "measure": measure, "hessian": hessian}
 
     def fail(status, message):
@@ -929,13 +929,13 @@ def robust_load(nmin=600.0, nmax=3000.0, a0_max=1000.0, n_a0=3, delta=50.0, e0=N
             f"({scenario_text(scen[j], n0s)})")
         p = p0.copy()
         p[n0_idx] = n0s + d
-        c, msg = _make_candidates(reso, _trace(res, p, f_range), p, d, j)
+        c, msg = _make_candidates(reso, _trace(res, p, f_range_hz), p, d, j)
         if c is None:
             return fail("no_peak_in_range", f"scenario {scen[j]} at N0 = {n0s + d:g} N: {msg}")
         for ci in c:
             ci.p = p0
         cands += c
-    out = _solve_exchange(reso, res_exact, cands, n0s, (nmin, nmax), f_range, ipopt, max_rounds,
+    out = _solve_exchange(reso, res_exact, cands, n0s, (nmin, nmax), f_range_hz, ipopt, max_rounds,
                           scen_ps, tol_hz, hessian, say)
     sols = out["sols"]
     problems = []
@@ -944,7 +944,8 @@ def robust_load(nmin=600.0, nmax=3000.0, a0_max=1000.0, n_a0=3, delta=50.0, e0=N
                         f"{out['iters']} iterations")
         return fail(out["status"], "; ".join(problems))
     if any(s[3] for s in sols):
-        problems.append("a resonance was pushed to the end of the frequency range; widen f_range")
+        problems.append("a resonance was pushed to the end of the frequency range; "
+                        "widen f_range_hz")
     if out.get("exchange_pending"):
         problems.append("a verified peak is not among the NLP candidates (raise max_rounds)")
     ver = out["verified"]
@@ -956,7 +957,7 @@ def robust_load(nmin=600.0, nmax=3000.0, a0_max=1000.0, n_a0=3, delta=50.0, e0=N
         say(f"exact law at the nominal N0* = {n0s:.2f} N: scenario {j + 1}/{len(scen_ps)}")
         p = p0.copy()
         p[n0_idx] = n0s + d
-        br = _trace(res_exact, p, f_range)
+        br = _trace(res_exact, p, f_range_hz)
         at_nom.append(br.peak("tip_amp_m")[0] if br.n_points else math.nan)
         if not br.converged:
             problems.append("an exact-law trace at the nominal optimum failed")
@@ -975,7 +976,8 @@ def robust_load(nmin=600.0, nmax=3000.0, a0_max=1000.0, n_a0=3, delta=50.0, e0=N
         s["a0"] == 0.0 and s["delta"] == 0.0 for s in scen) else None
     nom_at_rob = float(ver[j_nom]["amp"]) if j_nom is not None else math.nan
     if j_nom is None:
-        nom_at_rob = float(_trace(res_exact, system.p(N0=out["n0"]), f_range).peak("tip_amp_m")[0])
+        nom_at_rob = float(_trace(res_exact, system.p(N0=out["n0"]),
+                                  f_range_hz).peak("tip_amp_m")[0])
     price = nom_at_rob / nominal.verified_peak_amp_m - 1.0
     success = not problems
     message = ("; ".join(problems) if problems else
@@ -996,7 +998,7 @@ def robust_load(nmin=600.0, nmax=3000.0, a0_max=1000.0, n_a0=3, delta=50.0, e0=N
 
 
 @limit_blas
-def peak_sensitivity(res: HBMResidual, n0, p=None, f_range=F_RANGE, x0=None, omega0=None,
+def peak_sensitivity(res: HBMResidual, n0, p=None, f_range_hz=F_RANGE, x0=None, omega0=None,
                      dof=None, measure="time_max") -> PeakSensitivity:
     """Resonance peak at N0 = ``n0`` and its derivatives w.r.t. N0 (and every other parameter)
     by implicit differentiation of the resonance conditions.
@@ -1026,7 +1028,7 @@ def peak_sensitivity(res: HBMResidual, n0, p=None, f_range=F_RANGE, x0=None, ome
     p[_n0_index(system)] = n0
     reso = _resonance(res, dof, measure)
     if x0 is None or omega0 is None:
-        br = _trace(res, p, f_range)
+        br = _trace(res, p, f_range_hz)
         if "tip_amp_m" not in br.records:
             raise ValueError("x0 and omega0 are required: the system has no 'tip' DOF group")
         if not br.n_points:

@@ -70,7 +70,7 @@ MONOTONE_FRACTION = 0.9
 def settings(quick: bool = False) -> dict:
     """Study settings; ``quick`` gives reduced ones for smoke tests (a few seconds per study)."""
     if quick:
-        return {"quick": True, "model": "cyclic", "solver": "pseudo", "f_range": list(F_RANGE),
+        return {"quick": True, "model": "cyclic", "solver": "pseudo", "f_range_hz": list(F_RANGE),
                 "e0": E0, "tol": ContinuationOptions().tol,
                 "fig2": {"n0": FIG2_N0, "nh": [1, 3], "nt_min": 64, "nt_per_nh": 16},
                 "fig3": {"nh": 3, "nt": 64, "n0_show": [600.0, 1100.0, 3000.0],
@@ -78,7 +78,7 @@ def settings(quick: bool = False) -> dict:
                          "refine_xatol": 25.0, "refine_maxiter": 2},
                 "fig4": {"nh": 3, "nt": 64, "a0": [0.0, 1000.0]}}
     grid = [float(v) for v in np.arange(600.0, 3000.0 + 1e-9, 100.0)]
-    return {"quick": False, "model": "cyclic", "solver": "pseudo", "f_range": list(F_RANGE),
+    return {"quick": False, "model": "cyclic", "solver": "pseudo", "f_range_hz": list(F_RANGE),
             "e0": E0, "tol": ContinuationOptions().tol,
             "fig2": {"n0": FIG2_N0, "nh": [1, 3, 5, 7, 9], "nt_min": 256, "nt_per_nh": 32,
                      "n0_check": [600.0, 3000.0]},
@@ -99,10 +99,10 @@ def _residual(nh: int, nt: int, model: str = "cyclic") -> HBMResidual:
 class _Response:
     """A traced response at one parameter vector and its refined tip-amplitude peak."""
 
-    def __init__(self, res, p, f_range):
+    def __init__(self, res, p, f_range_hz):
         t0 = time.perf_counter()
         self.res, self.p = res, p
-        self.branch = br = trace_frf(res, p, f_range[0], f_range[1],
+        self.branch = br = trace_frf(res, p, f_range_hz[0], f_range_hz[1],
                                      options=ContinuationOptions(progress=False))
         self.status, self.converged, self.message = br.status, br.converged, br.message
         if br.n_points:
@@ -155,7 +155,7 @@ def optimal_normal_load(quick: bool = False, cache: dict | None = None) -> dict:
     def evaluate(n0):
         n0 = float(n0)
         if n0 not in cache:
-            cache[n0] = _Response(res, res.system.p(N0=n0, A0=0.0, E0=s["e0"]), s["f_range"])
+            cache[n0] = _Response(res, res.system.p(N0=n0, A0=0.0, E0=s["e0"]), s["f_range_hz"])
         return cache[n0]
 
     grid = list(s3["n0_grid"])
@@ -210,7 +210,8 @@ def fig2_harmonics(out_dir, quick: bool = False) -> dict:
     resp, anomalies = {}, []
     for nh in s2["nh"]:
         res = _residual(nh, _nt_for(nh, s2), s["model"])
-        r = resp[nh] = _Response(res, res.system.p(N0=s2["n0"], A0=0.0, E0=s["e0"]), s["f_range"])
+        r = resp[nh] = _Response(res, res.system.p(N0=s2["n0"], A0=0.0, E0=s["e0"]),
+                                 s["f_range_hz"])
         r.branch.to_csv(out / f"fig2_frf_nh{nh}.csv")
         anomalies += r.anomalies(f"fig2 Nh={nh}")
     ref = max(resp)
@@ -234,7 +235,7 @@ def fig2_harmonics(out_dir, quick: bool = False) -> dict:
         row = {"n0": n0}
         for nh in (1, claim_nh):
             res = _residual(nh, _nt_for(nh, s2), s["model"])
-            r = _Response(res, res.system.p(N0=n0, A0=0.0, E0=s["e0"]), s["f_range"])
+            r = _Response(res, res.system.p(N0=n0, A0=0.0, E0=s["e0"]), s["f_range_hz"])
             row[f"peak_amp_nh{nh}_m"], row[f"converged_nh{nh}"] = r.amp, r.converged
             anomalies += r.anomalies(f"fig2 check N0={n0:g} Nh={nh}")
         checks.append(row)
@@ -264,7 +265,7 @@ def fig2_harmonics(out_dir, quick: bool = False) -> dict:
     _save(fig, out / "fig2_harmonics.png")
 
     amps = [row["peak_amp_m"] for row in table]
-    result = {"settings": s2 | {"e0": s["e0"], "f_range": s["f_range"]}, "quick": quick,
+    result = {"settings": s2 | {"e0": s["e0"], "f_range_hz": s["f_range_hz"]}, "quick": quick,
               "ref_nh": ref, "claim_nh": claim_nh,
               "monotone_in_nh": bool(np.all(np.diff(amps) >= 0) or np.all(np.diff(amps) <= 0)),
               "table": table, "spectra_m": {str(k): v for k, v in spectra.items()},
@@ -325,7 +326,7 @@ def fig3_normal_load(out_dir, quick: bool = False) -> dict:
     ax[2].grid(alpha=0.3)
     _save(fig, out / "fig3_normal_load.png")
 
-    result = {"settings": s3 | {"e0": s["e0"], "f_range": s["f_range"]}, "quick": quick,
+    result = {"settings": s3 | {"e0": s["e0"], "f_range_hz": s["f_range_hz"]}, "quick": quick,
               "n0_opt": opt["n0_opt"], "peak_amp_opt_m": opt["peak_amp_opt_m"],
               "peak_freq_opt_hz": opt["peak_freq_opt_hz"],
               "compliance_opt_m_per_n": opt["peak_amp_opt_m"] / s["e0"],
@@ -364,7 +365,7 @@ def fig4_fluctuation(out_dir, quick: bool = False, n0_opt: float | None = None) 
     theta = res.layout.theta
     for a0 in s4["a0"]:
         p = res.system.p(N0=n0_opt, A0=a0, E0=s["e0"])
-        r = resp[a0] = _Response(res, p, s["f_range"])
+        r = resp[a0] = _Response(res, p, s["f_range_hz"])
         r.branch.to_csv(out / f"fig4_frf_a0_{a0:g}.csv")
         anomalies += r.anomalies(f"fig4 A0={a0:g} N")
         # separation check on the AFT samples of every contact (Eq. 19, N <= 0: no force)
@@ -396,7 +397,7 @@ def fig4_fluctuation(out_dir, quick: bool = False, n0_opt: float | None = None) 
 
     max_rel = max(abs(r["rel_amp_change_vs_a0_0"]) for r in rows)
     d = np.diff([r["peak_amp_m"] for r in rows])
-    result = {"settings": s4 | {"e0": s["e0"], "f_range": s["f_range"]}, "quick": quick,
+    result = {"settings": s4 | {"e0": s["e0"], "f_range_hz": s["f_range_hz"]}, "quick": quick,
               "monotone_in_a0": bool(np.all(d >= 0) or np.all(d <= 0)),
               "n0_opt": float(n0_opt), "n0_source": source, "rows": rows,
               "max_rel_amp_change": max_rel,
@@ -561,11 +562,12 @@ def _cell(v) -> str:
 
 def _markdown(summary) -> str:
     kind = "quick (reduced) settings" if summary["settings"]["quick"] else "full settings"
+    f_lo, f_hi = summary["settings"]["f_range_hz"]
     lines = ["# Reproduction of the paper's Figs. 2-4", "",
              f"Settings: {kind}; "
              f"{summary['settings']['model']} model, {summary['settings']['solver']} "
              f"continuation, E0 = {summary['settings']['e0']:g} N, "
-             f"{summary['settings']['f_range'][0]:g}-{summary['settings']['f_range'][1]:g} Hz. "
+             f"{f_lo:g}-{f_hi:g} Hz. "
              "Paper values are the numbers quoted in the paper's Section 5.", "",
              "| quantity | paper | ours | unit | difference | relative | note |",
              "|---|---|---|---|---|---|---|"]

@@ -88,16 +88,16 @@ class Case:
     """Retained harmonics Nh."""
     nt: int = 256
     """AFT time samples Nt, in [2 Nh + 1, 65536]."""
-    f_start: float = 545.0
+    f_start_hz: float = 545.0
     """Start of the frequency range, Hz."""
-    f_end: float = 556.0
+    f_end_hz: float = 556.0
     """End of the frequency range, Hz."""
     solver: str = "pseudo"
     """Continuation: "pseudo" or "paper"."""
 
     def __post_init__(self):
         set_ = object.__setattr__
-        for name in ("n0", "a0", "e0", "mu", "kx", "mistuning_level", "f_start", "f_end"):
+        for name in ("n0", "a0", "e0", "mu", "kx", "mistuning_level", "f_start_hz", "f_end_hz"):
             set_(self, name, check_real(name, getattr(self, name)))
         for name in ("mistuning_seed", "n_sectors", "nh", "nt"):
             set_(self, name, check_int(name, getattr(self, name)))
@@ -108,10 +108,11 @@ class Case:
         check_int("mistuning_seed", self.mistuning_seed, lo=0)
         check_int("n_sectors", self.n_sectors, lo=3, hi=100000)
         check_nh_nt(self.nh, self.nt)
-        check_real("f_start", self.f_start, lo=0, lo_open=True)
-        check_real("f_end", self.f_end, lo=0, lo_open=True)
-        if self.f_start == self.f_end:
-            raise ValueError(f"f_start = f_end = {self.f_start:g}: the range must not be empty")
+        check_real("f_start_hz", self.f_start_hz, lo=0, lo_open=True)
+        check_real("f_end_hz", self.f_end_hz, lo=0, lo_open=True)
+        if self.f_start_hz == self.f_end_hz:
+            raise ValueError(f"f_start_hz = f_end_hz = {self.f_start_hz:g}: the range must not "
+                             "be empty")
         if self.model not in MODELS:
             raise ValueError(f"model = {self.model!r} is not allowed; allowed {MODELS}")
         if self.solver not in SOLVERS:
@@ -198,7 +199,10 @@ def _values(name, v):
 def _check_keys(where, d):
     unknown = [k for k in d if k not in CASE_FIELDS]
     if unknown:
-        raise ValueError(f"unknown key {unknown[0]!r} in [{where}]; allowed {list(CASE_FIELDS)}")
+        k = unknown[0]
+        hint = f" ({k!r} is now {k + '_hz'!r}: frequencies in Hz say so)" \
+            if k + "_hz" in CASE_FIELDS else ""
+        raise ValueError(f"unknown key {k!r} in [{where}]{hint}; allowed {list(CASE_FIELDS)}")
 
 
 def _unique(cases, options=None):
@@ -304,7 +308,7 @@ def _trace(case, options, compile):
     res, build_s = _residual(case, compile)
     p = res.system.p(N0=case.n0, A0=case.a0, E0=case.e0, mu=case.mu, kx=case.kx)
     recs = [max_amplitude(res, "tip"), blade_amplitudes(res)]
-    br = trace_frf(res, p, case.f_start, case.f_end, solver=case.solver, records=recs,
+    br = trace_frf(res, p, case.f_start_hz, case.f_end_hz, solver=case.solver, records=recs,
                    options=options)
     out = {"status": br.status, "converged": bool(br.converged), "message": br.message,
            "peak_amp_m": math.nan, "peak_freq_hz": math.nan, "peak_at_end": False,

@@ -22,10 +22,10 @@ def main():
     a = ap.parse_args()
     out = Path(a.out)
     n0s, levels = [600.0, 1124.0, 3000.0], [0.0, 0.01, 0.02, 0.03, 0.05]
-    s = dict(model="full", nh=7, nt=240, f_start=525.0, f_end=575.0)   # Nt: multiple of 30
+    s = dict(model="full", nh=7, nt=240, f_start_hz=525.0, f_end_hz=575.0)   # Nt: multiple of 30
     if a.quick:
         n0s, levels = [600.0, 1124.0], [0.0, 0.02]
-        s = dict(model="full", n_sectors=6, nh=2, nt=30, f_start=577.0, f_end=586.0)
+        s = dict(model="full", n_sectors=6, nh=2, nt=30, f_start_hz=577.0, f_end_hz=586.0)
     cases = ch.case_grid({"n0": n0s, "mistuning_level": levels,
                           "mistuning_seed": range(1, a.seeds + 1)}, **s)
     r = ch.run_study(cases, out / "study", workers=a.workers, compile=not a.quick)

@@ -98,7 +98,7 @@ def test_robust_load_sigterm_is_not_a_solver_failure(tmp_path):
 
 def test_study_interrupted_keeps_finished_cases(tmp_path):
     (tmp_path / "g.toml").write_text(
-        '[defaults]\nmodel = "full"\nnh = 7\nnt = 240\nf_start = 530.0\nf_end = 570.0\n'
+        '[defaults]\nmodel = "full"\nnh = 7\nnt = 240\nf_start_hz = 530.0\nf_end_hz = 570.0\n'
         '[grid]\nn0 = [600.0, 800.0, 1000.0, 1200.0, 1400.0, 1600.0]\n')
     rc, out, lines, sent = _run_and_signal(["study", "g.toml", "--workers", "1", "--compile",
                                             "off", "--out", "res"], tmp_path, signal.SIGTERM,

@@ -91,13 +91,13 @@ def test_ipopt_failure_is_reported_with_its_status():
 
 def test_resonance_leaving_the_range_is_reported():
     # the peak at N0 = 3000 N (551.5 Hz) is inside, the optimum's (550.6 Hz) is not
-    r = optimal_load(n0_start=3000.0, f_range=(551.0, 553.0), **SMALL)
+    r = optimal_load(n0_start=3000.0, f_range_hz=(551.0, 553.0), **SMALL)
     assert not r.success
     assert "end of the frequency range" in r.message
 
 
 def test_no_peak_in_range_is_reported():
-    r = optimal_load(n0_start=1200.0, f_range=(553.0, 556.0), **SMALL)
+    r = optimal_load(n0_start=1200.0, f_range_hz=(553.0, 556.0), **SMALL)
     assert not r.success and r.ipopt_status == "no_peak_in_range"
     assert "no resonance peak" in r.message and np.isnan(r.n0_opt)
 
@@ -123,7 +123,7 @@ def test_robust_load_small(nominal):
     (dict(eps=0.0), "eps"),
     (dict(a0=-5.0), "a0"),
     (dict(measure="rms"), "measure"),
-    (dict(f_range=(556.0, 545.0)), "f_range"),
+    (dict(f_range_hz=(556.0, 545.0)), "f_range_hz"),
     (dict(n0_start=5000.0), "n0_start"),
 ])
 def test_bad_arguments(kw, name):

@@ -21,15 +21,15 @@ from casadi_hbm.cli import main
 from casadi_hbm.harmonics import NT_MAX
 
 ROOT = Path(__file__).resolve().parents[1]
-SMALL = {"n_sectors": 6, "nh": 2, "nt": 30, "f_start": 577.0, "f_end": 586.0, "model": "full"}
+SMALL = {"n_sectors": 6, "nh": 2, "nt": 30, "f_start_hz": 577.0, "f_end_hz": 586.0, "model": "full"}
 GRID_TOML = """
 [defaults]
 model = "full"
 n_sectors = 6
 nh = 2
 nt = 30
-f_start = 577.0
-f_end = 586.0
+f_start_hz = 577.0
+f_end_hz = 586.0
 
 [grid]
 n0 = [700.0, 1124.0]
@@ -189,6 +189,7 @@ def test_dask_local_cluster(reference, tmp_path):
 
 @pytest.mark.parametrize("spec, words", [
     ({"grid": {"n0": [600.0], "nx": [1]}}, ["unknown key 'nx'", "[grid]"]),
+    ({"defaults": {"f_start": 540.0}, "grid": {"n0": [600.0]}}, ["'f_start' is now 'f_start_hz'"]),
     ({"defaults": {"model": "cyclic"}, "grid": {"mistuning_level": [0.01]}},
      ["mistuning_level", "full"]),
     ({"grid": {"mistuning_level": [0.5]}, "defaults": {"model": "full"}},
