@@ -64,6 +64,7 @@ nav:
   - Home: index.md
   - Getting started: getting-started.md
   - The model and its equations: model.md
+  - 'Design notes: measured CasADi choices': design-notes.md
   - Tutorials:
       - Reproduce the paper: tutorials/reproduce.md
       - Your own system with a friction contact: tutorials/own-system.md

@@ -22,7 +22,7 @@ import casadi as ca
 
 DEFAULT_FLAGS = ("-O1",)
 """-O1: the unrolled Jenkins march (~30k straight-line instructions at Nt = 256) compiles in
-~25 s and runs within ~20 % of -O2, whose compile takes minutes (CASADI_NOTES)."""
+~25 s and runs within ~20 % of -O2, whose compile takes minutes (docs/design-notes.md)."""
 
 _warned = set()
 

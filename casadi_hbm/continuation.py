@@ -193,7 +193,7 @@ def _bordered_factor(Jy, row):
 
     Small or dense systems: one dense LU.  Large sparse ones: the bordered sparse matrix with
     natural ordering (DOF-major unknowns are banded; a fill-reducing ordering is spoilt by the
-    dense border row, CASADI_NOTES) -- it stays regular at folds, where Jx alone is singular."""
+    dense border row, docs/design-notes.md) -- it stays regular at folds, where Jx alone is singular."""
     Jx, jw = Jy
     n = Jx.shape[0]
     if n + 1 <= DENSE_LIMIT or not sp.issparse(Jx):

@@ -6,7 +6,7 @@ Per DOF the 2*Nh+1 real coefficients are ``[X0, X1c, X1s, X2c, X2s, ..., XNhc, X
 ``x(t) = X0 + sum_h (Xhc cos(h w t) + Xhs sin(h w t))`` (Eq. 2).  The global vector is
 **DOF-major**: ``X[i*(2Nh+1) + k]`` is coefficient ``k`` of DOF ``i``, i.e.
 ``X.reshape(ndof, 2*Nh+1)`` gives one row per DOF.  DOF-major ordering keeps the Jacobian
-banded for natural-ordering sparse solvers (see CASADI_NOTES.md).
+banded for natural-ordering sparse solvers (see docs/design-notes.md).
 
 Time samples are ``theta_n = 2*pi*n/Nt`` (``t_n = theta_n/omega``), n = 0..Nt-1.
 """

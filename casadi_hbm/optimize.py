@@ -17,9 +17,9 @@ a non-smooth, semi-infinite objective.  It is turned into a smooth NLP in three 
    ``J_X V`` is a forward directional derivative (``casadi.jtimes``) of the contact force, posed
    symbolically (:func:`_residual_pair`), so the NLP never forms J_X; Ipopt differentiates
    through it (L-BFGS: second derivatives of the smoothed contact law; exact Hessian: third).
-   A frequency grid epigraph also works but is slow and grid-limited (CASADI_NOTES.md).
+   A frequency grid epigraph also works but is slow and grid-limited (docs/design-notes.md).
 2. *Epigraph.*  ``minimise t  s.t.  t >= m_k`` for every candidate.  At an optimal load two peaks
-   can be nearly equal (CASADI_NOTES.md, Den Hartog-like): minimising one tracked peak chases it
+   can be nearly equal (docs/design-notes.md, Den Hartog-like): minimising one tracked peak chases it
    until the other takes over, so every candidate is bounded by ``t``.
 3. *Candidate exchange instead of a second-order condition.*  "R = 0 and dm/domega = 0" alone
    admits shoulders and valleys.  Here every candidate starts *on* a maximum of a traced response
@@ -40,7 +40,7 @@ extremum restarts it there).  ``measure="h1"`` uses the first-harmonic amplitude
 ``X1c^2 + X1s^2`` of the tip (simpler, biased by the higher harmonics).
 
 Contact law.  Ipopt assumes C2 functions; the exact Jenkins law makes the adjoint and second-order
-terms jump (CASADI_NOTES.md), so the NLP and its start (continuation) use the smoothed law
+terms jump (docs/design-notes.md), so the NLP and its start (continuation) use the smoothed law
 ``eps > 0`` (friction.py), and the answer is verified with the exact law by continuation.
 
 Scaling.  Unknowns are O(1): ``N0 = 1e3 n`` (N), ``omega = omega_mid + omega_half u`` with u in
@@ -200,7 +200,7 @@ class PeakSensitivity:
 def _residual_pair(res: HBMResidual, X, V, omega, p):
     """MX expressions ``R(X, omega; p)`` and ``G = J_X V + J_omega`` of a residual.
 
-    Structured form (CASADI_NOTES.md: MX outside, a small SX function inside): with
+    Structured form (docs/design-notes.md: MX outside, a small SX function inside): with
     ``R = A(omega) X + B^T F(B X; q(p)) - Fe(p)`` (residual.py),
     ``G = A(omega) V + (A1 + 2 omega A2) X + B^T F_r(B X; q) (B V)`` -- the contact force and its
     directional derivative as one SX function of (r, v, q) of one contact, mapped over the

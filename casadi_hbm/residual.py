@@ -3,7 +3,7 @@
 Sign convention: a contact exerts ``-b^T f`` on the structure (f opposes r = b.x), so with
 ``Fn = -sum_c b_c^T F_c`` the residual reads ``R = A(w) X + sum_c b_c^T F_c - Fe``.
 
-Graph structure (CASADI_NOTES.md): MX outside, one small SX function per contact (the AFT
+Graph structure (docs/design-notes.md): MX outside, one small SX function per contact (the AFT
 Jenkins law, friction.py) mapped over the contacts.  The exact Jacobians dR/dX (sparse),
 dR/dw and dR/dp are CasADi's derivatives of that same graph.  The design parameters p
 (``system.param_names``) are symbolic inputs, so one built function serves every design.

@@ -1,7 +1,7 @@
 """The paper's studies (Section 5, Figs. 2-4), computed end to end through the public API.
 
 Each study traces frequency responses of the tuned bladed disk (cyclic one-sector model, which is
-exact for the tuned disk, MODEL.md) with the pseudo-arclength tracer, refines every resonance peak
+exact for the tuned disk, docs/model.md) with the pseudo-arclength tracer, refines every resonance peak
 between branch points (``Branch.peak``), writes PNG figures and CSV/JSON data into ``out_dir`` and
 returns a JSON-serialisable dict (plain floats, lists, bools) with its wall time ``wall_s``.
 
@@ -440,7 +440,7 @@ def _row(quantity, paper, ours, unit, note=""):
 
 def _rows(r3, r4):
     amp_note = ("ours ~{:.0f}x the paper's; the paper's model drawing (Fig. 1) is missing, "
-                "Table 1 kept unchanged (MODEL.md)")
+                "Table 1 kept unchanged (docs/model.md)")
     opt_mm = 1e3 * r3["peak_amp_opt_m"]
     par = r3["optimisation"]["n0_parabola"]
     rows = [

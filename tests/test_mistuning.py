@@ -3,7 +3,7 @@ localisation by random mistuning.
 
 Six sectors keep the full model small (24 DOFs); Nt = 60 is a multiple of Nb/gcd(Nb, EO) = 6,
 so the full and the cyclic AFT sample the friction law at the same instants and a tuned full
-model must reproduce the cyclic result to solver tolerance (MODEL.md)."""
+model must reproduce the cyclic result to solver tolerance (docs/model.md)."""
 import numpy as np
 import pytest
 

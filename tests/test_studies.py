@@ -82,7 +82,7 @@ def test_reproduce_quick_summary(tmp_path):
     assert rows["optimal static normal load N0"]["paper"] == PAPER["optimal_n0_n"]
     peak = rows["peak tip amplitude at the optimal N0"]
     assert peak["unit"] == "mm" and peak["paper"] == PAPER["peak_amp_opt_mm"]
-    # ours are computed: the linear frequencies of Table 1 (MODEL.md), not the paper's
+    # ours are computed: the linear frequencies of Table 1 (docs/model.md), not the paper's
     bonded = rows["ND1 natural frequency, bonded interface"]["ours"]
     free = rows["ND1 natural frequency, frictionless interface"]["ours"]
     assert bonded == pytest.approx(551.76, abs=0.01) and free == pytest.approx(549.07, abs=0.01)
