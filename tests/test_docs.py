@@ -43,7 +43,7 @@ DOCS = ROOT / "docs"
 sys.path.insert(0, str(ROOT / ".ci"))
 import readme_commands  # noqa: E402
 
-PAGES = ["index.md", "getting-started.md", "model.md", "tutorials/reproduce.md",
+PAGES = ["index.md", "getting-started.md", "model.md", "design-notes.md", "tutorials/reproduce.md",
          "tutorials/own-system.md", "tutorials/mistuning.md", "tutorials/optimal-load.md"]
 """The hand-written pages (summary.md is an output of `casadi-hbm reproduce`)."""
 
@@ -245,10 +245,32 @@ def test_model_page_quotes_computed_frequencies():
 # -- the repository's metadata ------------------------------------------------------------------
 def test_readme_points_at_the_docs_not_at_a_missing_model_md():
     readme = (ROOT / "README.md").read_text(encoding="utf-8")
-    assert "MODEL.md" not in readme
+    assert PRIVATE_BRIEFS[0] not in readme
     assert "mkdocs serve" in readme
     for target in re.findall(r"\]\((docs/[^)#]+)", readme):
         assert (ROOT / target).exists(), target
+
+
+PRIVATE_BRIEFS = ("MODEL" + ".md", "CASADI" + "_NOTES")
+"""The developers' briefs, which are not in the repository: nothing may cite them (the docs'
+own pages are docs/model.md and docs/design-notes.md)."""
+
+
+def test_no_file_cites_the_developers_private_briefs():
+    files = [ROOT / "README.md", ROOT / "mkdocs.yml", *sorted((ROOT / "casadi_hbm").glob("*.py")),
+             *sorted((ROOT / "tests").glob("*.py")), *sorted(DOCS.rglob("*.md")),
+             *sorted(DOCS.rglob("*.py")), *sorted(DOCS.rglob("*.json")),
+             *sorted((ROOT / "benchmarks").glob("*.py")), *sorted((ROOT / "benchmarks").glob("*.md")),
+             *sorted((ROOT / "studies").rglob("*.py")), *sorted((ROOT / "studies").rglob("*.toml"))]
+    for f in files:
+        if f == DOCS / "summary.md":
+            continue          # an output of `casadi-hbm reproduce`: its generator is checked
+        text = f.read_text(encoding="utf-8")
+        for name in PRIVATE_BRIEFS:
+            assert name not in text, f"{f.relative_to(ROOT)} cites {name}, which is not in the repository"
+    for f in sorted((ROOT / "casadi_hbm").glob("*.py")):
+        for target in re.findall(r"\b(docs/[\w./-]+\.md)\b", f.read_text(encoding="utf-8")):
+            assert (ROOT / target).is_file(), f"{f.name} cites {target}, which does not exist"
 
 
 def test_license_matches_the_metadata():
