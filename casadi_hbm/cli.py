@@ -709,16 +709,28 @@ def build_parser() -> argparse.ArgumentParser:
     return ap
 
 
-def _term_as_interrupt(signum, frame):
+_SIGNALS = []
+"""The interrupting signals received during the running command."""
+
+
+def _interrupt(signum, frame):
+    _SIGNALS.append(signum)
     raise KeyboardInterrupt
 
 
 def main(argv=None) -> int:
     from ._threads import limited
     args = build_parser().parse_args(argv)
-    # SIGTERM ends a command like Ctrl-C: one line, status 130, partial results kept
+    # Ctrl-C and SIGTERM end a command in one line, status 130, partial results kept.  The
+    # signal is also noted: an interrupt that a solver swallowed (CasADi turns one inside its
+    # evaluations into its own exceptions) still ends the command as an interrupt.
     in_main = threading.current_thread() is threading.main_thread()
-    old = signal.signal(signal.SIGTERM, _term_as_interrupt) if in_main else None
+    _SIGNALS.clear()
+    old = {sig: signal.signal(sig, _interrupt) for sig in (signal.SIGINT, signal.SIGTERM)} \
+        if in_main else {}
+
+    def interrupted():                       # the command may have said what it kept
+        return f"casadi-hbm: interrupted{getattr(args, 'on_interrupt', '')}\n"
     try:
         with limited():                      # the library's BLAS threads (_threads.py)
             rc = args.func(args)
@@ -726,20 +738,23 @@ def main(argv=None) -> int:
         sys.stderr.write(f"casadi-hbm: {e}\n")
         return 130
     except KeyboardInterrupt:
-        sys.stderr.write(f"casadi-hbm: interrupted{getattr(args, 'on_interrupt', '')}\n")
+        sys.stderr.write(interrupted())
         return 130
     except Exception as e:
         from .continuation import caused_by_interrupt
-        if caused_by_interrupt(e):        # Ctrl-C inside CasADi surfaces as a SystemError
-            sys.stderr.write(f"casadi-hbm: interrupted{getattr(args, 'on_interrupt', '')}\n")
+        if _SIGNALS or caused_by_interrupt(e):
+            sys.stderr.write(interrupted())
             return 130
         if isinstance(e, (UserError, ValueError, OSError)):
             sys.stderr.write(f"casadi-hbm: error: {e}\n")
             return 2
         raise
     finally:
-        if in_main:
-            signal.signal(signal.SIGTERM, old)
+        for sig, h in old.items():
+            signal.signal(sig, h)
+    if _SIGNALS:                             # swallowed on the way, but the user's Ctrl-C
+        sys.stderr.write(interrupted())
+        return 130
     return int(rc or 0)
 
 

@@ -152,3 +152,23 @@ def test_an_interrupt_swallowed_inside_casadi_is_still_an_interrupt():
     except SystemError as e:
         assert caused_by_interrupt(e)
     assert not caused_by_interrupt(RuntimeError("a real failure"))
+
+
+def test_a_swallowed_interrupt_still_ends_the_command_as_one(monkeypatch, capsys):
+    """A Ctrl-C that something on the way catches (CasADi turns one inside its evaluations
+    into its own exceptions) still ends the command with status 130 and one line."""
+    from casadi_hbm import cli
+
+    def swallowing(args):
+        try:
+            os.kill(os.getpid(), signal.SIGINT)
+            time.sleep(1.0)
+        except KeyboardInterrupt:
+            pass                                    # as a solver's catch-all would
+        return 0
+
+    monkeypatch.setattr(cli, "_cmd_modes", swallowing)
+    assert cli.main(["modes"]) == 130
+    err = capsys.readouterr().err
+    assert err.strip() == "casadi-hbm: interrupted"
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler   # restored
