@@ -12,6 +12,7 @@ normalised by ``||Fe||_2``; a point is accepted when ``||R||_2 / ||Fe||_2 <= tol
 from __future__ import annotations
 
 import functools
+import inspect
 import sys
 import time
 from dataclasses import dataclass
@@ -133,12 +134,17 @@ def _keeps_partial(solver):
     with the points accepted so far (status "interrupted") instead of losing them.  The method
     registers its point list as ``self._live`` and its progress line as ``self._prog``."""
     def wrap(method):
+        sig = inspect.signature(method)
+        start, end = list(sig.parameters)[1:3]       # the range, by position or keyword
+
         @functools.wraps(method)
-        def traced(self, f_start, f_end, *args, **kw):
+        def traced(self, *args, **kw):
+            bound = sig.bind(self, *args, **kw)
+            f_start, f_end = bound.arguments[start], bound.arguments[end]
             self._live = self._prog = None
             t_wall = time.perf_counter()
             try:
-                return method(self, f_start, f_end, *args, **kw)
+                return method(self, *args, **kw)
             except Exception as e:
                 if not caused_by_interrupt(e):
                     raise

@@ -218,3 +218,31 @@ def test_save_keeps_the_given_name(tmp_path, cyclic_small):
 def test_paper_initial_points_must_fit_the_range(cyclic_small):
     with pytest.raises(ValueError, match="df_init_hz"):
         trace_frf(cyclic_small, cyclic_small.system.p(), 545, 546, solver="paper", df_init_hz=1.0)
+
+
+@pytest.mark.parametrize("method", ["pseudo_arclength", "paper"])
+def test_tracing_methods_take_the_range_by_keyword(cyclic_small, method):
+    """The interrupt wrapper passes any call through: the range by keyword, as positional, and
+    on Ctrl-C the partial branch carries the range given by keyword."""
+    from casadi_hbm.continuation import TraceInterrupted
+    from casadi_hbm.records import Record
+    res = cyclic_small
+    p = res.system.p()
+    tr = Tracer(res, p, options=QUIET)
+    by_kw = getattr(tr, method)(f_start_hz=545.0, f_end_hz=556.0)
+    by_pos = getattr(tr, method)(545.0, 556.0)
+    assert by_kw.converged and by_kw.f_range_hz == (545.0, 556.0)
+    np.testing.assert_array_equal(by_kw.omega, by_pos.omega)
+    with pytest.raises(TypeError, match="f_end_hz"):
+        getattr(tr, method)(f_start_hz=545.0)
+
+    def ctrl_c(X, omega, p, seen=[]):
+        seen.append(omega)
+        if len(seen) == 3:
+            raise KeyboardInterrupt
+        return 0.0
+
+    tr = Tracer(res, p, records=[Record("ctrl_c", ctrl_c)], options=QUIET)
+    with pytest.raises(TraceInterrupted) as e:
+        getattr(tr, method)(f_end_hz=556.0, f_start_hz=545.0)
+    assert e.value.branch.status == "interrupted" and e.value.branch.f_range_hz == (545.0, 556.0)
