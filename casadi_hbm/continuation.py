@@ -26,7 +26,7 @@ from ._threads import limit_blas
 from ._validate import check_array, check_int, check_real
 from .condense import condense
 from .records import Record, default_records
-from .results import Branch, Peak, _utc_now, versions
+from .results import Branch, Peak, _utc_now, gap_bounds, versions
 from .solve import DENSE_LIMIT, dense_lu, solve_at
 
 
@@ -572,14 +572,20 @@ class Tracer:
         neighbouring points (and all points within the band of point k) finds the envelope's
         maximum, the band ``+- window_fraction * |range|`` around it is scanned with trials
         at the absolute frequencies ``j * grid_fraction * |range|`` (the same for any
-        branch).  Then every gap between trials where the measure could exceed the best trial
-        -- by the steepest slope of the gap and its two neighbours, ``(v_a + v_b + L h) / 2``
-        -- is bisected, best bound first, until no gap can (to 1e-10 relative) or is wider
-        than the arc tolerance, at most ``max_extra`` trials: a tooth narrower than the grid
-        is found.  The best trial is polished by a bounded Brent search.  Each trial is the
+        branch), and the best of them is refined by a bounded Brent search between its two
+        grid neighbours.  Then every gap between trials where the measure could exceed the
+        best trial -- by :func:`~casadi_hbm.results.gap_bounds`, ``(v_a + v_b + 2 L h) / 2``
+        with h the gap's width and L the steepest slope of the gap and its two neighbours, per
+        arc length (h the longer of the chord between the two trials and their arc positions'
+        gap) and per frequency -- is bisected, highest bound first, until no gap can (by more
+        than 1e-9 relative) or is shorter than 2e-7 of the arc, at most ``max_extra``
+        trials: a tooth narrower than the grid is found, and the bisection converges on the
+        top (the gaps next to the best trial always could).  Each grid and Brent trial is the
         quadratic Lagrange interpolant (Eq. 12) of the nearest points, shifted by the
-        previous trial's correction, corrected onto R = 0 on the hyperplane orthogonal to the
-        local chord (so folds are fine).
+        previous trial's correction, each bisection trial the middle of its gap's two trials,
+        corrected onto R = 0 on the hyperplane orthogonal to the local chord (so folds are
+        fine).  The largest trial wins; the grid and Brent trials are the former search's,
+        so the result is never below it.
         """
         if isinstance(record, str):
             rec = next((r for r in self.records if r.name == record), None)
@@ -589,28 +595,89 @@ class Tracer:
         else:
             rec = record
         name = rec.name
+        self._set_scales(branch)
+        wf = self.WINDOW_FRACTION if window_fraction is None else window_fraction
+        band = wf * self.ws
+        lo, hi = self._peak_window(branch, k, band)
+        vk = float(rec(branch.X[k], branch.omega[k], self.p)) if name not in branch.records \
+            else float(branch.records[name][k])
+        out = self._refine_on_arc(branch, rec, lo, hi, band, grid_fraction * self.ws, max_extra)
+        if out is not None and out[0] >= vk:
+            return Peak(*out)
+        return Peak(vk, float(branch.freq_hz[k]), branch.X[k].copy(), float(branch.omega[k]))
+
+    def _set_scales(self, branch):
         if branch.meta.get("condensed", False) != self.condensed:
             raise ValueError("the branch was traced with another condensation setting")
         self.xs = branch.meta["x_scale"]
         self.ws = branch.meta["omega_scale"]
         self.w0 = branch.meta.get("omega_offset", 0.0)
-        wf = self.WINDOW_FRACTION if window_fraction is None else window_fraction
-        w = branch.omega
-        band = wf * self.ws
-        near = np.flatnonzero(np.abs(w - w[k]) <= band)
-        lo = max(min(near.min(), k - 1), 0)
-        hi = min(max(near.max(), k + 1), branch.n_points - 1)
-        out = self._refine_on_arc(branch, rec, lo, hi, band, grid_fraction * self.ws, max_extra)
-        vk = float(rec(branch.X[k], branch.omega[k], self.p)) if name not in branch.records \
-            else float(branch.records[name][k])
-        if out is not None and out[0] >= vk:
-            return Peak(*out)
-        return Peak(vk, float(branch.freq_hz[k]), branch.X[k].copy(), float(branch.omega[k]))
 
-    def _refine_on_arc(self, branch, rec, lo, hi, band, dw, max_extra):
+    @staticmethod
+    def _peak_window(branch, k, band):
+        """First and last point of the arc refine_peak searches around point k: the points
+        within ``band`` (rad/s) of it and its two neighbours."""
+        w = branch.omega
+        near = np.flatnonzero(np.abs(w - w[k]) <= band)
+        return (max(min(near.min(), k - 1), 0),
+                min(max(near.max(), k + 1), branch.n_points - 1))
+
+    def _arc(self, branch, lo, hi):
+        """Packed unknowns of points lo..hi and their arc positions from point lo."""
         U = branch.unknowns
         Y = [self._pack(U[i], branch.omega[i]) for i in range(lo, hi + 1)]
         s = np.concatenate([[0.0], np.cumsum([np.linalg.norm(b - a) for a, b in zip(Y, Y[1:])])])
+        return Y, s
+
+    def _between(self, rec, cache):
+        """Trial function for _bisect_gaps: at arc position sig, the middle of the chord of two
+        corrected trials ya, yb, corrected on the hyperplane orthogonal to it."""
+        def between(sig, ya, yb):
+            chord = yb - ya
+            nc = np.linalg.norm(chord)
+            if not nc > 0:
+                return np.inf
+            yp = 0.5 * (ya + yb)
+            out = self._correct(yp, chord / nc, yp)
+            if out is None:
+                cache[sig] = (-np.inf, None, None, None)
+                return np.inf
+            X, w = self._unpack(out[0])
+            X = self.full_X(X, w)
+            v = float(rec(X, w, self.p))
+            cache[sig] = (v, X, w, out[0])
+            return -v
+        return between
+
+    def _screen(self, branch, record, g, beat, budget=12):
+        """Whether the measure could exceed ``beat`` in the gap between branch points g and
+        g + 1: bisect it (as refine_peak does, slopes from the neighbouring gaps too) while
+        a part could, at most ``budget`` trials.  Returns (the best trial as a Peak or None,
+        True if a trial exceeds ``beat`` or the budget ran out first)."""
+        self._set_scales(branch)
+        rec = record
+        lo, hi = max(g - 1, 0), min(g + 2, branch.n_points - 1)
+        Y, _ = self._arc(branch, lo, hi)
+        s = np.asarray(branch.s[lo:hi + 1], float) - float(branch.s[lo])   # the traced arc
+        vals = branch.records.get(rec.name)
+        cache = {}
+        for j, i in enumerate(range(lo, hi + 1)):
+            v = float(vals[i]) if vals is not None else float(rec(branch.X[i], branch.omega[i],
+                                                                  self.p))
+            cache[float(s[j])] = (v if np.isfinite(v) else -np.inf, branch.X[i],
+                                  float(branch.omega[i]), Y[j])
+        points = set(cache)
+        a, b = s[g - lo], s[g + 1 - lo]
+        done = self._bisect_gaps(self._between(rec, cache), cache, a, b,
+                                 1e-7 * (s[-1] - s[0]) + 1e-14, budget, target=beat,
+                                 context=True)
+        trials = [c for q, c in cache.items() if q not in points and c[1] is not None]
+        top = max(trials, key=lambda c: c[0]) if trials else None
+        pk = None if top is None else Peak(top[0], top[2] / (2 * np.pi), top[1], top[2])
+        return pk, (not done) or (pk is not None and pk.value > beat)
+
+    def _refine_on_arc(self, branch, rec, lo, hi, band, dw, max_extra):
+        Y, s = self._arc(branch, lo, hi)
         cache = {}
         shift = [np.zeros_like(Y[0])]
 
@@ -627,23 +694,6 @@ class Tracer:
             if out is None:
                 return np.inf
             shift[0] = out[0] - yl                      # the next trial starts corrected
-            X, w = self._unpack(out[0])
-            X = self.full_X(X, w)
-            v = float(rec(X, w, self.p))
-            cache[sig] = (v, X, w, out[0])
-            return -v
-
-        def between(sig, ya, yb):
-            """Trial at arc position sig from the chord of two corrected trials ya, yb."""
-            chord = yb - ya
-            nc = np.linalg.norm(chord)
-            if not nc > 0:
-                return np.inf
-            yp = 0.5 * (ya + yb)
-            out = self._correct(yp, chord / nc, yp)
-            if out is None:
-                cache[sig] = (-np.inf, None, None, None)
-                return np.inf
             X, w = self._unpack(out[0])
             X = self.full_X(X, w)
             v = float(rec(X, w, self.p))
@@ -669,15 +719,15 @@ class Tracer:
         grid = np.unique(grid)
         if grid.size < 3:
             grid = np.linspace(s[0], s[-1], 9)
-        for g in grid:
-            neg(g)
+        vals = np.array([neg(g) for g in grid])
         xatol = 1e-7 * (s[-1] - s[0]) + 1e-14
-        self._bisect_gaps(between, cache, grid[0], grid[-1], xatol, max_extra)
-        tr = np.array(sorted(g for g in cache if grid[0] <= g <= grid[-1]))
-        if tr.size:
-            g = int(np.argmax([cache[t][0] for t in tr]))
-            minimize_scalar(neg, bounds=(tr[max(g - 1, 0)], tr[min(g + 1, tr.size - 1)]),
-                            method="bounded", options={"xatol": xatol})
+        # Brent between the best grid trial's grid neighbours: the envelope's peak tooth
+        g = int(np.argmin(vals))
+        minimize_scalar(neg, bounds=(grid[max(g - 1, 0)], grid[min(g + 1, grid.size - 1)]),
+                        method="bounded", options={"xatol": xatol})
+        # teeth narrower than the grid: bisect the gaps that could hold a higher value
+        self._bisect_gaps(self._between(rec, cache), cache, grid[0], grid[-1], xatol,
+                          max_extra)
         good = [t for t in cache.values() if t[1] is not None]
         if not good:
             return None
@@ -685,31 +735,42 @@ class Tracer:
         return v, w / (2 * np.pi), X, w
 
     @staticmethod
-    def _bisect_gaps(between, cache, a, b, xatol, budget, rtol=1e-9, safety=2.0):
-        """Bisect (in arc length), best bound first, the gaps between trials in [a, b] whose
-        slope bound ``(v_l + v_r + L h) / 2`` (h the gap in frequency, or in arc length near a
-        fold; L the steepest slope of the gap and its two neighbours) exceeds the best trial
-        by more than ``rtol`` relative, while wider than 2 xatol of arc."""
+    def _bisect_gaps(between, cache, a, b, xatol, budget, rtol=1e-9, target=-np.inf,
+                     context=False):
+        """Bisect (in arc length), highest bound first, the gaps between the trials in [a, b]
+        (``cache``: arc position -> (v, X, omega, y)) whose bound
+        :func:`~casadi_hbm.results.gap_bounds` exceeds the best trial and ``target`` by more
+        than ``rtol`` relative, while wider than 2 xatol of arc, at most ``budget`` trials.
+        With ``context`` the trials just outside [a, b] give the outer gaps' slopes.
+        Returns True if it stopped because no gap could, False if the budget ran out."""
+        lo, hi = a, b
+        if context:
+            keys = np.array(sorted(cache))
+            lo = keys[max(np.searchsorted(keys, a) - 1, 0)]
+            hi = keys[min(np.searchsorted(keys, b, side="right"), keys.size - 1)]
         for _ in range(budget):
-            sig = np.array(sorted(g for g in cache if a <= g <= b))
-            if sig.size < 3:
-                return
+            sig = np.array(sorted(g for g in cache if lo <= g <= hi))
+            if sig.size < 2:
+                return True
             v = np.array([cache[g][0] for g in sig])
-            # slopes per frequency where it is monotone along the trials (the arc's density
-            # per Hz varies wildly across a sawtooth), else per arc length
             w = np.array([np.nan if cache[g][2] is None else cache[g][2] for g in sig])
-            dwt = np.diff(w)
-            h = np.abs(dwt) if np.all(dwt > 0) or np.all(dwt < 0) else np.diff(sig)
-            with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
-                d = np.abs(np.diff(v)) / np.where(h > 0, h, np.inf)
-                L = np.maximum(d, np.maximum(np.r_[d[1:], 0.0], np.r_[0.0, d[:-1]]))
-                bound = 0.5 * (v[:-1] + v[1:] + safety * L * h)
-            best = v.max()
-            bound[(np.diff(sig) <= 2 * xatol) | ~np.isfinite(bound)] = -np.inf
+            # the gaps' lengths: the chords between the trials, or their arc positions' gap
+            # if longer (the positions are keys: the predictor can jump along the branch
+            # within a tiny step of them; a traced arc is longer than its chord)
+            ys = [cache[g][3] for g in sig]
+            h = np.array([np.nan if ya is None or yb is None else np.linalg.norm(yb - ya)
+                          for ya, yb in zip(ys, ys[1:])])
+            h = np.maximum(h, np.diff(sig))
+            bound = gap_bounds(v, w, np.r_[0.0, np.cumsum(np.nan_to_num(h, nan=0.0))])
+            best = max(v.max(), target)
+            mid = 0.5 * (sig[:-1] + sig[1:])
+            bound[~(h > 2 * xatol) | (mid <= sig[:-1]) | (mid >= sig[1:])
+                  | (sig[:-1] < a) | (sig[1:] > b)] = -np.inf
             j = int(np.argmax(bound))
-            if bound[j] <= best + rtol * abs(best):
-                return
-            between(0.5 * (sig[j] + sig[j + 1]), cache[sig[j]][3], cache[sig[j + 1]][3])
+            if not np.isfinite(bound[j]) or bound[j] <= best + rtol * abs(best):
+                return True
+            between(mid[j], ys[j], ys[j + 1])
+        return False
 
     # -- helpers ------------------------------------------------------------------------------
     def _check_range(self, f_start_hz, f_end_hz):

@@ -173,28 +173,47 @@ class Branch:
         ``casadi_hbm.measure(...)`` (computed from the points' X if the branch does not hold
         it; needs the tracer).  With ``refine`` (and the tracer attached: a loaded branch has
         none) the maximum is located between points, each trial a corrected solution on the
-        branch (``Tracer.refine_peak``): first around the best point, then around every other
-        local maximum of the points whose hump could be higher (a slope bound over its two
-        gaps, twice the steepest neighbouring slope, reaches the best so far) and that the
-        first searches did not cover; the largest wins.  Without refinement (or at an end of
+        branch (``Tracer.refine_peak``): first around the best point, then in every gap between
+        points where the measure could exceed the best so far (:func:`gap_bounds`, a slope
+        bound of twice the steepest neighbouring slope), outside the bands searched already,
+        highest bound first; such a gap is first screened by a few bisections and searched in
+        full only if it still could; the largest wins.  Without refinement (or at an end of
         the range) the best point is returned."""
         name, vals, rec = self._measure(measure)
         if vals.size == 0:
             raise ValueError("the branch has no points")
         k = int(np.nanargmax(vals))
         best = self._point_peak(vals, k)
-        if not (refine and self.tracer is not None and rec is not None):
+        n = vals.size
+        if not (refine and self.tracer is not None and rec is not None and n >= 3):
             return best
-        band = self.tracer.peak_band(self)
-        done = []
-        for i in _peak_candidates(vals, k):
-            if i in (0, vals.size - 1) or any(abs(self.omega[i] - w) <= band for w in done):
+        tr = self.tracer
+        band = tr.peak_band(self)
+        covered = np.zeros(n - 1, bool)       # gaps searched already
+
+        def refine(i):
+            lo, hi = tr._peak_window(self, i, band)
+            covered[lo:hi] = True
+            return tr.refine_peak(self, rec, i)
+
+        if 0 < k < n - 1:
+            best = max(best, refine(k), key=lambda q: q.value)
+        # every other gap between points where the measure could exceed the best so far
+        # (gap_bounds: arithmetic only), highest bound first: screened by a few bisections,
+        # searched in full around its higher end only if it still could
+        v = np.where(np.isfinite(vals), vals, -np.inf)
+        bound = gap_bounds(v, self.omega, self.s)
+        for g in np.argsort(-bound, kind="stable"):
+            if bound[g] <= best.value:
+                break
+            if covered[g]:
                 continue
-            if i != k and _hump_bound(vals, self.omega, self.s, i) < best.value:
-                continue                      # its hump cannot reach the best
-            pk = self.tracer.refine_peak(self, rec, i)
-            done.append(float(self.omega[i]))
-            if pk.value > best.value:
+            covered[g] = True
+            pk, could = tr._screen(self, rec, g, best.value)
+            if could:
+                i = int(np.clip(g if v[g] >= v[g + 1] else g + 1, 1, n - 2))
+                pk = max([q for q in (pk, refine(i)) if q is not None], key=lambda q: q.value)
+            if pk is not None and pk.value > best.value:
                 best = pk
         return best
 
@@ -317,35 +336,39 @@ class Branch:
         return side
 
 
-def _peak_candidates(vals, k):
-    """Point k, then the interior local maxima of the sampled measure, largest first."""
-    v = np.where(np.isfinite(vals), vals, -np.inf)
-    i = np.arange(1, v.size - 1)
-    loc = i[(v[i] >= v[i - 1]) & (v[i] >= v[i + 1]) & (v[i] > -np.inf)]
-    loc = loc[loc != k]
-    return [k] + [int(j) for j in loc[np.argsort(-v[loc], kind="stable")]]
+GAP_SAFETY = 2.0
+"""Factor on the steepest neighbouring slope in :func:`gap_bounds`."""
 
 
-def _hump_bound(v, w, s, i, safety=2.0):
-    """How high the measure could rise between the points around local maximum i: on each
-    of its two gaps, ``(v_a + v_b + safety * L * h) / 2`` with L the steepest slope of the gap
-    and its outer neighbour (per Hz where the frequency is monotone there, else per arc)."""
-    lo, hi = max(i - 2, 0), min(i + 2, v.size - 1)
-    x = w[lo:hi + 1]
-    dx = np.diff(x)
-    if not (np.all(dx > 0) or np.all(dx < 0)):
-        x = s[lo:hi + 1]
-    y = v[lo:hi + 1]
-    h = np.abs(np.diff(x))
-    with np.errstate(invalid="ignore", divide="ignore"):
-        d = np.abs(np.diff(y)) / np.where(h > 0, h, np.inf)
-    j = i - lo                                   # gaps j-1 (left of i) and j (right of i)
-    out = y[j]
-    for g, outer in ((j - 1, j - 2), (j, j + 1)):
-        if 0 <= g < h.size:
-            L = max(d[g], d[outer] if 0 <= outer < d.size else 0.0)
-            out = max(out, 0.5 * (y[g] + y[g + 1] + safety * L * h[g]))
-    return float(out)
+def gap_bounds(v, w, s, safety=GAP_SAFETY):
+    """How high a measure could rise inside each gap between samples ``v`` at frequencies ``w``
+    and arc positions ``s`` (one value per gap, ``len(v) - 1``): ``(v_a + v_b + safety * L * h)
+    / 2``, the bound of a function with slope at most ``safety * L`` through both ends, with h
+    the gap's width and L the steepest slope ``|v_b - v_a| / h`` of the gap and its two
+    neighbours, the larger of the bounds per arc length (a hump that lies wholly inside one
+    gap lengthens its arc) and per frequency (the arc's density per Hz varies wildly across a
+    stick/slip sawtooth), the latter only where the frequency is monotone over those three
+    gaps (not at a fold).  A gap with an end that is not finite gets -inf.  Used by
+    ``Branch.peak`` over the branch's points and by ``Tracer.refine_peak`` over its trials."""
+    v = np.asarray(v, float)
+    w = np.asarray(w, float)
+    s = np.asarray(s, float)
+    if v.size < 2:
+        return np.zeros(0)
+    dv = np.abs(np.diff(v))
+    dw = np.diff(w)
+    hs = np.abs(np.diff(s))
+    sg = np.sign(np.where(np.isfinite(dw), dw, 0.0))
+    mono = (sg != 0) & (np.r_[sg[:1], sg[:-1]] == sg) & (np.r_[sg[1:], sg[-1:]] == sg)
+    out = np.full(dv.size, -np.inf)
+    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+        for h, use in ((hs, np.ones_like(mono)), (np.abs(dw), mono)):
+            d = np.where(h > 0, dv / np.where(h > 0, h, 1.0), 0.0)
+            L = np.maximum(d, np.maximum(np.r_[d[1:], 0.0], np.r_[0.0, d[:-1]]))
+            b = 0.5 * (v[:-1] + v[1:] + safety * L * h)
+            out = np.where(use, np.maximum(out, b), out)
+    out[~np.isfinite(out)] = -np.inf
+    return out
 
 
 def _json_float(x):

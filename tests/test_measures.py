@@ -179,3 +179,27 @@ def test_peak_takes_the_higher_of_two_separated_humps():
         assert pk.f_hz == pytest.approx(f_exact[1], abs=1e-7)
     v, f, X, w = pk                                          # unpacks as before
     assert (v, f) == (pk.value, pk.f_hz) and w == pytest.approx(2 * np.pi * f)
+
+
+def test_peak_finds_a_higher_hump_inside_a_gap_of_a_monotone_stretch():
+    """A narrow higher hump on the rising flank of a broad one, with the branch points left
+    out 1e-3 Hz around it: the points rise monotonically across it (no local maximum there)
+    and all lie below the broad hump; the gap's arc is long (the narrow mode's phase turns
+    within it), so its bound reaches the best and it is searched: the exact narrow peak."""
+    k2, c1, c2, f2 = 0.9, 0.06, 0.004, 0.07
+    s = ch.MechanicalSystem(M=np.eye(2), C=np.diag([c1, c2]), K=np.diag([1.0, k2]),
+                            forcing=[ch.Forcing(1, np.array([1.0, f2]))])
+    res = ch.HBMResidual(s, nh=1, nt=8)
+    exact = [1 / (c1 * np.sqrt(1 - c1 ** 2 / 4)), f2 / (c2 * np.sqrt(k2 - c2 ** 2 / 4))]
+    f_exact = np.sqrt(k2 - c2 ** 2 / 2) / (2 * np.pi)
+    assert exact[1] > exact[0]
+    full = ch.trace_frf(res, s.p(), 0.1, 0.25, options=QUIET)
+    assert full.converged
+    br = _keep(full, np.abs(full.freq_hz - f_exact) > 1e-3)
+    v = br.records["amp_m"]
+    j = int(np.searchsorted(br.freq_hz, f_exact))
+    assert np.all(np.diff(v[j - 3:j + 3]) > 0)                 # monotone across the gap
+    assert v.max() < exact[0] * (1 + 1e-9)
+    pk = br.peak()
+    assert pk.value == pytest.approx(exact[1], rel=1e-7)
+    assert pk.f_hz == pytest.approx(f_exact, abs=1e-6)
