@@ -114,6 +114,29 @@ def test_peak_is_resolved_to_1e3_hz(disk_branches):
     assert abs(best[1] - f) <= 1e-3 + 0.008 / 16
 
 
+def test_peak_is_not_below_a_dense_scan(disk_branches):
+    """The refined peak of the cyclic disk (Nh 7, Nt 256, N0 1100, 545-556 Hz) is at least
+    the largest value of an independent dense scan: Newton at fixed frequencies every 2e-4 Hz
+    over +-0.08 Hz around the best branch point, each solve from its neighbour (a search
+    that stops early on the stick/slip sawtooth returns a lower tooth)."""
+    from casadi_hbm.records import max_amplitude
+    res, p, brs = disk_branches
+    br = brs["pseudo"]
+    pk = br.peak("tip_amp_m")
+    rec = max_amplitude(res, "tip")
+    k = int(np.argmax(br.records["tip_amp_m"]))
+    best = -np.inf
+    for step in (2e-4, -2e-4):
+        x = br.X[k]
+        for fk in br.freq_hz[k] + step * np.arange(401):
+            sol = ch.solve_at(res, 2 * np.pi * fk, p, x0=x)
+            assert sol.success, sol.message
+            x = sol.x
+            best = max(best, rec(x, 2 * np.pi * fk, p))
+    assert best > br.records["tip_amp_m"].max()         # the scan sees between the points
+    assert pk.value >= best * (1 - 1e-9)
+
+
 def test_full_and_cyclic_peaks_agree(disk):
     pk = {}
     for model in ("cyclic", "full"):
