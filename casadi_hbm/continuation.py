@@ -578,9 +578,10 @@ class Tracer:
         with h the gap's width and L the steepest slope of the gap and its two neighbours, per
         arc length (h the longer of the chord between the two trials and their arc positions'
         gap) and per frequency -- is bisected, highest bound first, until no gap can (by more
-        than 1e-9 relative) or is shorter than 2e-7 of the arc, at most ``max_extra``
-        trials: a tooth narrower than the grid is found, and the bisection converges on the
-        top (the gaps next to the best trial always could).  Each grid and Brent trial is the
+        than 1e-7 relative) or is shorter than 2e-7 of the arc, at most ``max_extra``
+        trials: a tooth narrower than the grid is found; if one was, the bisection goes on to
+        1e-9 relative and so converges on its top (the gaps next to the best trial always
+        could).  Each grid and Brent trial is the
         quadratic Lagrange interpolant (Eq. 12) of the nearest points, shifted by the
         previous trial's correction, each bisection trial the middle of its gap's two trials,
         corrected onto R = 0 on the hyperplane orthogonal to the local chord (so folds are
@@ -725,9 +726,16 @@ class Tracer:
         g = int(np.argmin(vals))
         minimize_scalar(neg, bounds=(grid[max(g - 1, 0)], grid[min(g + 1, grid.size - 1)]),
                         method="bounded", options={"xatol": xatol})
-        # teeth narrower than the grid: bisect the gaps that could hold a higher value
-        self._bisect_gaps(self._between(rec, cache), cache, grid[0], grid[-1], xatol,
-                          max_extra)
+        # teeth narrower than the grid: bisect the gaps that could hold a value higher by
+        # 1e-7 relative, and, if one did, converge on it to 1e-9 (Brent has converged on the
+        # grid's best tooth: proving it to 1e-9 cost the corrections of a second search)
+        top = max((c[0] for c in cache.values()), default=-np.inf)
+        between = self._between(rec, cache)
+        n0 = len(cache)
+        self._bisect_gaps(between, cache, grid[0], grid[-1], xatol, max_extra, rtol=1e-7)
+        if max((c[0] for c in cache.values()), default=-np.inf) > top:
+            self._bisect_gaps(between, cache, grid[0], grid[-1], xatol,
+                              max_extra - (len(cache) - n0))
         good = [t for t in cache.values() if t[1] is not None]
         if not good:
             return None
