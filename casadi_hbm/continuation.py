@@ -581,12 +581,12 @@ class Tracer:
         than 1e-7 relative) or is shorter than 2e-7 of the arc, at most ``max_extra``
         trials: a tooth narrower than the grid is found; if one was, the bisection goes on to
         1e-9 relative and so converges on its top (the gaps next to the best trial always
-        could).  Each grid and Brent trial is the
-        quadratic Lagrange interpolant (Eq. 12) of the nearest points, shifted by the
-        previous trial's correction, each bisection trial the middle of its gap's two trials,
-        corrected onto R = 0 on the hyperplane orthogonal to the local chord (so folds are
-        fine).  The largest trial wins; the grid and Brent trials are the former search's,
-        so the result is never below it.
+        could).  Each grid and Brent trial is the quadratic Lagrange interpolant (Eq. 12) of
+        the nearest points, shifted by the previous trial's correction, each bisection trial
+        the middle of its gap's two trials, corrected onto R = 0 on the hyperplane orthogonal
+        to the local chord (so folds are fine).  The largest trial wins; the grid and Brent
+        trials are those of the search before the bisection was added, so the result is never
+        below that search's.
         """
         if isinstance(record, str):
             rec = next((r for r in self.records if r.name == record), None)

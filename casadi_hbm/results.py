@@ -177,8 +177,10 @@ class Branch:
         points where the measure could exceed the best so far (:func:`gap_bounds`, a slope
         bound of twice the steepest neighbouring slope), outside the bands searched already,
         highest bound first; such a gap is first screened by a few bisections and searched in
-        full only if it still could; the largest wins.  Without refinement (or at an end of
-        the range) the best point is returned."""
+        full only if it still could; the largest wins (a best point at an end of the range is
+        not searched around, its gap is).  Without refinement the best point is returned.
+        A hump that lies wholly inside one gap is found only if the gap's arc or slopes
+        betray it: the bound uses the points alone."""
         name, vals, rec = self._measure(measure)
         if vals.size == 0:
             raise ValueError("the branch has no points")
@@ -348,8 +350,9 @@ def gap_bounds(v, w, s, safety=GAP_SAFETY):
     neighbours, the larger of the bounds per arc length (a hump that lies wholly inside one
     gap lengthens its arc) and per frequency (the arc's density per Hz varies wildly across a
     stick/slip sawtooth), the latter only where the frequency is monotone over those three
-    gaps (not at a fold).  A gap with an end that is not finite gets -inf.  Used by
-    ``Branch.peak`` over the branch's points and by ``Tracer.refine_peak`` over its trials."""
+    gaps (not at a fold).  A gap with an end that is not finite gets -inf (its neighbours'
+    slopes then come from their other sides).  Used by ``Branch.peak`` over the branch's
+    points and by ``Tracer.refine_peak`` over its trials."""
     v = np.asarray(v, float)
     w = np.asarray(w, float)
     s = np.asarray(s, float)
@@ -364,7 +367,8 @@ def gap_bounds(v, w, s, safety=GAP_SAFETY):
     with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
         for h, use in ((hs, np.ones_like(mono)), (np.abs(dw), mono)):
             d = np.where(h > 0, dv / np.where(h > 0, h, 1.0), 0.0)
-            L = np.maximum(d, np.maximum(np.r_[d[1:], 0.0], np.r_[0.0, d[:-1]]))
+            d[~np.isfinite(d)] = np.nan                 # next to a failed sample: unknown
+            L = np.fmax(d, np.fmax(np.r_[d[1:], np.nan], np.r_[np.nan, d[:-1]]))
             b = 0.5 * (v[:-1] + v[1:] + safety * L * h)
             out = np.where(use, np.maximum(out, b), out)
     out[~np.isfinite(out)] = -np.inf

@@ -203,3 +203,23 @@ def test_peak_finds_a_higher_hump_inside_a_gap_of_a_monotone_stretch():
     pk = br.peak()
     assert pk.value == pytest.approx(exact[1], rel=1e-7)
     assert pk.f_hz == pytest.approx(f_exact, abs=1e-6)
+
+
+def test_gap_bounds_cover_each_gap_of_smooth_samples():
+    """The slope bound Branch.peak and refine_peak share: on samples of smooth humps it lies
+    above the true maximum of every gap; a failed sample (nan) gives -inf; at a fold (the
+    frequency turns) only the arc length counts."""
+    from casadi_hbm.results import gap_bounds
+    for x in (np.linspace(0.0, np.pi, 9), np.r_[0.0, 0.2, 1.0, 1.1, 1.9, 2.5, np.pi]):
+        for f in (np.sin, lambda t: np.sin(t) ** 8):
+            b = gap_bounds(f(x), x, x)
+            top = [f(np.linspace(a, c, 1001)).max() for a, c in zip(x, x[1:])]
+            assert np.all(b >= np.array(top)), (b, top)
+    v = np.array([1.0, 2.0, np.nan, 2.0, 1.0])
+    b = gap_bounds(v, np.arange(5.0), np.arange(5.0))
+    assert np.all(b[1:3] == -np.inf) and np.all(np.isfinite(b[[0, 3]]))
+    w = np.array([0.0, 1.0, 2.0, 1.5, 1.0])                    # a fold at the third sample
+    s = np.array([0.0, 1.0, 2.0, 10.0, 11.0])
+    v = np.array([0.0, 1.0, 2.0, 3.0, 4.0])
+    b = gap_bounds(v, w, s)
+    assert b[2] == pytest.approx(0.5 * (2.0 + 3.0 + 2.0 * 1.0 * 8.0))   # per arc: L = 1/1
