@@ -263,8 +263,6 @@ def test_no_file_cites_the_developers_private_briefs():
              *sorted((ROOT / "benchmarks").glob("*.py")), *sorted((ROOT / "benchmarks").glob("*.md")),
              *sorted((ROOT / "studies").rglob("*.py")), *sorted((ROOT / "studies").rglob("*.toml"))]
     for f in files:
-        if f == DOCS / "summary.md":
-            continue          # an output of `casadi-hbm reproduce`: its generator is checked
         text = f.read_text(encoding="utf-8")
         for name in PRIVATE_BRIEFS:
             assert name not in text, f"{f.relative_to(ROOT)} cites {name}, which is not in the repository"
