@@ -74,7 +74,7 @@ def main(argv=None):
         rows.append((name, t1, td, td / t1, abs(peaks[1] / peaks[None] - 1)))
         print(f"  {name}: 1 thread {t1:.2f} s, BLAS default {td:.2f} s, ratio {td / t1:.2f}x "
               f"(peaks agree to {rows[-1][4]:.1e})", flush=True)
-    print(f"\n| case | 1 BLAS thread (casadi_hbm default) | BLAS default | ratio |")
+    print("\n| case | 1 BLAS thread (casadi_hbm default) | BLAS default | ratio |")
     print("|---|---|---|---|")
     for name, t1, td, r, _ in rows:
         print(f"| {name} | {t1:.2f} s | {td:.2f} s | {r:.2f}x |")

@@ -578,6 +578,23 @@ def _add_study_parser(sub):
     st.set_defaults(func=_cmd_study)
 
 
+def _add_load_bounds(parser):
+    """--nmin/--nmax of the load optimisations."""
+    parser.add_argument("--nmin", type=float, default=600.0, help="lower bound of N0, N, > 0")
+    parser.add_argument("--nmax", type=float, default=3000.0,
+                        help="upper bound of N0, N, > --nmin")
+
+
+def _add_nlp_settings(parser):
+    """--nh/--nt/--eps of the load optimisations."""
+    parser.add_argument("--nh", type=int, default=7, help=f"retained harmonics Nh, 1 to {NH_MAX}")
+    parser.add_argument("--nt", type=int, default=256,
+                        help=f"AFT time samples per period Nt, 2 Nh + 1 to {NT_MAX}")
+    parser.add_argument("--eps", type=float, default=1e-3,
+                        help="width of the smoothed friction law of the NLP, relative to mu N, "
+                             "in (0, 1]")
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = _Parser(prog="casadi-hbm", description=__doc__, formatter_class=_Help)
     ap.add_argument("--version", action="version", version=f"casadi-hbm {__version__}",
@@ -645,16 +662,10 @@ def build_parser() -> argparse.ArgumentParser:
              "The static normal load N0 in [--nmin, --nmax] that minimises the resonance peak "
              "of the tip amplitude, as one Ipopt NLP on the smoothed friction law, verified "
              "with the exact law by continuation.")
-    o.add_argument("--nmin", type=float, default=600.0, help="lower bound of N0, N, > 0")
-    o.add_argument("--nmax", type=float, default=3000.0, help="upper bound of N0, N, > --nmin")
+    _add_load_bounds(o)
     o.add_argument("--a0", type=float, default=0.0,
                    help="normal-load fluctuation amplitude A0, N, >= 0")
-    o.add_argument("--nh", type=int, default=7, help=f"retained harmonics Nh, 1 to {NH_MAX}")
-    o.add_argument("--nt", type=int, default=256,
-                   help=f"AFT time samples per period Nt, 2 Nh + 1 to {NT_MAX}")
-    o.add_argument("--eps", type=float, default=1e-3,
-                   help="width of the smoothed friction law of the NLP, relative to mu N, "
-                        "in (0, 1]")
+    _add_nlp_settings(o)
     _add_json(o)
     o.set_defaults(func=_cmd_optimize_load)
 
@@ -665,9 +676,7 @@ def build_parser() -> argparse.ArgumentParser:
               "the exact law. Reports the worst scenario and the price of robustness: how much "
               "higher the nominal peak (A0 = 0, no N0 error) is at the robust N0 than at the "
               "nominal optimum.")
-    rb.add_argument("--nmin", type=float, default=600.0, help="lower bound of N0, N, > 0")
-    rb.add_argument("--nmax", type=float, default=3000.0,
-                    help="upper bound of N0, N, > --nmin")
+    _add_load_bounds(rb)
     rb.add_argument("--a0-max", type=float, default=1000.0,
                     help="largest normal-load fluctuation A0 of the scenarios, N, >= 0")
     rb.add_argument("--n-a0", type=int, default=3,
@@ -675,12 +684,7 @@ def build_parser() -> argparse.ArgumentParser:
     rb.add_argument("--delta", type=float, default=50.0,
                     help="N0 tolerance of the clamp: scenarios at N0 - delta, N0, N0 + delta, "
                          "N, in [0, --nmin)")
-    rb.add_argument("--nh", type=int, default=7, help=f"retained harmonics Nh, 1 to {NH_MAX}")
-    rb.add_argument("--nt", type=int, default=256,
-                    help=f"AFT time samples per period Nt, 2 Nh + 1 to {NT_MAX}")
-    rb.add_argument("--eps", type=float, default=1e-3,
-                    help="width of the smoothed friction law of the NLP, relative to mu N, "
-                         "in (0, 1]")
+    _add_nlp_settings(rb)
     _add_json(rb)
     rb.set_defaults(func=_cmd_robust_load)
 

@@ -1,5 +1,7 @@
 """Shared fixtures: a 1-DOF Jenkins oscillator, a Duffing-free linear chain, the bladed disk."""
 import os
+import shutil
+import subprocess
 
 # One BLAS thread, set before numpy loads: with a multithreaded OpenBLAS the small dense solves
 # (<= 400 unknowns, e.g. a 6-sector full model) ran 10-60x slower on the shared 2-core machine.
@@ -41,3 +43,14 @@ def cyclic7(disk):
 @pytest.fixture(scope="session")
 def full7(disk):
     return ch.HBMResidual(disk.system("full"), nh=7, nt=240)
+
+
+def run_cli(args, cwd, timeout=300, umask=None, env=None):
+    """The INSTALLED console script ``casadi-hbm`` run in ``cwd`` as a user runs it (plots
+    off-screen), with an optional umask and extra environment; returns the CompletedProcess."""
+    exe = shutil.which("casadi-hbm")
+    assert exe, "the console script casadi-hbm is not installed"
+    pre = (lambda: os.umask(umask)) if umask is not None else None
+    env = os.environ | {"MPLBACKEND": "Agg"} | (env or {})
+    return subprocess.run([exe, *args], cwd=cwd, env=env, capture_output=True, text=True,
+                          timeout=timeout, preexec_fn=pre)

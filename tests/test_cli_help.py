@@ -5,10 +5,7 @@ CLI, the API and study grids; the text output says what happened (stability, no 
 robust load's worst scenario and price of robustness, every input that varies in a study)."""
 import argparse
 import json
-import os
 import re
-import shutil
-import subprocess
 
 import pytest
 
@@ -16,14 +13,7 @@ import casadi_hbm as ch
 from casadi_hbm import cli
 from casadi_hbm import study as st
 from casadi_hbm.harmonics import NH_MAX, NT_MAX
-
-
-def _cli(args, cwd, timeout=300):
-    exe = shutil.which("casadi-hbm")
-    assert exe, "the console script casadi-hbm is not installed"
-    env = os.environ | {"MPLBACKEND": "Agg"}
-    return subprocess.run([exe, *args], cwd=cwd, env=env, capture_output=True, text=True,
-                          timeout=timeout)
+from conftest import run_cli
 
 
 def _subparsers():
@@ -33,7 +23,7 @@ def _subparsers():
 
 
 def test_version(tmp_path):
-    p = _cli(["--version"], tmp_path)
+    p = run_cli(["--version"], tmp_path)
     assert p.returncode == 0 and p.stdout.strip() == f"casadi-hbm {ch.__version__}"
 
 
@@ -55,14 +45,14 @@ def test_every_command_and_option_is_described():
 @pytest.mark.parametrize("command", [None, "modes", "frf", "optimize-load", "robust-load",
                                      "verify", "reproduce", "study"])
 def test_help_has_no_markup(tmp_path, command):
-    p = _cli(([command] if command else []) + ["--help"], tmp_path)
+    p = run_cli(([command] if command else []) + ["--help"], tmp_path)
     assert p.returncode == 0
     assert "``" not in p.stdout and ":func:" not in p.stdout and ":class:" not in p.stdout
     assert "usage: casadi-hbm" in p.stdout
 
 
 def _error(tmp_path, *args):
-    p = _cli(list(args), tmp_path)
+    p = run_cli(list(args), tmp_path)
     assert p.returncode == 2 and "Traceback" not in p.stderr, p.stderr
     assert len(p.stderr.strip().splitlines()) == 1 and p.stdout == ""
     return p.stderr
@@ -119,9 +109,9 @@ def test_n0_rule_is_the_same_for_cli_api_and_study(tmp_path):
 
 
 def test_frf_stability_in_text_mode(tmp_path):
-    p = _cli(["frf", "--nh", "3", "--nt", "64", "--stability", "--quiet"], tmp_path)
+    p = run_cli(["frf", "--nh", "3", "--nt", "64", "--stability", "--quiet"], tmp_path)
     assert p.returncode == 0, p.stderr
-    j = _cli(["frf", "--nh", "3", "--nt", "64", "--stability", "--json"], tmp_path)
+    j = run_cli(["frf", "--nh", "3", "--nt", "64", "--stability", "--json"], tmp_path)
     out = json.loads(j.stdout)
     line = next(ln for ln in p.stdout.splitlines() if ln.startswith("stability"))
     assert f"{out['n_unstable']} of {out['n_points']} points unstable" in line
@@ -129,7 +119,7 @@ def test_frf_stability_in_text_mode(tmp_path):
 
 
 def test_robust_load_says_its_worst_scenario_and_price(tmp_path):
-    p = _cli(["robust-load", "--n-a0", "2", "--delta", "20", "--nh", "3", "--nt", "64"],
+    p = run_cli(["robust-load", "--n-a0", "2", "--delta", "20", "--nh", "3", "--nt", "64"],
              tmp_path)
     assert p.returncode == 0, p.stderr
     assert "{" not in p.stdout and "'a0'" not in p.stdout          # no raw dict
@@ -148,7 +138,7 @@ def test_robust_load_says_its_worst_scenario_and_price(tmp_path):
 def test_study_progress_shows_every_varying_input(tmp_path):
     (tmp_path / "g.toml").write_text(
         "[defaults]\nnh = 1\nnt = 32\n[grid]\nn0 = [900.0, 1100.0]\ne0 = [4.0, 5.0]\n")
-    p = _cli(["study", "g.toml", "--workers", "1", "--out", "res"], tmp_path)
+    p = run_cli(["study", "g.toml", "--workers", "1", "--out", "res"], tmp_path)
     assert p.returncode == 0, p.stderr
     lines = p.stderr.strip().splitlines()
     assert len(lines) == 4
@@ -161,7 +151,7 @@ def test_study_progress_shows_every_varying_input(tmp_path):
 def test_reproduce_summary_says_full_settings(tmp_path):
     """summary.md names the settings, not "full" alone (which reads as the full model)."""
     from casadi_hbm.studies import _markdown
-    p = _cli(["reproduce", "--quick", "--out", "rep"], tmp_path)
+    p = run_cli(["reproduce", "--quick", "--out", "rep"], tmp_path)
     assert p.returncode == 0, p.stderr
     md = (tmp_path / "rep" / "summary.md").read_text()
     assert "Settings: quick (reduced) settings;" in md

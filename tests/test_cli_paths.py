@@ -13,18 +13,10 @@ import pytest
 
 import casadi_hbm as ch
 from casadi_hbm import cli
+from conftest import run_cli
 
 SMALL = ["frf", "--nh", "1", "--nt", "32", "--quiet"]
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
-
-
-def _cli(args, cwd, timeout=300, umask=None):
-    exe = shutil.which("casadi-hbm")
-    assert exe, "the console script casadi-hbm is not installed"
-    env = os.environ | {"MPLBACKEND": "Agg"}
-    pre = (lambda: os.umask(umask)) if umask is not None else None
-    return subprocess.run([exe, *args], cwd=cwd, env=env, capture_output=True, text=True,
-                          timeout=timeout, preexec_fn=pre)
 
 
 def _one_line_error(p, *words):
@@ -38,17 +30,17 @@ def _one_line_error(p, *words):
 @pytest.mark.parametrize("option", ["--csv", "--save", "--plot"])
 def test_a_folder_as_output_file_is_refused_before_the_trace(tmp_path, option):
     (tmp_path / "d").mkdir()
-    _one_line_error(_cli(SMALL + [option, "d"], tmp_path), option, "d", "folder")
-    _one_line_error(_cli(SMALL + [option, str(tmp_path)], tmp_path), option, "folder")
+    _one_line_error(run_cli(SMALL + [option, "d"], tmp_path), option, "d", "folder")
+    _one_line_error(run_cli(SMALL + [option, str(tmp_path)], tmp_path), option, "folder")
 
 
 @pytest.mark.parametrize("option", ["--csv", "--save", "--plot"])
 def test_an_empty_path_is_an_error(tmp_path, option):
-    _one_line_error(_cli(SMALL + [option, ""], tmp_path), option, "empty")
+    _one_line_error(run_cli(SMALL + [option, ""], tmp_path), option, "empty")
 
 
 def test_unknown_plot_format_is_refused_before_the_trace(tmp_path):
-    p = _cli(SMALL + ["--plot", "bad.xyz"], tmp_path)
+    p = run_cli(SMALL + ["--plot", "bad.xyz"], tmp_path)
     _one_line_error(p, "--plot", "bad.xyz", "'.xyz'")
     for ext in cli.plot_formats():                # the allowed list is matplotlib's own
         assert ext in p.stderr
@@ -56,7 +48,7 @@ def test_unknown_plot_format_is_refused_before_the_trace(tmp_path):
 
 
 def test_files_are_written_exactly_at_the_path_given(tmp_path):
-    p = _cli(SMALL + ["--csv", "a/b/table", "--save", "sub", "--plot", "noext"], tmp_path)
+    p = run_cli(SMALL + ["--csv", "a/b/table", "--save", "sub", "--plot", "noext"], tmp_path)
     assert p.returncode == 0, p.stderr
     assert sorted(os.listdir(tmp_path / "a" / "b"))[0] == "table"     # folders created
     assert not (tmp_path / "sub.npz").exists() and not (tmp_path / "noext.png").exists()
@@ -68,7 +60,7 @@ def test_files_are_written_exactly_at_the_path_given(tmp_path):
 
 
 def test_plot_format_from_the_extension(tmp_path):
-    p = _cli(SMALL + ["--plot", "f.svg"], tmp_path)
+    p = run_cli(SMALL + ["--plot", "f.svg"], tmp_path)
     assert p.returncode == 0, p.stderr
     assert b"<svg" in (tmp_path / "f.svg").read_bytes()[:2000]
 
@@ -76,7 +68,7 @@ def test_plot_format_from_the_extension(tmp_path):
 def test_a_failed_trace_keeps_its_points_with_an_honest_status(tmp_path):
     """Nt = 2 Nh + 1 (no oversampling) makes the corrector fail part way: the points up to
     there are written, with the status that says so, and the exit status is 1."""
-    p = _cli(["frf", "--nh", "1", "--nt", "3", "--quiet", "--save", "b.npz"], tmp_path)
+    p = run_cli(["frf", "--nh", "1", "--nt", "3", "--quiet", "--save", "b.npz"], tmp_path)
     assert p.returncode == 1, p.stderr
     br = ch.Branch.load(tmp_path / "b.npz")
     assert br.status == "step_too_small" and br.n_points > 0
@@ -101,7 +93,7 @@ def test_a_trace_without_points_does_not_replace_earlier_files(tmp_path):
 @pytest.mark.parametrize("umask", [0o022, 0o027, 0o002])
 def test_study_files_respect_the_umask(tmp_path, umask):
     (tmp_path / "g.toml").write_text('[defaults]\nnh = 1\nnt = 32\n[grid]\nn0 = [1100.0]\n')
-    p = _cli(["study", "g.toml", "--quiet", "--workers", "1", "--out", "res"], tmp_path,
+    p = run_cli(["study", "g.toml", "--quiet", "--workers", "1", "--out", "res"], tmp_path,
              umask=umask)
     assert p.returncode == 0, p.stderr
     want = 0o666 & ~umask
@@ -129,4 +121,4 @@ def test_tilde_and_symbolic_links(tmp_path):
 
 def test_reproduce_out_that_is_a_file(tmp_path):
     (tmp_path / "afile").write_text("x")
-    _one_line_error(_cli(["reproduce", "--out", "afile"], tmp_path), "--out afile", "is a file")
+    _one_line_error(run_cli(["reproduce", "--out", "afile"], tmp_path), "--out afile", "is a file")

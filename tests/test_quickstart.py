@@ -2,9 +2,6 @@
 installed console script run in an empty working folder, as a new user types it.  (.ci/run also
 runs the README's first command literally in a fresh clone and venv: .ci/quickstart.)"""
 import json
-import os
-import shutil
-import subprocess
 import sys
 from pathlib import Path
 
@@ -13,16 +10,9 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / ".ci"))
 import readme_commands  # noqa: E402
+from conftest import run_cli
 
 README = (ROOT / "README.md").read_text(encoding="utf-8")
-
-
-def _cli(args, cwd, timeout=300):
-    exe = shutil.which("casadi-hbm")
-    assert exe, "the console script casadi-hbm is not installed"
-    env = os.environ | {"MPLBACKEND": "Agg"}
-    return subprocess.run([exe, *args], cwd=cwd, env=env, capture_output=True, text=True,
-                          timeout=timeout)
 
 
 def test_quick_start_has_exactly_two_commands():
@@ -33,7 +23,7 @@ def test_quick_start_has_exactly_two_commands():
 def test_reproduce_default_out_in_an_empty_folder(tmp_path):
     """`casadi-hbm reproduce` (reduced settings) in a folder without out/: it writes what the
     README's quick start says, checked by the same code as .ci/quickstart."""
-    p = _cli(["reproduce", "--quick"], tmp_path)
+    p = run_cli(["reproduce", "--quick"], tmp_path)
     assert p.returncode == 0, p.stderr
     assert readme_commands.check_outputs(README, tmp_path) == 0
     assert json.loads((tmp_path / "out/reproduce/summary.json").read_text())
@@ -42,10 +32,10 @@ def test_reproduce_default_out_in_an_empty_folder(tmp_path):
 def test_study_relative_out_folders_are_created(tmp_path):
     (tmp_path / "small.toml").write_text(
         '[defaults]\nmodel = "cyclic"\nnh = 1\nnt = 32\n[grid]\nn0 = [1100.0]\n')
-    p = _cli(["study", "small.toml", "--quiet", "--workers", "1"], tmp_path)
+    p = run_cli(["study", "small.toml", "--quiet", "--workers", "1"], tmp_path)
     assert p.returncode == 0, p.stderr
     assert (tmp_path / "out/study/small/results.csv").is_file()
-    p = _cli(["study", "small.toml", "--quiet", "--workers", "1", "--out", "res/a"], tmp_path)
+    p = run_cli(["study", "small.toml", "--quiet", "--workers", "1", "--out", "res/a"], tmp_path)
     assert p.returncode == 0, p.stderr
     assert (tmp_path / "res/a/results.csv").is_file()
 
@@ -54,7 +44,7 @@ def test_study_relative_out_folders_are_created(tmp_path):
                                   ["frf", "--nh", "1", "--nt", "32", "--csv", "f/x.csv"]])
 def test_an_output_below_a_file_is_refused_in_one_line(tmp_path, args):
     (tmp_path / "f").write_text("a file, not a folder")
-    p = _cli(args, tmp_path)
+    p = run_cli(args, tmp_path)
     assert p.returncode == 2
     assert "Traceback" not in p.stderr and len(p.stderr.strip().splitlines()) == 1
     assert args[-2] in p.stderr and "f" in p.stderr

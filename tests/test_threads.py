@@ -76,7 +76,7 @@ def test_bad_environment_value_names_the_variable(restore_setting, monkeypatch):
 
 
 def _worker_threads():
-    import numpy  # noqa: F401  (BLAS loaded in the worker)
+    import numpy  # noqa: F401  -- the BLAS loaded in the worker
     with _threads.limited():
         inside = _blas()
     return inside, _blas()
