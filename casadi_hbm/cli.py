@@ -9,6 +9,8 @@ status 1.  Output files are written exactly at the path given (missing folders a
 from __future__ import annotations
 
 import argparse
+import contextlib
+import io
 import json
 import os
 import signal
@@ -19,7 +21,7 @@ import time
 
 import numpy as np
 
-from . import __version__
+from . import __version__, _interrupts
 from .bladed_disk import BladedDisk
 from ._validate import check_int, check_real
 from .harmonics import NH_MAX, NT_MAX, check_nh_nt
@@ -713,13 +715,28 @@ def build_parser() -> argparse.ArgumentParser:
     return ap
 
 
-_SIGNALS = []
-"""The interrupting signals received during the running command."""
-
-
 def _interrupt(signum, frame):
-    _SIGNALS.append(signum)
+    _interrupts.note(signum)
     raise KeyboardInterrupt
+
+
+class _MuteAfterSignal(io.TextIOBase):
+    """stdout of a command: once an interrupting signal is noted, nothing more is written (an
+    interrupted command prints no result, even if a solver swallowed the interrupt)."""
+
+    def __init__(self, stream):
+        self.stream = stream
+
+    def write(self, s):
+        if _interrupts.noted():
+            return len(s)
+        return self.stream.write(s)
+
+    def flush(self):
+        self.stream.flush()
+
+    def isatty(self):
+        return self.stream.isatty()
 
 
 def main(argv=None) -> int:
@@ -729,15 +746,15 @@ def main(argv=None) -> int:
     # signal is also noted: an interrupt that a solver swallowed (CasADi turns one inside its
     # evaluations into its own exceptions) still ends the command as an interrupt.
     in_main = threading.current_thread() is threading.main_thread()
-    _SIGNALS.clear()
+    _interrupts.clear()
     old = {sig: signal.signal(sig, _interrupt) for sig in (signal.SIGINT, signal.SIGTERM)} \
         if in_main else {}
 
     def interrupted():                       # the command may have said what it kept
         return f"casadi-hbm: interrupted{getattr(args, 'on_interrupt', '')}\n"
     try:
-        with limited():                      # the library's BLAS threads (_threads.py)
-            rc = args.func(args)
+        with limited(), contextlib.redirect_stdout(_MuteAfterSignal(sys.stdout)):
+            rc = args.func(args)             # limited(): the library's BLAS threads
     except Interrupted as e:
         sys.stderr.write(f"casadi-hbm: {e}\n")
         return 130
@@ -746,7 +763,7 @@ def main(argv=None) -> int:
         return 130
     except Exception as e:
         from .continuation import caused_by_interrupt
-        if _SIGNALS or caused_by_interrupt(e):
+        if _interrupts.noted() or caused_by_interrupt(e):
             sys.stderr.write(interrupted())
             return 130
         if isinstance(e, (UserError, ValueError, OSError)):
@@ -756,7 +773,7 @@ def main(argv=None) -> int:
     finally:
         for sig, h in old.items():
             signal.signal(sig, h)
-    if _SIGNALS:                             # swallowed on the way, but the user's Ctrl-C
+    if _interrupts.noted():                  # swallowed on the way, but the user's Ctrl-C
         sys.stderr.write(interrupted())
         return 130
     return int(rc or 0)

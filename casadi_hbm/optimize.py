@@ -70,6 +70,7 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.signal import find_peaks
 
+from . import _interrupts
 from ._threads import limit_blas
 from ._validate import check_int, check_real
 from .bladed_disk import BladedDisk
@@ -409,6 +410,7 @@ class _Candidate:
 
 
 def _trace(res, p, f_range_hz):
+    _interrupts.check()
     return trace_frf(res, p, f_range_hz[0], f_range_hz[1],
                      options=ContinuationOptions(progress=False))
 
@@ -521,6 +523,7 @@ class _PeakNLP:
         return np.clip(x, self.lbx, self.ubx)
 
     def solve(self, n0):
+        _interrupts.check()                  # noted while the NLP was built (C++ code)
         with _interruptible():
             sol = self.solver(x0=self.x0(n0), lbx=self.lbx, ubx=self.ubx, lbg=self.lbg,
                               ubg=self.ubg)

@@ -172,3 +172,30 @@ def test_a_swallowed_interrupt_still_ends_the_command_as_one(monkeypatch, capsys
     err = capsys.readouterr().err
     assert err.strip() == "casadi-hbm: interrupted"
     assert signal.getsignal(signal.SIGINT) is signal.default_int_handler   # restored
+
+
+def test_swallowed_interrupt_prints_no_result(monkeypatch, capsys):
+    """C++ code (CasADi, Ipopt) can swallow the KeyboardInterrupt that the handler raised in it
+    while the computation goes on: the noted signal still ends the command as an interrupt, and
+    nothing the command prints afterwards reaches stdout (CI once saw robust-load print its
+    answer after a SIGTERM that arrived while an NLP was built)."""
+    from casadi_hbm import _interrupts, cli
+
+    def swallowing(args):
+        print("before the signal")
+        try:
+            cli._interrupt(signal.SIGTERM, None)
+        except KeyboardInterrupt:
+            pass                                   # what a C++ catch-all does
+        print("Ipopt: Solve_Succeeded")
+        return 0
+    ap = cli.build_parser()
+    ap._subparsers._group_actions[0].choices["reproduce"].set_defaults(func=swallowing)
+    monkeypatch.setattr(cli, "build_parser", lambda: ap)
+    assert cli.main(["reproduce"]) == 130
+    out, err = capsys.readouterr()
+    assert out == "before the signal\n"
+    assert err == "casadi-hbm: interrupted\n"
+    with pytest.raises(KeyboardInterrupt):         # what the long computations check
+        _interrupts.check()
+    _interrupts.clear()
