@@ -105,7 +105,7 @@ class _DirectReceptance:
 
 class CondensedResidual:
     """The residual of an :class:`~casadi_hbm.HBMResidual` condensed onto its contact
-    coordinates.  Same numeric interface as the full residual (``nx``, ``_rj``,
+    coordinates.  Same numeric interface as the full residual (``nx``, ``evaluate``,
     ``linear_solution``, ``excitation``), with unknowns ``Z`` (contact-major, ``c*(2Nh+1)+k``)
     and ``expand(Z, omega, p)`` giving the full coefficients for the records.
 
@@ -123,8 +123,7 @@ class CondensedResidual:
 
     @limit_blas
     def __init__(self, residual, method: str = "auto"):
-        eng = getattr(residual, "_engine", None)
-        if eng is None:
+        if not getattr(residual, "local_contacts", False):
             raise ValueError("condensation needs a residual with contacts, jacobian='kernel' and "
                              "no cubic springs (the nonlinearity must be local to the contacts)")
         if method not in ("auto", "modal", "direct"):
@@ -272,9 +271,11 @@ class CondensedResidual:
         p = check_array("p", p, shape=(len(self.system.params),))
         return Z, omega, p
 
-    def _rj(self, Z, omega, p):
+    def evaluate(self, Z, omega, p):
+        """``(Rc, dRc/dZ dense, dRc/domega)``, unchecked: the residual contract (as
+        :meth:`HBMResidual.evaluate`)."""
         D, Dp, L, Lp = self._linear(omega, p)[:4]
-        F, dF = self.full._engine.forces_r(Z.reshape(self.nc, -1), p)
+        F, dF = self.full.contact_forces(Z.reshape(self.nc, -1), p)
         self._last_F = (Z.copy(), p.copy(), F)
         J = D.copy()
         J.flat[self._dF_at] += dF.ravel()
@@ -282,11 +283,11 @@ class CondensedResidual:
 
     def residual(self, Z, omega, p) -> np.ndarray:
         """Condensed residual Rc(Z, omega; p) (force units)."""
-        return self._rj(*self._args(Z, omega, p))[0]
+        return self.evaluate(*self._args(Z, omega, p))[0]
 
     def jacobian(self, Z, omega, p):
         """(Rc, dRc/dZ dense, dRc/domega)."""
-        return self._rj(*self._args(Z, omega, p))
+        return self.evaluate(*self._args(Z, omega, p))
 
     def excitation(self, p) -> np.ndarray:
         """The full excitation vector (its norm scales the tolerance, as for the full residual)."""
@@ -305,7 +306,7 @@ class CondensedResidual:
         recover, fe = self._linear(omega, p)[5:]
         Zl, pl, F = self._last_F
         if Zl is None or not (np.array_equal(Zl, Z) and np.array_equal(pl, p)):
-            F, _ = self.full._engine.forces_r(Z.reshape(self.nc, -1), p)
+            F, _ = self.full.contact_forces(Z.reshape(self.nc, -1), p)
         xh = recover(fe - self._from_real(F.ravel(), self._zcs) @ self.B)
         return self._to_real(xh, self._xcs)
 
@@ -337,7 +338,7 @@ def condense(residual, mode="auto"):
     if mode != "auto":
         raise ValueError(f"condense = {mode!r} is not allowed; allowed True, False or 'auto'")
     nz = len(residual.system.contacts) * residual.layout.ncoef
-    if (getattr(residual, "_engine", None) is None or 4 * nz > residual.nx
+    if (not residual.local_contacts or 4 * nz > residual.nx
             or residual.nx + 1 <= DENSE_LIMIT):
         return residual
     nnz = (abs(residual.A0) + abs(residual.A1) + abs(residual.A2)).nnz

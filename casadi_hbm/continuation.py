@@ -265,12 +265,12 @@ class Tracer:
                  predictor=None, step_rule=None, measure=None):
         self.opt = options or ContinuationOptions()
         self.res = condense(residual, self.opt.condense)
-        self.condensed = getattr(self.res, "condensed", False)
+        self.condensed = self.res.condensed
         self.full = self.res.full if self.condensed else self.res
         self.p = check_array("p", p, shape=(len(residual.system.params),))
         # a condensed residual is solved tighter: its error reaches the full residual of the
         # recovered X amplified by |Bh^T dF/dr G(w)| (up to ~50 on the disk)
-        self.tol = self.opt.tol * getattr(self.res, "tol_scale", 1.0)
+        self.tol = self.opt.tol * self.res.tol_scale
         records = list(default_records(self.full) if records is None else records)
         for r in records + ([] if measure is None else [measure]):
             if not isinstance(r, Record):
@@ -300,11 +300,11 @@ class Tracer:
 
     def full_X(self, X, omega):
         """Full harmonic coefficients of the unknowns X at omega."""
-        return self.res.expand(X, omega, self.p) if self.condensed else X
+        return self.res.expand(X, omega, self.p)
 
     def _eval(self, y):
         X, w = self._unpack(y)
-        R, J, Jw = self.res._rj(X, w, self.p)
+        R, J, Jw = self.res.evaluate(X, w, self.p)
         c = 1.0 / self.r_scale
         if J.shape[0] + 1 <= DENSE_LIMIT and sp.issparse(J):
             J = J.toarray()

@@ -337,7 +337,7 @@ class _Resonance:
     def scales(self, X, omega, p):
         """Row scales of (R, G, g, s): ||Fe||, ||J_omega||, ||V_tip||, ||X_tip|| at a point."""
         r_s = max(float(np.linalg.norm(self.res.excitation(p))), 1e-300)
-        _, J, Jw = self.res._rj(X, omega, p)
+        _, J, Jw = self.res.evaluate(X, omega, p)
         V = lin_solve(J, -Jw)
         v_s = float(np.linalg.norm(self.tip(V))) if V is not None else 0.0
         x_s = float(np.linalg.norm(self.tip(X)))
@@ -345,7 +345,7 @@ class _Resonance:
 
     def start(self, X, omega, p):
         """Start vector at a branch point: V from J_X V = -J_omega, theta of the time maximum."""
-        _, J, Jw = self.res._rj(X, omega, p)
+        _, J, Jw = self.res.evaluate(X, omega, p)
         V = lin_solve(J, -Jw)
         if V is None:
             V = np.zeros(self.nx)

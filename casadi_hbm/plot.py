@@ -4,7 +4,8 @@ from __future__ import annotations
 import numpy as np
 
 
-def _plt():
+def pyplot():
+    """matplotlib.pyplot, on the Agg backend when there is no display."""
     import matplotlib
     if matplotlib.get_backend().lower() not in ("agg", "pdf", "svg") and not _has_display():
         matplotlib.use("Agg")
@@ -37,7 +38,7 @@ def frf(branches, labels=None, record="tip_amp_m", scale=1e3, ylabel="max tip am
         ax=None, path=None, title=None, peaks=True):
     """Frequency responses of several branches on one axis.  Without ``ax`` a figure is made,
     saved to ``path`` and closed (returns None); with ``ax`` it draws there and returns it."""
-    plt = _plt()
+    plt = pyplot()
     own = ax is None
     if own:
         fig, ax = plt.subplots(figsize=(6.4, 4.2))
@@ -64,7 +65,7 @@ def frf(branches, labels=None, record="tip_amp_m", scale=1e3, ylabel="max tip am
 def hysteresis(loops, labels=None, ax=None, path=None, title=None):
     """Force vs relative displacement loops; each loop an (Nt, 2) array [r, f] (``ax`` and
     ``path`` as in :func:`frf`)."""
-    plt = _plt()
+    plt = pyplot()
     own = ax is None
     if own:
         fig, ax = plt.subplots(figsize=(5.2, 4.2))

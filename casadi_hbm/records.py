@@ -219,9 +219,9 @@ def hysteresis(residual, contact: int = 0, name="hysteresis") -> Record:
     lay = residual.layout
     b = np.asarray(sysm.contacts[contact].b, dtype=float)
 
-    engine = getattr(residual, "_engine", None)
-    if engine is not None and residual.eps is None:      # the residual's own (exact) march
-        return Record(name, lambda X, omega, p: np.column_stack(engine.time_series(X, p, contact)))
+    if residual.local_contacts and residual.eps is None:      # the residual's own (exact) march
+        return Record(name, lambda X, omega, p: np.column_stack(
+            residual.contact_time_series(X, p, contact)))
 
     def fn(X, omega, p):
         kx, mu, n0, a0, ph = sysm.contact_values(p)[contact]

@@ -49,6 +49,10 @@ class HBMResidual:
     (friction.jenkins_kernel); ``"ad"`` lets CasADi differentiate the unrolled law (reference).
     """
 
+    condensed = False
+    """The unknowns are the full coefficients X (the residual contract, protocol.py)."""
+    tol_scale = 1.0
+
     def __init__(self, system: MechanicalSystem, nh: int = 7, nt: int = 256,
                  eps: float | None = None, periods: int = 2, jacobian: str = "kernel"):
         if not isinstance(system, MechanicalSystem):
@@ -260,10 +264,14 @@ class HBMResidual:
     def jacobian(self, X, omega, p):
         """(R, J_X as scipy.sparse.csc_matrix, J_omega) at one point."""
         X, omega, p = self._args(X, omega, p)
-        R, J, Jw = self._rj(X, omega, p)
+        R, J, Jw = self.evaluate(X, omega, p)
         return R, sp.csc_matrix(J), Jw
 
-    def _rj(self, X, omega, p):
+    def evaluate(self, X, omega, p):
+        """``(R, J_X, J_omega)`` at one point: the residual contract every solver uses
+        (docs/design-notes.md).  No argument checks (the solvers' inner loop): X (nx,) and p
+        float arrays, omega a float.  ``J_X`` is a ``scipy.sparse.csc_matrix``, or a dense
+        array for small systems (``solve.DENSE_LIMIT``); the arrays are the caller's."""
         if self._engine is not None:
             return self._engine.rj(X, omega, p)
         if self._call is None:
@@ -273,6 +281,32 @@ class HBMResidual:
         Jsp = sp.csc_matrix((J.copy(), indices, indptr), shape=(self.nx, self.nx))
         return R.copy(), Jsp, Jw.copy()
 
+    @property
+    def local_contacts(self) -> bool:
+        """True if the nonlinearity is the contacts' alone, evaluated contact by contact
+        (:meth:`contact_forces`): the residual can then be condensed onto its contacts."""
+        return self._engine is not None
+
+    def contact_forces(self, rc, p):
+        """``(F, dF/dr)`` of every contact from its relative-displacement coefficients ``rc``
+        (ncontacts, 2Nh+1): F (ncontacts, 2Nh+1), dF/dr (ncontacts, 2Nh+1, 2Nh+1).  Only for
+        :attr:`local_contacts`."""
+        if self._engine is None:
+            raise ValueError("contact_forces needs local contacts (jacobian='kernel', no cubic "
+                             "springs)")
+        return self._engine.forces_r(np.asarray(rc, dtype=float).reshape(
+            len(self.system.contacts), self.layout.ncoef), np.asarray(p, dtype=float))
+
+    def contact_time_series(self, X, p, contact: int):
+        """``(r_t, f_t)``: relative displacement and contact force of one contact on the Nt
+        samples of the steady period, from the residual's own law (exact or smoothed).  Only
+        for :attr:`local_contacts`."""
+        if self._engine is None:
+            raise ValueError("contact_time_series needs local contacts (jacobian='kernel', no "
+                             "cubic springs)")
+        return self._engine.time_series(np.asarray(X, dtype=float), np.asarray(p, dtype=float),
+                                        int(contact))
+
     def jacobian_p(self, X, omega, p) -> np.ndarray:
         """dR/dp (nx, npar), columns in ``system.param_names`` order."""
         X, omega, p = self._args(X, omega, p)
@@ -281,6 +315,14 @@ class HBMResidual:
     def excitation(self, p) -> np.ndarray:
         p = check_array("p", p, shape=(len(self.system.params),))
         return np.asarray(self.f_Fe(p)).ravel()
+
+    def expand(self, X, omega, p) -> np.ndarray:
+        """The full coefficients of the unknowns: X itself (the residual contract)."""
+        return np.asarray(X, dtype=float)
+
+    def reduce(self, X) -> np.ndarray:
+        """The unknowns of full coefficients X: X itself (the residual contract)."""
+        return np.asarray(X, dtype=float)
 
     # -- convenience --------------------------------------------------------------------
     def reshape(self, X) -> np.ndarray:

@@ -107,7 +107,7 @@ def solve_at(residual, omega, p, x0=None, tol=1e-9, max_iter=50) -> NewtonResult
     scale = max(np.linalg.norm(residual.excitation(p)), 1e-300)
 
     def fj(x):
-        R, J, _ = residual._rj(x, omega, p)
+        R, J, _ = residual.evaluate(x, omega, p)
         return R, J
 
     return newton(fj, x0, r_scale=scale, tol=tol, max_iter=max_iter)

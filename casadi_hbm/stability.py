@@ -44,7 +44,7 @@ def hill_matrices(residual, omega):
 @limit_blas
 def floquet_exponents(residual, X, omega, p):
     """The 2*ndof Hill eigenvalues closest to the real axis (approximate Floquet exponents)."""
-    _, J, _ = residual._rj(np.asarray(X, float), float(omega), np.asarray(p, float))
+    _, J, _ = residual.evaluate(np.asarray(X, float), float(omega), np.asarray(p, float))
     J = J.toarray() if sp.issparse(J) else np.asarray(J)
     D2, D1 = hill_matrices(residual, omega)
     nx = J.shape[0]

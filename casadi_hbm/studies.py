@@ -240,7 +240,7 @@ def fig2_harmonics(out_dir, quick: bool = False) -> dict:
             anomalies += r.anomalies(f"fig2 check N0={n0:g} Nh={nh}")
         checks.append(row)
 
-    plt = _plot._plt()
+    plt = _plot.pyplot()
     fig, ax = plt.subplots(1, 3, figsize=(16, 4.6), layout="constrained")
     _plot.frf([r.branch for r in resp.values()], [f"Nh = {nh}" for nh in resp], ax=ax[0],
               title=f"retained harmonics, N0 = {s2['n0']:g} N, E0 = {s['e0']:g} N")
@@ -297,7 +297,7 @@ def fig3_normal_load(out_dir, quick: bool = False) -> dict:
     n600 = min(cache, key=lambda n: abs(n - 600.0))
     reduction = 100.0 * (cache[n600].amp - opt["peak_amp_opt_m"]) / cache[n600].amp
 
-    plt = _plot._plt()
+    plt = _plot.pyplot()
     fig, ax = plt.subplots(1, 3, figsize=(16, 4.6), layout="constrained")
     _plot.frf([cache[n].branch for n in s3["n0_show"]], [f"N0 = {n:g} N" for n in s3["n0_show"]],
               ax=ax[0], title=f"normal load, Nh = {s3['nh']}, Nt = {s3['nt']}, E0 = {s['e0']:g} N")
@@ -382,7 +382,7 @@ def fig4_fluctuation(out_dir, quick: bool = False, n0_opt: float | None = None) 
     _write_csv(out / "fig4_table.csv", rows)
     _write_loops(out / "fig4_hysteresis.csv", "a0", loops)
 
-    plt = _plot._plt()
+    plt = _plot.pyplot()
     fig, ax = plt.subplots(1, 3, figsize=(16, 4.6), layout="constrained")
     _plot.frf([r.branch for r in resp.values()], [f"A0 = {a:g} N" for a in resp], ax=ax[0],
               title=f"normal-load fluctuation, N0 = {n0_opt:.1f} N, Nh = {s4['nh']}")
@@ -598,7 +598,7 @@ def _out(out_dir) -> Path:
 
 def _save(fig, path):
     fig.savefig(path, dpi=120)
-    _plot._plt().close(fig)
+    _plot.pyplot().close(fig)
 
 
 def _jsonable(v):
