@@ -2,6 +2,7 @@
 from ._threads import blas_threads, set_blas_threads
 from .harmonics import HarmonicLayout
 from .system import Contact, CubicSpring, Forcing, MechanicalSystem
+from .laws import ContactLaw, Jenkins, get_law, register_law
 from .friction import jenkins_aft, jenkins_time
 from .residual import HBMResidual
 from .condense import CondensedResidual, condense
@@ -21,8 +22,8 @@ from .stability import floquet_exponents, folds, is_stable, stability_record
 from .optimize import (OptimalLoadResult, PeakSensitivity, RobustLoadResult, optimal_load,
                        peak_sensitivity, robust_load)
 
-__all__ = ["HarmonicLayout", "Contact", "CubicSpring", "Forcing", "MechanicalSystem", "jenkins_aft",
-           "jenkins_time", "HBMResidual", "CondensedResidual", "condense", "solve_at", "Branch", "Peak", "Record", "Measure", "measure", "max_amplitude",
+__all__ = ["HarmonicLayout", "Contact", "CubicSpring", "Forcing", "MechanicalSystem",
+           "ContactLaw", "Jenkins", "register_law", "get_law", "jenkins_aft", "jenkins_time", "HBMResidual", "CondensedResidual", "condense", "solve_at", "Branch", "Peak", "Record", "Measure", "measure", "max_amplitude",
            "harmonic_amplitudes", "hysteresis", "ContinuationOptions", "IterationStepRule",
            "SecantPredictor", "TangentPredictor", "Tracer", "trace_frf", "check_frequency_range",
            "natural_frequencies_hz", "BladedDisk",

@@ -4,7 +4,7 @@ from __future__ import annotations
 import numpy as np
 
 from ._validate import check_array, check_int
-from .friction import jenkins_time
+from .laws import get_law, reference_march, sample_loads
 from .harmonics import basis
 
 
@@ -212,8 +212,9 @@ def harmonic_amplitudes(residual, dof: int, name=None) -> Record:
 
 
 def hysteresis(residual, contact: int = 0, name="hysteresis") -> Record:
-    """Relative displacement and friction force of one contact over one period on the AFT's
-    Nt samples: an (Nt, 2) array [r(t), f(t)] per point (the exact law, friction.py)."""
+    """Relative displacement and contact force of one contact over one period on the AFT's
+    Nt samples: an (Nt, 2) array [r(t), f(t)] per point (the exact law of the contact,
+    laws.py)."""
     sysm = residual.system
     contact = check_int("contact", contact, lo=0, hi=len(sysm.contacts) - 1)
     lay = residual.layout
@@ -222,12 +223,13 @@ def hysteresis(residual, contact: int = 0, name="hysteresis") -> Record:
     if residual.local_contacts and residual.eps is None:      # the residual's own (exact) march
         return Record(name, lambda X, omega, p: np.column_stack(
             residual.contact_time_series(X, p, contact)))
+    law = get_law(sysm.contacts[contact].law)                 # the exact law
 
     def fn(X, omega, p):
-        kx, mu, n0, a0, ph = sysm.contact_values(p)[contact]
+        q = sysm.contact_law_values(p, contact)
         rc = b @ residual.reshape(X)
         r_t = lay.idft @ rc
-        f_t = jenkins_time(r_t, kx, mu, n0 + a0 * np.cos(lay.theta + ph), r_mean=rc[0])
+        f_t = reference_march(law, r_t, q, sample_loads(law, q, lay.theta), r_mean=rc[0])
         return np.column_stack([r_t, f_t])
 
     return Record(name, fn)

@@ -4,7 +4,7 @@ Sign convention: a contact exerts ``-b^T f`` on the structure (f opposes r = b.x
 ``Fn = -sum_c b_c^T F_c`` the residual reads ``R = A(w) X + sum_c b_c^T F_c - Fe``.
 
 Graph structure (docs/design-notes.md): MX outside, one small SX function per contact (the AFT
-Jenkins law, friction.py) mapped over the contacts.  The exact Jacobians dR/dX (sparse),
+of its contact law, laws.py) mapped over the contacts of that law.  The exact Jacobians dR/dX (sparse),
 dR/dw and dR/dp are CasADi's derivatives of that same graph.  The design parameters p
 (``system.param_names``) are symbolic inputs, so one built function serves every design.
 """
@@ -21,8 +21,8 @@ import scipy.sparse.linalg as spla
 from ._validate import check_array, check_real
 from .codegen import BufferedCall
 from .solve import DENSE_LIMIT
-from .friction import CONTACT_PARAMS, jenkins_aft, jenkins_kernel
 from .harmonics import HarmonicLayout, linear_operator
+from .laws import aft_function, cubic_force, get_law, kernel_function, march_function
 from .system import MechanicalSystem
 
 
@@ -44,9 +44,10 @@ class HBMResidual:
     - ``hbm_residual_jac(X, omega, p) -> (R, J_X, J_omega)`` with sparse ``J_X = dR/dX``
     - ``hbm_residual_jac_p(X, omega, p) -> J_p = dR/dp``
 
-    ``eps=None`` uses the exact Jenkins law, ``eps > 0`` the smoothed-regularised law.
+    Each contact is evaluated by its law (``Contact.law``, laws.py; the Jenkins law by
+    default).  ``eps=None`` uses the exact laws, ``eps > 0`` the smoothed-regularised ones.
     ``jacobian="kernel"`` (default) assembles J_X from the per-contact tangent kernel
-    (friction.jenkins_kernel); ``"ad"`` lets CasADi differentiate the unrolled law (reference).
+    (laws.kernel_function); ``"ad"`` lets CasADi differentiate the unrolled law (reference).
     """
 
     condensed = False
@@ -66,6 +67,7 @@ class HBMResidual:
         self.A0, self.A1, self.A2 = linear_operator(lay, system.K, system.C, system.M,
                                                     system.harmonic_terms)
         self.Bh = sp.csc_matrix(sp.kron(system.contact_matrix(), sp.identity(lay.ncoef)))
+        self._groups = _law_groups(system, eps, lay.ncoef)
         self.fe_matrix = self._forcing_matrix()            # Fe = fe_matrix @ [1, p]
 
         self.periods = periods
@@ -90,15 +92,22 @@ class HBMResidual:
         cached on disk; falls back to the virtual machine with a one-time warning if no C
         compiler works.  Returns self; ``compile_info`` tells what happened."""
         from .codegen import DEFAULT_FLAGS, compile_function
-        target = self._engine.march if self._engine is not None else self.f_RJ
-        g, info = compile_function(target, flags or DEFAULT_FLAGS, directory)
-        self.compile_info = info
-        if info["compiled"]:
-            if self._engine is not None:
-                self._engine.set_march(g)
-            else:
+        if self._engine is None:
+            g, info = compile_function(self.f_RJ, flags or DEFAULT_FLAGS, directory)
+            if info["compiled"]:
                 self._call = BufferedCall(g)
-            self.compiled = True
+        else:                           # one library per contact law (the march of one contact)
+            built = [compile_function(grp.march.function, flags or DEFAULT_FLAGS, directory)
+                     for grp in self._engine.groups]
+            infos = [i for _, i in built]
+            info = {"compiled": all(i["compiled"] for i in infos),
+                    "cached": all(i["cached"] for i in infos),
+                    "compile_s": sum(i["compile_s"] for i in infos), "path": infos[0]["path"]}
+            if info["compiled"]:
+                for grp, (g, _) in zip(self._engine.groups, built):
+                    self._engine.set_march(grp, g)
+        self.compile_info = info
+        self.compiled = info["compiled"]
         return self
 
     # -- construction helpers -------------------------------------------------------
@@ -108,13 +117,12 @@ class HBMResidual:
         first use; the default numeric path evaluates the same numbers through the contact
         engine).  ``jacobian="ad"``: CasADi differentiates the unrolled law; ``"kernel"``: the
         tangent kernel with J assembled as ``A(w) + Bh^T blockdiag(dF/dr) Bh``."""
-        lay, eps, periods = self.layout, self.eps, self.periods
         X, omega = self._X, self._omega
         if self.jacobian_mode == "ad":
-            R = self._graph(jenkins_aft(lay, eps=eps, periods=periods))
+            R = self._graph()
             J, Jw = ca.jacobian(R, X), ca.jacobian(R, omega)
         else:
-            R, J, Jw = self._kernel_graph(jenkins_kernel(lay, eps=eps, periods=periods))
+            R, J, Jw = self._kernel_graph()
         return ca.Function("hbm_residual_jac", [X, omega, self._p],
                            [ca.densify(R), J, ca.densify(Jw)], ["X", "omega", "p"],
                            ["R", "J_X", "J_omega"])
@@ -128,7 +136,7 @@ class HBMResidual:
     def f_R(self) -> ca.Function:
         """``hbm_residual(X, omega, p) -> R`` on the unrolled per-contact SX law (built on first
         use), differentiable to any order by CasADi (for Ipopt and dR/dp)."""
-        R = self._graph(jenkins_aft(self.layout, eps=self.eps, periods=self.periods))
+        R = self._graph()
         return ca.Function("hbm_residual", [self._X, self._omega, self._p], [R],
                            ["X", "omega", "p"], ["R"])
 
@@ -144,15 +152,13 @@ class HBMResidual:
         return (ca.mtimes(to_dm(self.A0), X) + omega * ca.mtimes(to_dm(self.A1), X)
                 + omega ** 2 * ca.mtimes(to_dm(self.A2), X))
 
-    def _contact_q(self):
-        """(5, ncontacts) MX matrix of the contact parameters (kx, mu, n0, a0, phase)."""
-        S, c0 = self._contact_param_maps()
-        return ca.vertcat(*[(ca.mtimes(to_dm(S[k]), self._p) + ca.DM(c0[k])).T
-                            for k in range(len(CONTACT_PARAMS))])
+    def _contact_q(self, grp):
+        """(nparams, ncontacts) MX matrix of the parameters of one law's contacts."""
+        return ca.vertcat(*[(ca.mtimes(to_dm(S), self._p) + ca.DM(c0)).T
+                            for S, c0 in zip(grp.S, grp.c0)])
 
-    def _rc(self):
-        nc = len(self.system.contacts)
-        return ca.reshape(ca.mtimes(to_dm(self.Bh), self._X), self.layout.ncoef, nc)
+    def _rc(self, grp):
+        return ca.reshape(ca.mtimes(to_dm(grp.Bh), self._X), self.layout.ncoef, grp.idx.size)
 
     def _tail(self, R):
         """Cubic springs and the excitation, common to both graphs."""
@@ -160,29 +166,30 @@ class HBMResidual:
             R = R + self._cubic_forces(self._X, self._p)
         return R - ca.mtimes(to_dm(self.fe_matrix), ca.vertcat(1, self._p))
 
-    def _graph(self, contact_function):
-        """R(X, omega, p) with the F-only per-contact function mapped over the contacts."""
+    def _graph(self):
+        """R(X, omega, p) with each law's F-only AFT function mapped over its contacts."""
         R = self._linear_part()
-        nc = len(self.system.contacts)
-        if nc:
-            Q = self._contact_q()
-            F = contact_function.map(nc)(self._rc(), *ca.vertsplit(Q))
-            R = R + ca.mtimes(to_dm(self.Bh.T), ca.vec(F))
+        for grp in self._groups:
+            f = aft_function(grp.law, self.layout, self.periods)
+            F = f.map(grp.idx.size)(self._rc(grp), *ca.vertsplit(self._contact_q(grp)))
+            R = R + ca.mtimes(to_dm(grp.Bh.T), ca.vec(F))
         return self._tail(R)
 
-    def _kernel_graph(self, kernel):
-        """(R, J_X, J_omega) with the per-contact kernel (F, dF/dr) mapped over the contacts and
-        the exact Jacobian assembled as ``A(w) + Bh^T blockdiag(dF/dr) Bh`` (+ cubic part)."""
+    def _kernel_graph(self):
+        """(R, J_X, J_omega) with each law's kernel (F, dF/dr) mapped over its contacts and the
+        exact Jacobian assembled as ``A(w) + Bh^T blockdiag(dF/dr) Bh`` (+ cubic part)."""
         X, omega = self._X, self._omega
-        lay, nc = self.layout, len(self.system.contacts)
+        lay = self.layout
         R = self._linear_part()
         J = to_dm(self.A0) + omega * to_dm(self.A1) + omega ** 2 * to_dm(self.A2)
         Jw = ca.mtimes(to_dm(self.A1), X) + 2 * omega * ca.mtimes(to_dm(self.A2), X)
-        if nc:
-            F, dF = kernel.map(nc)(self._rc(), self._contact_q())
-            R = R + ca.mtimes(to_dm(self.Bh.T), ca.vec(F))
+        for grp in self._groups:
+            kernel = kernel_function(grp.law, lay, self.periods)
+            F, dF = kernel.map(grp.idx.size)(self._rc(grp), self._contact_q(grp))
+            Bh = to_dm(grp.Bh)
+            R = R + ca.mtimes(Bh.T, ca.vec(F))
             BD = ca.diagcat(*ca.horzsplit(dF, lay.ncoef))
-            J = J + ca.mtimes(to_dm(self.Bh.T), ca.mtimes(BD, to_dm(self.Bh)))
+            J = J + ca.mtimes(Bh.T, ca.mtimes(BD, Bh))
         if self.system.cubic_springs:
             J = J + ca.jacobian(self._cubic_forces(X, self._p), X)
         return self._tail(R), J, Jw
@@ -194,7 +201,7 @@ class HBMResidual:
         r = ca.SX.sym("r", lay.ncoef)
         k3 = ca.SX.sym("k3")
         rt = ca.mtimes(ca.DM(lay.idft), r)
-        cub = ca.Function("cubic", [r, k3], [k3 * ca.mtimes(ca.DM(lay.dft), rt ** 3)])
+        cub = ca.Function("cubic", [r, k3], [ca.mtimes(ca.DM(lay.dft), cubic_force(k3, rt))])
         Bc = sp.csc_matrix(sp.kron(sp.csr_matrix(np.vstack([c.b for c in sysm.cubic_springs])),
                                    sp.identity(lay.ncoef)))
         rc = ca.reshape(ca.mtimes(to_dm(Bc), X), lay.ncoef, ns)
@@ -202,25 +209,6 @@ class HBMResidual:
         k3row = ca.horzcat(*[p[names.index(c.k3)] if isinstance(c.k3, str) else float(c.k3)
                              for c in sysm.cubic_springs])
         return ca.mtimes(to_dm(Bc.T), ca.vec(cub.map(ns)(rc, k3row)))
-
-    def _contact_param_maps(self):
-        """Per contact field: (nc, npar) selection S and constants c0 with value = S p + c0."""
-        sysm = self.system
-        names = sysm.param_names
-        nc = len(sysm.contacts)
-        S, c0 = [], []
-        for pname in CONTACT_PARAMS:
-            Sk = sp.lil_matrix((nc, len(names)))
-            ck = np.zeros(nc)
-            for i, c in enumerate(sysm.contacts):
-                v = c.ref(pname)
-                if isinstance(v, str):
-                    Sk[i, names.index(v)] = 1.0
-                else:
-                    ck[i] = float(v)
-            S.append(Sk.tocsc())
-            c0.append(ck)
-        return S, c0
 
     def _forcing_matrix(self):
         """(nx, 1 + npar) sparse matrix G with Fe = G @ [1, p] (each forcing is linear in its scale)."""
@@ -339,24 +327,59 @@ class HBMResidual:
         return spla.spsolve(sp.csc_matrix(A), Fe)
 
 
+class _LawGroup:
+    """The contacts of one law: their indices, their rows of Bh, the selection of their
+    parameters from p (value = S p + c0 per parameter) and the law's march."""
+
+    def __init__(self, law, idx, system, ncoef):
+        self.law, self.idx = law, idx
+        names = system.param_names
+        B = system.contact_matrix()[idx]
+        self.Bh = sp.csc_matrix(sp.kron(B, sp.identity(ncoef)))
+        self.S, self.c0 = [], []
+        for pname in law.params:
+            Sk = sp.lil_matrix((idx.size, len(names)))
+            ck = np.zeros(idx.size)
+            for i, c in enumerate(system.contacts[j] for j in idx):
+                v = c.ref(pname)
+                if isinstance(v, str):
+                    Sk[i, names.index(v)] = 1.0
+                else:
+                    ck[i] = float(v)
+            self.S.append(Sk.tocsc())
+            self.c0.append(ck)
+        self.march = None
+
+
+def _law_groups(system, eps, ncoef):
+    """The contacts grouped by law, in the order the laws first appear."""
+    order = {}
+    for i, c in enumerate(system.contacts):
+        order.setdefault(c.law, []).append(i)
+    return [_LawGroup(get_law(name, eps), np.array(idx), system, ncoef)
+            for name, idx in order.items()]
+
+
 class _ContactEngine:
-    """Numeric evaluation of (R, J_X, J_omega) for the default path: the Jenkins march with its
-    tangent (friction.jenkins_march, mapped over the contacts; CasADi VM or generated C) in one
-    buffered call, the DFT projections as one batched BLAS product, and the sparse assembly
-    ``J = A(w) + Bh^T blockdiag(dF/dr) Bh`` on a fixed pattern.  Same numbers as ``f_RJ``
-    (tested); ~10x less overhead than evaluating the MX graph."""
+    """Numeric evaluation of (R, J_X, J_omega) for the default path: per contact law, its march
+    with the tangent (laws.march_function, mapped over that law's contacts; CasADi VM or
+    generated C) in one buffered call, the DFT projections as one batched BLAS product, and the
+    sparse assembly ``J = A(w) + Bh^T blockdiag(dF/dr) Bh`` on a fixed pattern.  Same numbers
+    as ``f_RJ`` (tested); ~10x less overhead than evaluating the MX graph."""
 
     def __init__(self, res: HBMResidual):
-        from .friction import jenkins_march
         self.res = res
         lay, sysm = res.layout, res.system
         self.nc, self.ncoef = len(sysm.contacts), lay.ncoef
-        self.march, self.Dm, self.Pp, self.n = jenkins_march(lay, res.eps, res.periods)
-        self.set_march(self.march)
-        S, c0 = res._contact_param_maps()
-        self.S = [s_.toarray() for s_ in S]
-        self.c0 = c0
-        self.cos, self.sin = np.cos(lay.theta), np.sin(lay.theta)
+        self.groups = res._groups
+        self.whole = len(self.groups) == 1          # one law: its contacts are all, in order
+        for grp in self.groups:
+            grp.march = march_function(grp.law, lay, res.periods)
+            grp.S_dense = [s_.toarray() for s_ in grp.S]
+            grp.order = np.argsort(grp.march.n[-lay.nt:])
+            grp.where = {int(c): j for j, c in enumerate(grp.idx)}
+            grp.loads = grp.march.loads.map(grp.idx.size)
+            self.set_march(grp, grp.march.function)
         self.Bh = res.Bh.tocsr()
         self.BhT = sp.csr_matrix(res.Bh.T)
         self.A = [sp.csr_matrix(a) for a in (res.A0, res.A1, res.A2)]
@@ -366,16 +389,15 @@ class _ContactEngine:
             self.Bhd = self.Bh.toarray()
             self.BhTd = self.Bhd.T.copy()
         self.indptr = None              # sparse assembly pattern, built on the first sparse J
-
-    def set_march(self, f):
-        """Use ``f`` (the one-contact march, VM or compiled) mapped over the contacts: one
-        compiled library serves any number of contacts."""
-        self.call = BufferedCall(f.map(self.nc))
-        self.single = BufferedCall(f)
-        self._last = None
-        self._lim = None
         self._rows = {}
-        self._order = np.argsort(self.n[-self.res.layout.nt:])
+
+    def set_march(self, grp, f):
+        """Use ``f`` (the one-contact march of ``grp``'s law, VM or compiled) mapped over the
+        group's contacts: one compiled library serves any number of contacts."""
+        grp.call = BufferedCall(f.map(grp.idx.size))
+        grp.single = BufferedCall(f)
+        grp.last = None
+        grp.lim = None
 
     def _pattern(self):
         res, nx, m = self.res, self.res.nx, self.ncoef
@@ -411,37 +433,44 @@ class _ContactEngine:
             np.add.at(d, where(a.row, a.col), a.data)
             self.Adata.append(d)
 
-    def contact_q(self, p):
-        return [S @ p + c for S, c in zip(self.S, self.c0)]
-
     def forces(self, X, p):
         """(F (nc, 2Nh+1), dF/dr (nc, 2Nh+1, 2Nh+1)) of all contacts at X."""
         return self.forces_r((self.Bh @ X).reshape(self.nc, self.ncoef), p)
 
-    def _limits(self, p):
-        """(kx, slip limits a in march order) of all contacts; they depend on p only, so the
-        last ones are kept (a trace evaluates hundreds of times at one p)."""
+    def _limits(self, grp, p):
+        """(parameters q, per-sample loads w in march order) of a group's contacts, both
+        flattened contact by contact; they depend on p only, so the last ones are kept (a trace
+        evaluates hundreds of times at one p)."""
         key = p.tobytes()
-        if self._lim is None or self._lim[0] != key:
-            kx, mu, n0, a0, ph = self.contact_q(p)
-            N = n0[:, None] + a0[:, None] * (np.cos(ph)[:, None] * self.cos
-                                             - np.sin(ph)[:, None] * self.sin)
-            a = _slip_limit_np(mu[:, None], N, self.res.eps, n0[:, None])[:, self.n]
-            self._lim = (key, kx, a.ravel())
-        return self._lim[1], self._lim[2]
+        if grp.lim is None or grp.lim[0] != key:
+            Q = np.array([S @ p + c for S, c in zip(grp.S_dense, grp.c0)])   # (npar, ng)
+            W = np.asarray(grp.loads(Q)).T           # (ng, nt)
+            grp.lim = (key, Q.T.ravel(), W[:, grp.march.n].ravel())
+        return grp.lim[1], grp.lim[2]
 
     def forces_r(self, rc, p):
         """The same from the relative-displacement coefficients ``rc`` (nc, 2Nh+1)."""
-        kx, a = self._limits(p)
-        dr = kx[:, None] * (rc @ self.Dm.T)
-        f, G = self.call(dr.ravel(), a, kx)
         nt = self.res.layout.nt
-        f = f.reshape(self.nc, nt)
-        self._last = (rc.copy(), p.copy(), f)    # f stays valid until the next call
-        G = G.reshape(self.nc, self.ncoef, nt)
-        F = f @ self.Pp.T
-        dF = np.matmul(G, self.Pp.T).transpose(0, 2, 1)
-        return F, dF
+        out = None if self.whole else (np.empty((self.nc, self.ncoef)),
+                                       np.empty((self.nc, self.ncoef, self.ncoef)))
+        for grp in self.groups:
+            rg = rc if self.whole else rc[grp.idx]
+            q, w = self._limits(grp, p)
+            m = grp.march
+            args = [(rg @ m.Dm.T).ravel(), w, q]
+            if m.uses_r:
+                args.append((rg @ m.Em.T).ravel())
+            f, G = grp.call(*args)
+            ng = grp.idx.size
+            f = f.reshape(ng, nt)
+            grp.last = (rg.copy(), p.copy(), f)    # f stays valid until the next call
+            G = G.reshape(ng, self.ncoef, nt)
+            F = f @ m.Pp.T
+            dF = np.matmul(G, m.Pp.T).transpose(0, 2, 1)
+            if self.whole:
+                return F, dF
+            out[0][grp.idx], out[1][grp.idx] = F, dF
+        return out
 
     def time_series(self, X, p, contact):
         """Relative displacement and force samples (Nt) of one contact over the steady period,
@@ -449,14 +478,20 @@ class _ContactEngine:
         if contact not in self._rows:               # sparse row slicing costs ~50 us: once
             self._rows[contact] = self.Bh[contact * self.ncoef:(contact + 1) * self.ncoef]
         rc = self._rows[contact] @ X
-        last = self._last
-        if last is not None and np.array_equal(last[0][contact], rc) and np.array_equal(last[1], p):
-            f = last[2][contact]          # the residual's last march at this point: no re-march
+        grp = next(g for g in self.groups if contact in g.where)
+        j = grp.where[contact]
+        last = grp.last
+        if last is not None and np.array_equal(last[0][j], rc) and np.array_equal(last[1], p):
+            f = last[2][j]                # the residual's last march at this point: no re-march
         else:
-            kx, a = self._limits(p)
-            kx = kx[contact:contact + 1]
-            f, _ = self.single(kx * (self.Dm @ rc), a.reshape(self.nc, -1)[contact], kx)
-        return self.res.layout.idft @ rc, f[self._order].copy()
+            q, w = self._limits(grp, p)
+            m = grp.march
+            npar, nw = len(grp.law.params), w.size // grp.idx.size
+            args = [m.Dm @ rc, w[j * nw:(j + 1) * nw], q[j * npar:(j + 1) * npar]]
+            if m.uses_r:
+                args.append(m.Em @ rc)
+            f, _ = grp.single(*args)
+        return self.res.layout.idft @ rc, f[grp.order].copy()
 
     def rj(self, X, omega, p):
         F, dF = self.forces(X, p)
@@ -478,12 +513,3 @@ class _ContactEngine:
                 + self.Smap @ dF.ravel())
         J = sp.csc_matrix((data, self.indices, self.indptr), shape=(self.res.nx, self.res.nx))
         return R, J, a1x + 2 * omega * a2x
-
-
-def _slip_limit_np(mu, N, eps, n0):
-    """Numpy twin of friction.slip_limit."""
-    z = mu * N
-    if eps is None:
-        return np.maximum(z, 0.0)
-    w = eps * np.abs(mu * n0) + 1e-30
-    return np.maximum(z, 0.0) + w * np.log1p(np.exp(-np.abs(z) / w))

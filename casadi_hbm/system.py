@@ -13,18 +13,21 @@ import numpy as np
 import scipy.sparse as sp
 
 from ._validate import check_array, check_int, check_real
-from .friction import CONTACT_PARAMS
+from .laws import Jenkins, get_law
 
 ParamRef = Union[float, str]
 
-CONTACT_RANGES = {"kx": (0.0, None, False), "mu": (0.0, None, False), "n0": (0.0, None, True),
-                  "a0": (0.0, None, False), "phase": (None, None, False)}
-"""The one rule for the physical contact parameters, ``name -> (lo, hi, lo_open)``: kx >= 0
-(kx = 0: the element transmits no force, e.g. to switch a contact off), mu >= 0, N0 > 0 (a
-static load that presses the surfaces together), A0 >= 0 (A0 > N0 is allowed: the contact then
-separates for part of the period, Eq. 19), any phase.  It is checked for contact constants,
-for parameter values (:meth:`MechanicalSystem.p`), by ``BladedDisk``, by study cases and by the
-CLI (with its flag names), all through :func:`check_contact_param`."""
+CONTACT_PARAMS = Jenkins.params
+"""The parameters of a Jenkins contact (kx, mu, n0, a0, phase)."""
+
+CONTACT_RANGES = Jenkins.ranges
+"""The one rule for the physical parameters of a Jenkins contact, ``name -> (lo, hi,
+lo_open)`` (:attr:`casadi_hbm.laws.Jenkins.ranges`): kx >= 0 (kx = 0: the element transmits no
+force, e.g. to switch a contact off), mu >= 0, N0 > 0 (a static load that presses the surfaces
+together), A0 >= 0 (A0 > N0 is allowed: the contact then separates for part of the period,
+Eq. 19), any phase.  It is checked for contact constants, for parameter values
+(:meth:`MechanicalSystem.p`), by ``BladedDisk``, by study cases and by the CLI (with its flag
+names), all through :func:`check_contact_param`."""
 
 
 def check_contact_param(pname: str, value, label: str | None = None, hint: str = "") -> float:
@@ -36,26 +39,35 @@ def check_contact_param(pname: str, value, label: str | None = None, hint: str =
 
 @dataclass(frozen=True)
 class Contact:
-    """A Jenkins contact on the relative displacement ``r = b . x``.
+    """A contact on the relative displacement ``r = b . x``: by default a Jenkins contact
+    (kx, mu, n0, a0, phase); ``law`` names another registered contact law
+    (:func:`casadi_hbm.register_law`), whose parameters go in ``law_params``.
 
     Each parameter is a number or the name of a system parameter.
     """
 
     b: np.ndarray
     """Row vector (ndof,) giving r = b . x (e.g. +1 on the root DOF, -1 on the disk DOF)."""
-    kx: ParamRef
+    kx: ParamRef = None
     """Tangential (stick) stiffness, N/m, >= 0."""
-    mu: ParamRef
+    mu: ParamRef = None
     """Friction coefficient, >= 0."""
-    n0: ParamRef
+    n0: ParamRef = None
     """Static normal load N0, N, > 0 (the instantaneous load N(t) <= 0 means separation)."""
     a0: ParamRef = 0.0
     """Amplitude of the normal-load fluctuation A0, N, >= 0 (Eq. 19)."""
     phase: ParamRef = 0.0
     """Phase of the fluctuation, rad: N(t) = N0 + A0 cos(w t + phase)."""
+    law: str = "jenkins"
+    """The contact law's registered name (casadi_hbm.laws)."""
+    law_params: Mapping[str, ParamRef] = field(default_factory=dict)
+    """Parameters of a law other than the Jenkins fields above, ``name -> number or parameter
+    name``."""
 
     def ref(self, name: str) -> ParamRef:
-        return getattr(self, name)
+        if name in self.law_params:
+            return self.law_params[name]
+        return getattr(self, name, None)
 
 
 @dataclass(frozen=True)
@@ -111,8 +123,12 @@ class MechanicalSystem:
             if not isinstance(c, Contact):
                 raise ValueError(f"contacts[{i}] must be a casadi_hbm.Contact")
             check_array(f"contacts[{i}].b", c.b, shape=(n,))
-            for pname in CONTACT_PARAMS:
-                self._check_ref(f"contacts[{i}].{pname}", c.ref(pname), pname)
+            law = self._law(i, c)
+            for pname in law.params:
+                if c.ref(pname) is None:
+                    raise ValueError(f"contacts[{i}].{pname} is required by its law "
+                                     f"{c.law!r} (parameters {list(law.params)})")
+                self._check_ref(f"contacts[{i}].{pname}", c.ref(pname), law, pname)
         self.cubic_springs = tuple(self.cubic_springs)
         for i, c in enumerate(self.cubic_springs):
             if not isinstance(c, CubicSpring):
@@ -140,15 +156,28 @@ class MechanicalSystem:
                 raise ValueError(f"dof_groups[{k!r}] has indices outside [0, {n - 1}]")
         self.check_params(self.params)
 
-    def _check_ref(self, label, value, contact_param=None):
-        """A number (in the range of ``contact_param``, if given), or the name of one of
-        ``params``."""
+    @staticmethod
+    def _law(i, c):
+        """The law of contact i, with its fields checked against the law's parameters."""
+        law = get_law(c.law)
+        extra = sorted(set(c.law_params) - set(law.params))
+        if c.law != Jenkins.name:
+            extra += [k for k in ("kx", "mu", "n0") if getattr(c, k) is not None
+                      and k not in law.params]
+        if extra:
+            raise ValueError(f"contacts[{i}] sets {extra}, which are not parameters of its law "
+                             f"{c.law!r} (parameters {list(law.params)})")
+        return law
+
+    def _check_ref(self, label, value, law=None, contact_param=None):
+        """A number (in the range of ``contact_param`` of ``law``, if given), or the name of
+        one of ``params``."""
         if isinstance(value, str):
             if value not in self.params:
                 raise ValueError(f"{label} names parameter {value!r}, which is not in params "
                                  f"{sorted(self.params)}")
         elif contact_param is not None:
-            check_contact_param(contact_param, value, label)
+            law.check(contact_param, value, label)
         else:
             check_real(label, value)
 
@@ -180,14 +209,26 @@ class MechanicalSystem:
     def check_params(self, vals: Mapping[str, float]):
         """Range checks of parameter values through the contacts that use them."""
         for i, c in enumerate(self.contacts):
-            for pname in CONTACT_PARAMS:
+            law = get_law(c.law)
+            for pname in law.params:
                 ref = c.ref(pname)
                 if isinstance(ref, str):
-                    check_contact_param(pname, vals[ref], ref,
-                                        hint=f"used as {pname} of contact {i}")
+                    law.check(pname, vals[ref], ref, hint=f"used as {pname} of contact {i}")
+
+    def contact_law_values(self, p, contact: int) -> np.ndarray:
+        """The numeric parameters of one contact for p, in its law's ``params`` order."""
+        d = self.param_dict(p)
+        c = self.contacts[contact]
+        return np.array([d[v] if isinstance(v, str) else float(v)
+                         for v in (c.ref(n) for n in get_law(c.law).params)])
 
     def contact_values(self, p) -> np.ndarray:
-        """(ncontacts, 5) numeric contact parameters (kx, mu, n0, a0, phase) for p."""
+        """(ncontacts, 5) numeric contact parameters (kx, mu, n0, a0, phase) for p (Jenkins
+        contacts; :meth:`contact_law_values` for any law)."""
+        other = [i for i, c in enumerate(self.contacts) if c.law != Jenkins.name]
+        if other:
+            raise ValueError(f"contact_values gives the Jenkins parameters; contacts {other} "
+                             "have another law (use contact_law_values)")
         d = self.param_dict(p)
         return np.array([[d[v] if isinstance(v, str) else float(v)
                           for v in (c.ref(n) for n in CONTACT_PARAMS)]

@@ -26,7 +26,7 @@ matrix-vector product).  The state is carried as ``p = c0 x + c1 v + a`` and
 Friction (exact per step, no iteration tolerance)
 -------------------------------------------------
 Per contact the Jenkins law at the step end is the same discrete map as the AFT of
-friction.py: ``f_{n+1} = clip(f_n + kx (r_{n+1} - r_n), -a, a)``, ``a = max(mu N(t_{n+1}), 0)``,
+laws.py (its slip limit and normal load are the same functions): ``f_{n+1} = clip(f_n + kx (r_{n+1} - r_n), -a, a)``, ``a = max(mu N(t_{n+1}), 0)``,
 ``N(t) = n0 + a0 cos(w t + phase)``; ``a = 0`` (separation) gives ``f = 0`` and the slider
 re-sticks from where it is.  The contacts couple through the structure:
 ``x_{n+1} = x_lin - W f`` with ``W = Keff^-1 B^T`` and ``r_{n+1} = r_lin - G f``,
@@ -70,7 +70,9 @@ from scipy.optimize import lsq_linear
 
 from ._threads import limit_blas
 from ._validate import check_array, check_int, check_real
+from .friction import jenkins_time
 from .harmonics import HarmonicLayout, basis
+from .laws import Jenkins, cubic_force, cubic_stiffness, normal_load, slip_limit
 from .system import MechanicalSystem
 
 DENSE_LIMIT = 2000
@@ -197,21 +199,9 @@ def jenkins_march(r_t, kx, mu, N_t, periods: int = 2, f0=None):
     """Steady Jenkins force samples for prescribed relative-displacement samples ``r_t``
     ((Ns,) or (Ns, nc)) over one period and normal loads ``N_t`` (broadcastable): the law
     ``f = clip(f_prev + kx dr, +-max(mu N, 0))`` marched ``periods`` times around the loop
-    from ``f0`` (default: the slider at the mean displacement).  Returns the last period."""
-    r_t = np.asarray(r_t, dtype=float)
-    N_t = np.broadcast_to(np.asarray(N_t, dtype=float), r_t.shape)
-    kx, mu = np.asarray(kx, float), np.asarray(mu, float)
-    a = np.maximum(mu * N_t, 0.0)
-    ns = r_t.shape[0]
-    f = np.clip(kx * (r_t[0] - r_t.mean(axis=0)) if f0 is None else np.asarray(f0, float),
-                -a[0], a[0])
-    out = np.empty_like(r_t)
-    for k in range(1, periods * ns + 1):
-        n = k % ns
-        f = np.clip(f + kx * (r_t[n] - r_t[n - 1]), -a[n], a[n])
-        if k > (periods - 1) * ns:
-            out[n] = f
-    return out
+    from ``f0`` (default: the slider at the mean displacement).  Returns the last period
+    (:func:`casadi_hbm.friction.jenkins_time`, the law's one definition)."""
+    return jenkins_time(r_t, kx, mu, N_t, periods=periods, f0=f0)
 
 
 # -- exact box-constrained QP of one step -------------------------------------------------------
@@ -436,13 +426,13 @@ class _Model:
     def slip_limit(self, theta):
         """(len(theta), nc) max(mu N, 0) at the phases theta."""
         th = np.atleast_1d(theta)[:, None]
-        N = self.n0[None, :] + self.a0[None, :] * np.cos(th + self.phase[None, :])
-        return np.maximum(self.mu[None, :] * N, 0.0)
+        return slip_limit(self.mu[None, :], normal_load(self.n0[None, :], self.a0[None, :],
+                                                        self.phase[None, :], th))
 
     def cubic_force(self, x):
         if not self.ncub:
             return np.zeros(self.n)
-        return self.Bc.T @ (self.k3 * (self.Bc @ x) ** 3)
+        return self.Bc.T @ cubic_force(self.k3, self.Bc @ x)
 
     def acceleration(self, x, v, f, theta):
         """a from the equation of motion at the phase theta."""
@@ -472,7 +462,7 @@ def hbm_state(system: MechanicalSystem, X, omega, p, ns: int = 1024) -> TimeStat
         cv = system.contact_values(p)
         th = 2 * np.pi * np.arange(ns) / ns
         r_t = basis(nh, th) @ (system.contact_matrix() @ Xr).T           # (ns, nc)
-        N_t = cv[:, 2][None, :] + cv[:, 3][None, :] * np.cos(th[:, None] + cv[:, 4][None, :])
+        N_t = normal_load(cv[:, 2][None, :], cv[:, 3][None, :], cv[:, 4][None, :], th[:, None])
         f0 = jenkins_march(r_t, cv[:, 0], cv[:, 1], N_t)[0]
     return TimeState(x=x0, v=v0, f=f0)
 
@@ -495,6 +485,11 @@ def integrate(system: MechanicalSystem, p, omega, seed=None, options: TimeOption
         raise ValueError("the system has harmonic_terms (e.g. a cyclic one-sector reduction); "
                          "time integration needs a physical model such as "
                          "BladedDisk().system('full')")
+    other = [i for i, c in enumerate(system.contacts) if c.law != Jenkins.name]
+    if other:
+        raise ValueError(f"contacts {other} have law {system.contacts[other[0]].law!r}; the "
+                         "time integration solves the Jenkins law's step exactly (a contact QP) "
+                         "and supports only law = 'jenkins'")
     opt = options or TimeOptions()
     if not isinstance(opt, TimeOptions):
         raise ValueError("options must be a casadi_hbm.timesim.TimeOptions")
@@ -700,8 +695,8 @@ def _cubic_step(mdl, xl, x_prev, f_prev, e, alim, qp, state, tol=1e-13, max_iter
     inv_kx = 1.0 / mdl.kx
     f = f_prev
     for it in range(1, max_iter + 1):
-        q = k3 * s ** 3
-        D = 3 * k3 * s ** 2
+        q = cubic_force(k3, s)
+        D = cubic_stiffness(k3, s)
         Amat = np.eye(ncub) + Gcc * D[None, :]
         s0 = np.linalg.solve(Amat, sl - Gcc @ (q - D * s))
         if nc:
@@ -720,7 +715,7 @@ def _cubic_step(mdl, xl, x_prev, f_prev, e, alim, qp, state, tol=1e-13, max_iter
         s = s_new
         if done:
             break
-    xn = xl - mdl.W[:, :nc] @ f - mdl.W[:, nc:] @ (k3 * s ** 3)
+    xn = xl - mdl.W[:, :nc] @ f - mdl.W[:, nc:] @ cubic_force(k3, s)
     e_new = mdl.B @ xn - inv_kx * f if nc else e
     return xn, f, e_new, it
 

@@ -30,6 +30,7 @@ ROOT = Path(__file__).resolve().parents[2]
 MODULE_ORDER = (
     ("system", "The structure: matrices, contacts, excitation"),
     ("harmonics", "Harmonic layout and the linear operator"),
+    ("laws", "Contact laws: one class each, and what is generated from it"),
     ("friction", "The friction law (AFT)"),
     ("residual", "The HBM residual"),
     ("condense", "Exact condensation"),

@@ -1,0 +1,459 @@
+"""Contact laws, each written once: one class per law (its parameters and its per-sample CasADi
+step), registered by name; everything the package evaluates is generated from that step.
+
+A contact acts on a scalar relative displacement ``r(t) = b . x(t)``.  Its law is a discrete
+map per time sample n of the AFT grid (theta_n = 2 pi n / Nt):
+
+    w_n = law.load(q, theta_n)                   known before the march (parameters and phase)
+    f_n = law.step(f_{n-1}, r_n, r_n - r_{n-1}, w_n, q)
+
+with ``q`` the contact's parameters (``law.params``).  The force ``f`` opposes r: it enters the
+equations of motion as ``-b^T f`` and the residual as ``+b^T F`` (residual.py).  The march
+starts at sample 0 from ``f = 0`` with the previous displacement at the mean ``R_0`` (for the
+Jenkins law: the slider at the mean displacement) and runs ``periods`` periods; the last one
+is kept (docs/model.md).
+
+From this one definition (:class:`ContactLaw`) the package derives
+
+- :func:`aft_function` -- ``F = law_aft(r, *params)``: the harmonics F of the force from the
+  harmonics r, the time loop unrolled as one small SX graph (differentiable to any order:
+  dR/dp, Ipopt, the ``jacobian="ad"`` reference);
+- :func:`march_function` -- the march with its exact tangent ``df_n/dr`` carried forward
+  (``g_n = df_n/df_{n-1} g_{n-1} + df_n/d(dr_n) dE_n + df_n/dr_n E_n``, the partial derivatives
+  are CasADi's derivatives of the step): the fast numeric path of the residual (CasADi's VM or
+  generated C, mapped over the contacts);
+- :func:`kernel_function` -- ``(F, dF/dr) = law_fj(r, q)``: that march between the transforms,
+  as one CasADi function (the ``f_RJ`` graph);
+- :func:`reference_march` -- force samples for prescribed displacement samples (numpy in,
+  numpy out): the step as a ``casadi.Function`` accumulated over the samples (``mapaccum``), so
+  the records, the time integration's seed and the tests use the same arithmetic as the
+  residual (equal to the bit, tested).
+
+Adding a law means writing one subclass and registering it (:func:`register_law`); the docs
+page "Contact laws" shows it with a small example.  The normal load of Eq. 19
+(:func:`normal_load`), the slip limit (:func:`slip_limit`) and the cubic spring
+(:func:`cubic_force`) are written here once, for numpy and CasADi arguments alike.
+"""
+from __future__ import annotations
+
+import keyword
+from functools import lru_cache
+
+import casadi as ca
+import numpy as np
+
+from ._validate import check_real
+from .harmonics import HarmonicLayout
+
+_TINY = 1e-30
+_CASADI = (ca.SX, ca.MX, ca.DM)
+
+
+def _symbolic(*xs) -> bool:
+    return any(isinstance(x, _CASADI) for x in xs)
+
+
+# -- the element laws shared by several places ---------------------------------------------------
+def normal_load(n0, a0, phase, theta):
+    """The normal load ``N(theta) = n0 + a0 cos(theta + phase)`` (Eq. 19, theta = w t), for
+    numpy arrays (broadcast as numpy does) or CasADi expressions (a numpy ``theta`` becomes a
+    DM column)."""
+    if _symbolic(n0, a0, phase, theta):
+        if isinstance(theta, np.ndarray):
+            theta = ca.DM(theta.ravel())
+        return n0 + a0 * ca.cos(theta + phase)
+    return n0 + a0 * np.cos(theta + phase)
+
+
+def _softplus(z, w):
+    # Stable form of w*log(1 + exp(z/w)); analytically smooth, derivative 0.5 at z = 0.
+    if _symbolic(z, w):
+        return ca.fmax(z, 0) + w * ca.log1p(ca.exp(-ca.fabs(z) / w))
+    return np.maximum(z, 0.0) + w * np.log1p(np.exp(-np.abs(z) / w))
+
+
+def slip_limit(mu, N, eps=None, n_ref=1.0):
+    """The slip limit ``max(mu N, 0)`` (N <= 0: separation), or with ``eps`` a smooth positive
+    part of width ``eps mu n_ref``; numpy or CasADi arguments."""
+    if eps is None:
+        return ca.fmax(mu * N, 0) if _symbolic(mu, N) else np.maximum(mu * N, 0.0)
+    w = eps * (ca.fabs(mu * n_ref) if _symbolic(mu, n_ref) else np.abs(mu * n_ref)) + _TINY
+    return _softplus(mu * N, w)
+
+
+def jenkins_step(f, dr, a, kx, eps=None):
+    """One sample of the Jenkins map: new force from the previous force ``f``, the increment
+    ``dr`` of relative displacement and the slip limit ``a`` (exact if eps is None; CasADi)."""
+    ft = f + kx * dr
+    if eps is None:
+        # select by arithmetic on the 0/1 slip flag, not if_else: the generated C then has no
+        # data-dependent branch (mispredicted branches made the march 2x slower on contacts
+        # that change from call to call, benchmarks/bench.py); exact, since c is 0 or 1
+        c = ca.fabs(ft) > a
+        return c * (ca.sign(ft) * a) + (1 - c) * ft
+    w = eps * a + _TINY
+    return ft - _softplus(ft - a, w) + _softplus(-ft - a, w)
+
+
+def cubic_force(k3, r):
+    """The cubic (Duffing) spring force ``k3 r^3`` (numpy or CasADi)."""
+    return k3 * r ** 3
+
+
+def cubic_stiffness(k3, r):
+    """Its derivative ``d(k3 r^3)/dr = 3 k3 r^2`` (tested against CasADi's derivative of
+    :func:`cubic_force`)."""
+    return 3 * k3 * r ** 2
+
+
+# -- the law class and its registry ----------------------------------------------------------------
+class ContactLaw:
+    """One contact law: its parameters and its per-sample step (module docstring).
+
+    Subclass it, set ``name`` (the registry name, e.g. ``Contact(..., law=name)``), ``params``
+    (the names of its per-contact parameters, each a number or a system parameter name in the
+    :class:`~casadi_hbm.Contact`) and optionally ``ranges``, and write :meth:`step` (and
+    :meth:`load` if the law needs a per-sample quantity known before the march).  Both receive
+    CasADi SX or MX symbols; ``q`` maps each parameter name to its symbol.  ``eps`` (None: the
+    exact law) is the width of the law's smoothing, for a law that has one (Ipopt needs C^2
+    functions); a law without kinks ignores it.
+    """
+
+    name: str = ""
+    """The registry name."""
+    params: tuple = ()
+    """Names of the per-contact parameters, in the order of the parameter vector q."""
+    ranges: dict = {}
+    """``name -> (lo, hi, lo_open)``: the allowed values of a parameter (None: unbounded)."""
+
+    def __init__(self, eps: float | None = None):
+        if eps is not None:
+            eps = check_real("eps", eps, lo=0, lo_open=True, hi=1.0)
+        self.eps = eps
+
+    def load(self, q, theta):
+        """Per-sample quantity w_n at the phase theta (depends on the parameters only; e.g. the
+        slip limit).  Default 0 (the law needs none)."""
+        return 0 * theta
+
+    def step(self, f, r, dr, w, q):
+        """The force at this sample from the previous force ``f``, the displacement ``r``, its
+        increment ``dr`` since the previous sample and the sample's ``w``."""
+        raise NotImplementedError(f"{type(self).__name__} must define step(f, r, dr, w, q)")
+
+    @property
+    def key(self) -> tuple:
+        """What identifies the generated functions: the class and eps."""
+        return (type(self).__module__, type(self).__qualname__, self.eps)
+
+    def __eq__(self, other):
+        return isinstance(other, ContactLaw) and self.key == other.key
+
+    def __hash__(self):
+        return hash(self.key)
+
+    def __repr__(self):
+        return f"{type(self).__name__}(eps={self.eps!r})"
+
+    def check(self, pname: str, value, label: str | None = None, hint: str = "") -> float:
+        """``value`` of the parameter ``pname`` checked against :attr:`ranges`; errors name
+        ``label`` (default ``pname``)."""
+        lo, hi, lo_open = self.ranges.get(pname, (None, None, False))
+        return check_real(label or pname, value, lo=lo, hi=hi, lo_open=lo_open, hint=hint)
+
+
+class Jenkins(ContactLaw):
+    """Elastic Coulomb (Jenkins) friction with a variable normal load (Eqs. 17-19).
+
+    Per sample (stick: elastic predictor; slip: the force saturates at ``mu N``; separation,
+    ``N <= 0``: zero force, the slider re-sticks from where it is):
+
+        a_n  = max(mu N_n, 0),   N_n = n0 + a0 cos(theta_n + phase)          (Eq. 19)
+        ft_n = f_{n-1} + kx (r_n - r_{n-1})                 (stick trial, Eq. 17 first line)
+        f_n  = ft_n            if |ft_n| <= a_n             (stick)
+             = sign(ft_n) a_n  otherwise                     (slip, Eq. 17 second line)
+
+    A single slip event erases the history, so the second period of the march is exactly the
+    periodic loop whenever the element slips at least once; if it sticks all period,
+    ``f = kx (r - R_0)``, independent of where t = 0 falls.  CasADi differentiates this map
+    exactly (Eq. 18): stick carries the force derivative over plus ``kx (dr_n - dr_{n-1})``,
+    slip follows ``mu dN``, separation gives 0.
+
+    The *smoothed* law (``eps > 0``) replaces the hard clip by ``ft - sp(ft - a) + sp(-ft - a)``
+    with the softplus ``sp(z) = w log(1 + exp(z/w))`` of width ``w = eps a`` and ``a`` by a smooth
+    positive part; it is C-infinity (for Ipopt) and tends to the exact law as eps -> 0.  (A
+    ``mu N tanh(ft/(mu N))`` per sample is *not* a regularisation: its error grows with Nt.)
+    """
+
+    name = "jenkins"
+    params = ("kx", "mu", "n0", "a0", "phase")
+    ranges = {"kx": (0.0, None, False), "mu": (0.0, None, False), "n0": (0.0, None, True),
+              "a0": (0.0, None, False), "phase": (None, None, False)}
+    """kx >= 0 (kx = 0: the element transmits no force, e.g. to switch a contact off), mu >= 0,
+    N0 > 0 (a static load that presses the surfaces together), A0 >= 0 (A0 > N0 is allowed:
+    the contact then separates for part of the period, Eq. 19), any phase."""
+
+    def load(self, q, theta):
+        """The slip limit ``max(mu N(theta), 0)`` (smoothed with eps, width relative to mu n0)."""
+        return slip_limit(q["mu"], normal_load(q["n0"], q["a0"], q["phase"], theta), self.eps,
+                          n_ref=q["n0"])
+
+    def step(self, f, r, dr, w, q):
+        return jenkins_step(f, dr, w, q["kx"], self.eps)
+
+
+_REGISTRY: dict[str, type] = {}
+
+
+def register_law(cls):
+    """Register a :class:`ContactLaw` subclass under its ``name`` (usable as a decorator;
+    returns the class).  Redefining a class of the same module and name replaces it (a page
+    of code run twice); another class under a taken name is an error."""
+    if not (isinstance(cls, type) and issubclass(cls, ContactLaw)):
+        raise ValueError("register_law takes a subclass of casadi_hbm.ContactLaw")
+    name = cls.name
+    if not isinstance(name, str) or not name.isidentifier():
+        raise ValueError(f"{cls.__name__}.name = {name!r} must be an identifier such as "
+                         "'jenkins'")
+    params = tuple(cls.params)
+    bad = [p for p in params if not isinstance(p, str) or not p.isidentifier()
+           or keyword.iskeyword(p) or p in ("b", "law", "law_params")]
+    if bad or len(set(params)) != len(params):
+        raise ValueError(f"{cls.__name__}.params = {params!r} must be distinct identifiers "
+                         "(not 'b', 'law' or 'law_params')")
+    if cls.step is ContactLaw.step:
+        raise ValueError(f"{cls.__name__} must define step(f, r, dr, w, q)")
+    old = _REGISTRY.get(name)
+    if old is not None and (old.__module__, old.__qualname__) != (cls.__module__,
+                                                                   cls.__qualname__):
+        raise ValueError(f"a contact law named {name!r} is already registered "
+                         f"({old.__module__}.{old.__qualname__})")
+    cls.params = params
+    _REGISTRY[name] = cls
+    return cls
+
+
+def law_names() -> tuple[str, ...]:
+    """The registered law names."""
+    return tuple(_REGISTRY)
+
+
+def get_law(name: str, eps: float | None = None) -> ContactLaw:
+    """The registered law ``name`` (an instance, exact if eps is None)."""
+    cls = _REGISTRY.get(name) if isinstance(name, str) else None
+    if cls is None:
+        raise ValueError(f"law = {name!r} is not a registered contact law; allowed "
+                         f"{sorted(_REGISTRY)} (casadi_hbm.register_law adds one)")
+    return cls(eps)
+
+
+register_law(Jenkins)
+
+
+# -- what is generated from a law ------------------------------------------------------------------
+def _check_periods(periods):
+    if periods < 2:
+        raise ValueError(f"periods = {periods} is out of range; allowed [2, inf) "
+                         "(one period leaves the transient in the loop)")
+
+
+def _symbols(law, kind=ca.SX):
+    q = {n: kind.sym(n) for n in law.params}
+    return q, [q[n] for n in law.params]
+
+
+def aft_function(law: ContactLaw, layout: HarmonicLayout, periods: int = 2) -> ca.Function:
+    """The per-contact AFT function ``F = <name>(r, *law.params)``: ``r`` and ``F`` the 2Nh+1
+    harmonic coefficients of the relative displacement and of the force.  Built once as a small
+    SX graph (the time loop unrolled ``periods`` periods); map it over the contacts, never unroll
+    the whole model."""
+    _check_periods(periods)
+    nt = layout.nt
+    r = ca.SX.sym("r", layout.ncoef)
+    q, qlist = _symbols(law)
+    rt = ca.mtimes(ca.DM(layout.idft), r)                 # r(theta_n)
+    th = layout.theta
+    w = [law.load(q, th[n]) for n in range(nt)]
+    f = law.step(0, rt[0], rt[0] - r[0], w[0], q)        # from the mean R_0
+    out = [None] * nt
+    for k in range(1, periods * nt + 1):
+        n = k % nt
+        f = law.step(f, rt[n], rt[n] - rt[n - 1], w[n], q)
+        if k > (periods - 1) * nt:
+            out[n] = f
+    F = ca.mtimes(ca.DM(layout.dft), ca.vertcat(*out))
+    name = law.name if law.eps is None else f"{law.name}_smooth"
+    return ca.Function(name, [r, *qlist], [F], ["r", *law.params], ["F"])
+
+
+class March:
+    """The time march of one law with its tangent, for one layout (:func:`march_function`).
+
+    ``function(dr, w, q[, r]) -> (f, G)``: ``dr`` (nsteps) the increments r_n - r_{n-1} in march
+    order (the first from the mean), ``w`` (nsteps) the per-sample loads in march order, ``q``
+    the parameters, ``r`` (nsteps) the displacements in march order (an input only if the step
+    depends on r itself, :attr:`uses_r`); outputs the force ``f`` (Nt) and ``G = df/dr``
+    (Nt x 2Nh+1) over the last period in march order.  The constant matrices: ``Dm`` (nsteps x
+    2Nh+1, ``dr = Dm @ r``), ``Em`` (``r_march = Em @ r``), ``Pp`` (the DFT of the last period
+    in march order: ``F = Pp @ f``, ``dF/dr = Pp @ G``), and ``n`` the sample of each step."""
+
+    def __init__(self, function, Dm, Em, Pp, n, uses_r, loads):
+        self.function, self.Dm, self.Em, self.Pp, self.n = function, Dm, Em, Pp, n
+        self.uses_r = uses_r
+        self.loads = loads
+        """``loads(q) -> w`` (Nt) of one contact on the AFT grid (a casadi.Function)."""
+
+
+def march_function(law: ContactLaw, layout: HarmonicLayout, periods: int = 2) -> March:
+    """The march of ``law`` with its exact tangent as one unrolled SX function (:class:`March`).
+
+    The tangent is carried forward: with the step's partial derivatives (CasADi's, of
+    :meth:`ContactLaw.step`) ``a = df/df_prev``, ``b = df/d(dr)``, ``c = df/dr``, the row
+    ``g_k = df_k/dr`` is ``a g_{k-1} + b Dm_k + c Em_k`` (a term whose derivative is
+    structurally zero is left out).  For the Jenkins law that is ``m (g + kx dE)`` (m = 1 in
+    stick, 0 in slip and separation): ~2(2Nh+1) operations per sample, where differentiating
+    the unrolled :func:`aft_function` costs ~10x more; the two agree to rounding (tested)."""
+    _check_periods(periods)
+    nt, nc = layout.nt, layout.ncoef
+    nsteps = periods * nt + 1
+    E = layout.idft
+    n = np.arange(nsteps) % nt
+    Em = E[n]
+    Dm = np.empty((nsteps, nc))
+    Dm[0] = E[0]
+    Dm[0, 0] -= 1.0                      # step 0 starts from the mean R_0
+    Dm[1:] = E[n[1:]] - E[(n[1:] - 1) % nt]
+    Pp = layout.dft[:, n[-nt:]]
+    # the step and its partial derivatives, as one SX function of scalars
+    fs, rs, drs, ws = (ca.SX.sym(s) for s in ("f", "r", "dr", "w"))
+    q, qlist = _symbols(law)
+    qv = ca.vertcat(*qlist) if qlist else ca.SX(0, 1)
+    fn = law.step(fs, rs, drs, ws, q)
+    fn = ca.SX(fn)
+    parts = [ca.jacobian(fn, v) for v in (fs, drs, rs)]
+    live = [not p.is_zero() for p in parts]
+    uses_r = bool(ca.depends_on(fn, rs))
+    step = ca.Function("step", [fs, rs, drs, ws, qv], [fn, *parts])
+    dr = ca.SX.sym("dr", nsteps)
+    w = ca.SX.sym("w", nsteps)
+    qsym = ca.SX.sym("q", len(law.params))
+    rm = ca.SX.sym("r", nsteps) if uses_r else ca.SX.zeros(nsteps)
+    f = ca.SX(0)
+    g = ca.SX.zeros(1, nc)
+    F_rows, G_rows = [], []
+    for k in range(nsteps):
+        f, a, b, c = step(f, rm[k], dr[k], w[k], qsym)
+        gk = ca.SX.zeros(1, nc)
+        if live[0]:
+            gk = a * g
+        if live[1]:
+            gk = gk + b * ca.DM(Dm[k:k + 1, :])
+        if live[2]:
+            gk = gk + c * ca.DM(Em[k:k + 1, :])
+        g = gk
+        if k >= nsteps - nt:
+            F_rows.append(f)
+            G_rows.append(g)
+    name = f"{law.name}_march" if law.eps is None else f"{law.name}_smooth_march"
+    ins, names = [dr, w, qsym], ["dr", "w", "q"]
+    if uses_r:
+        ins.append(rm)
+        names.append("r")
+    function = ca.Function(name, ins, [ca.vertcat(*F_rows), ca.vertcat(*G_rows)], names,
+                           ["f", "G"])
+    return March(function, Dm, Em, Pp, n, uses_r, load_function(law, layout))
+
+
+def load_function(law: ContactLaw, layout: HarmonicLayout) -> ca.Function:
+    """``w = <name>_loads(q)``: the law's per-sample loads of one contact on the AFT grid."""
+    q, qlist = _symbols(law)
+    qv = ca.vertcat(*qlist) if qlist else ca.SX(0, 1)
+    w = ca.vertcat(*[law.load(q, th) for th in layout.theta])
+    return ca.Function(f"{law.name}_loads", [qv], [ca.SX(w)], ["q"], ["w"])
+
+
+def kernel_function(law: ContactLaw, layout: HarmonicLayout, periods: int = 2) -> ca.Function:
+    """Per-contact ``(F, dF_dr) = <name>_fj(r, q)``, q the parameters in ``law.params`` order:
+    the march of :func:`march_function` between the transforms (MX products with constant
+    matrices around the SX march).  The same map as :func:`aft_function` with its exact
+    derivative; the two agree to rounding (tested)."""
+    m = march_function(law, layout, periods)
+    r = ca.MX.sym("r", layout.ncoef)
+    q = ca.MX.sym("q", len(law.params))
+    w = m.loads(q)[m.n.tolist()]
+    args = [ca.mtimes(ca.DM(m.Dm), r), w, q]
+    if m.uses_r:
+        args.append(ca.mtimes(ca.DM(m.Em), r))
+    fs, Gs = m.function(*args)
+    name = f"{law.name}_fj" if law.eps is None else f"{law.name}_smooth_fj"
+    Pp = ca.DM(m.Pp)
+    return ca.Function(name, [r, q], [ca.mtimes(Pp, fs), ca.mtimes(Pp, Gs)], ["r", "q"],
+                       ["F", "dF_dr"])
+
+
+@lru_cache(maxsize=64)
+def _load_at(law: ContactLaw) -> ca.Function:
+    q, qlist = _symbols(law)
+    qv = ca.vertcat(*qlist) if qlist else ca.SX(0, 1)
+    th = ca.SX.sym("theta")
+    return ca.Function(f"{law.name}_load", [qv, th], [ca.SX(law.load(q, th))])
+
+
+def sample_loads(law: ContactLaw, q, theta) -> np.ndarray:
+    """The law's per-sample loads w (numpy, the shape of ``theta``) at the phases ``theta`` for
+    the numeric parameters ``q`` (``law.params`` order): :meth:`ContactLaw.load` evaluated by
+    CasADi, so any law's load works and the numbers are the residual's."""
+    th = np.asarray(theta, dtype=float)
+    f = _load_at(law).map(max(th.size, 1))
+    w = np.asarray(f(np.asarray(q, dtype=float).reshape(-1, 1), th.reshape(1, -1)))
+    return w.reshape(th.shape)
+
+
+@lru_cache(maxsize=64)
+def _accumulated(law: ContactLaw, nsteps: int) -> ca.Function:
+    """The step accumulated over ``nsteps`` samples: ``f (1 x nsteps) = acc(f0, r, dr, w, q)``."""
+    fs, rs, drs, ws = (ca.SX.sym(s) for s in ("f", "r", "dr", "w"))
+    q, qlist = _symbols(law)
+    qv = ca.vertcat(*qlist) if qlist else ca.SX(0, 1)
+    step = ca.Function("step", [fs, rs, drs, ws, qv], [ca.SX(law.step(fs, rs, drs, ws, q))])
+    return step.mapaccum(f"{law.name}_reference", nsteps)
+
+
+def reference_march(law: ContactLaw, r_t, q, w_t, periods: int = 2, r_mean=None, f0=None):
+    """Steady force samples of ``law`` for prescribed relative-displacement samples ``r_t``
+    ((Ns,) or (Ns, nc)) over one period: the law's CasADi step evaluated sample by sample
+    (``mapaccum``, the same arithmetic as the residual's march) for ``periods`` periods.
+
+    ``q``: the parameters in ``law.params`` order (each a number or an (nc,) array); ``w_t``:
+    the per-sample loads ((Ns,) or (Ns, nc), broadcastable; e.g. the slip limits).  The march
+    starts from ``f = 0`` with the previous displacement at ``r_mean`` (default the mean of
+    ``r_t``), or, with ``f0``, from the force ``f0`` at ``r_t[0]``.  Returns the last period
+    (the shape of ``r_t``)."""
+    _check_periods(periods)
+    r_t = np.asarray(r_t, dtype=float)
+    one = r_t.ndim == 1
+    R = r_t[:, None] if one else r_t
+    ns, nc = R.shape
+    W = np.broadcast_to(np.asarray(w_t, dtype=float).reshape(ns, -1) if np.ndim(w_t) else
+                        np.asarray(w_t, dtype=float), (ns, nc))
+    Q = np.array([np.broadcast_to(np.asarray(v, dtype=float), (nc,)) for v in q]).reshape(
+        len(law.params), nc)
+    if f0 is None:
+        prev = R.mean(axis=0) if r_mean is None else np.broadcast_to(
+            np.asarray(r_mean, dtype=float), (nc,))
+        start = np.zeros(nc)
+    else:
+        prev, start = R[0], np.broadcast_to(np.asarray(f0, dtype=float), (nc,))
+    nsteps = periods * ns + 1
+    idx = np.arange(nsteps) % ns
+    Rm = R[idx]                                           # (nsteps, nc) in march order
+    DR = np.empty_like(Rm)
+    DR[0] = Rm[0] - prev
+    DR[1:] = Rm[1:] - Rm[:-1]
+    acc = _accumulated(law, nsteps)
+    out = np.empty((ns, nc))
+    for j in range(nc):
+        f = np.asarray(acc(start[j], Rm[:, j], DR[:, j], W[idx, j],
+                           np.repeat(Q[:, j:j + 1], nsteps, axis=1))).ravel()
+        out[idx[-ns:], j] = f[-ns:]
+    return out[:, 0] if one else out
