@@ -257,9 +257,10 @@ def _check_periods(periods):
                          "(one period leaves the transient in the loop)")
 
 
-def _symbols(law, kind=ca.SX):
-    q = {n: kind.sym(n) for n in law.params}
-    return q, [q[n] for n in law.params]
+def _symbols(law):
+    """The parameters as SX scalars by name, and stacked in ``law.params`` order."""
+    q = {n: ca.SX.sym(n) for n in law.params}
+    return q, ca.vertcat(*[q[n] for n in law.params]) if q else ca.SX(0, 1)
 
 
 def aft_function(law: ContactLaw, layout: HarmonicLayout, periods: int = 2) -> ca.Function:
@@ -270,7 +271,7 @@ def aft_function(law: ContactLaw, layout: HarmonicLayout, periods: int = 2) -> c
     _check_periods(periods)
     nt = layout.nt
     r = ca.SX.sym("r", layout.ncoef)
-    q, qlist = _symbols(law)
+    q, _ = _symbols(law)
     rt = ca.mtimes(ca.DM(layout.idft), r)                 # r(theta_n)
     th = layout.theta
     w = [law.load(q, th[n]) for n in range(nt)]
@@ -283,7 +284,7 @@ def aft_function(law: ContactLaw, layout: HarmonicLayout, periods: int = 2) -> c
             out[n] = f
     F = ca.mtimes(ca.DM(layout.dft), ca.vertcat(*out))
     name = law.name if law.eps is None else f"{law.name}_smooth"
-    return ca.Function(name, [r, *qlist], [F], ["r", *law.params], ["F"])
+    return ca.Function(name, [r, *(q[n] for n in law.params)], [F], ["r", *law.params], ["F"])
 
 
 class March:
@@ -326,10 +327,8 @@ def march_function(law: ContactLaw, layout: HarmonicLayout, periods: int = 2) ->
     Pp = layout.dft[:, n[-nt:]]
     # the step and its partial derivatives, as one SX function of scalars
     fs, rs, drs, ws = (ca.SX.sym(s) for s in ("f", "r", "dr", "w"))
-    q, qlist = _symbols(law)
-    qv = ca.vertcat(*qlist) if qlist else ca.SX(0, 1)
-    fn = law.step(fs, rs, drs, ws, q)
-    fn = ca.SX(fn)
+    q, qv = _symbols(law)
+    fn = ca.SX(law.step(fs, rs, drs, ws, q))
     parts = [ca.jacobian(fn, v) for v in (fs, drs, rs)]
     live = [not p.is_zero() for p in parts]
     uses_r = bool(ca.depends_on(fn, rs))
@@ -366,8 +365,7 @@ def march_function(law: ContactLaw, layout: HarmonicLayout, periods: int = 2) ->
 
 def load_function(law: ContactLaw, layout: HarmonicLayout) -> ca.Function:
     """``w = <name>_loads(q)``: the law's per-sample loads of one contact on the AFT grid."""
-    q, qlist = _symbols(law)
-    qv = ca.vertcat(*qlist) if qlist else ca.SX(0, 1)
+    q, qv = _symbols(law)
     w = ca.vertcat(*[law.load(q, th) for th in layout.theta])
     return ca.Function(f"{law.name}_loads", [qv], [ca.SX(w)], ["q"], ["w"])
 
@@ -393,8 +391,7 @@ def kernel_function(law: ContactLaw, layout: HarmonicLayout, periods: int = 2) -
 
 @lru_cache(maxsize=64)
 def _load_at(law: ContactLaw) -> ca.Function:
-    q, qlist = _symbols(law)
-    qv = ca.vertcat(*qlist) if qlist else ca.SX(0, 1)
+    q, qv = _symbols(law)
     th = ca.SX.sym("theta")
     return ca.Function(f"{law.name}_load", [qv, th], [ca.SX(law.load(q, th))])
 
@@ -413,8 +410,7 @@ def sample_loads(law: ContactLaw, q, theta) -> np.ndarray:
 def _accumulated(law: ContactLaw, nsteps: int) -> ca.Function:
     """The step accumulated over ``nsteps`` samples: ``f (1 x nsteps) = acc(f0, r, dr, w, q)``."""
     fs, rs, drs, ws = (ca.SX.sym(s) for s in ("f", "r", "dr", "w"))
-    q, qlist = _symbols(law)
-    qv = ca.vertcat(*qlist) if qlist else ca.SX(0, 1)
+    q, qv = _symbols(law)
     step = ca.Function("step", [fs, rs, drs, ws, qv], [ca.SX(law.step(fs, rs, drs, ws, q))])
     return step.mapaccum(f"{law.name}_reference", nsteps)
 
@@ -434,8 +430,8 @@ def reference_march(law: ContactLaw, r_t, q, w_t, periods: int = 2, r_mean=None,
     one = r_t.ndim == 1
     R = r_t[:, None] if one else r_t
     ns, nc = R.shape
-    W = np.broadcast_to(np.asarray(w_t, dtype=float).reshape(ns, -1) if np.ndim(w_t) else
-                        np.asarray(w_t, dtype=float), (ns, nc))
+    w_t = np.asarray(w_t, dtype=float)
+    W = np.broadcast_to(w_t.reshape(ns, -1) if w_t.ndim else w_t, (ns, nc))
     Q = np.array([np.broadcast_to(np.asarray(v, dtype=float), (nc,)) for v in q]).reshape(
         len(law.params), nc)
     if f0 is None:

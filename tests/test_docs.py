@@ -43,7 +43,8 @@ DOCS = ROOT / "docs"
 sys.path.insert(0, str(ROOT / ".ci"))
 import readme_commands  # noqa: E402
 
-PAGES = ["index.md", "getting-started.md", "model.md", "design-notes.md", "tutorials/reproduce.md",
+PAGES = ["index.md", "getting-started.md", "model.md", "design-notes.md", "contact-laws.md",
+         "tutorials/reproduce.md",
          "tutorials/own-system.md", "tutorials/mistuning.md", "tutorials/optimal-load.md"]
 """The hand-written pages (summary.md is an output of `casadi-hbm reproduce`)."""
 
