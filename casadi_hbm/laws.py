@@ -144,7 +144,7 @@ class ContactLaw:
     @property
     def key(self) -> tuple:
         """What identifies the generated functions: the class and eps."""
-        return (type(self).__module__, type(self).__qualname__, self.eps)
+        return (type(self), self.eps)
 
     def __eq__(self, other):
         return isinstance(other, ContactLaw) and self.key == other.key
