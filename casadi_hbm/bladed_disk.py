@@ -24,7 +24,6 @@ normal distribution.
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass, fields, replace
-from math import gcd
 
 import numpy as np
 import scipy.linalg as sla
@@ -35,10 +34,17 @@ from .system import Contact, Forcing, MechanicalSystem, check_contact_param
 TIP, MIDDLE, ROOT, DISK = range(4)
 DOF_NAMES = ("tip", "middle", "root", "disk")
 
+F_RANGE_HZ = (545.0, 556.0)
+"""The default frequency range, Hz: the window of the paper's figures around the ND1 resonance
+of the Table 1 disk (its frictionless and bonded frequencies: ``BladedDisk().modes()``).  The
+default of ``casadi-hbm frf`` and ``verify``, the paper's studies and a study ``Case``."""
+
 
 @dataclass(frozen=True)
 class BladedDisk:
-    """Table 1 parameters (SI units); every field can be overridden."""
+    """Table 1 parameters (SI units); every field can be overridden.  The field defaults are
+    the package's one copy of Table 1 (and of N0 = 1100 N, A0 = 0, E0 = 5 N): the command line
+    and :class:`~casadi_hbm.study.Case` take theirs from here (``BladedDisk.n0``, ...)."""
 
     n_sectors: int = 30
     """Number of blades/sectors Nb (>= 3)."""
@@ -141,11 +147,6 @@ class BladedDisk:
         """Nodal diameter seen by harmonic h: h*EO mod Nb, folded to 0..Nb/2."""
         k = (h * self.engine_order) % self.n_sectors
         return min(k, self.n_sectors - k)
-
-    def cyclic_time_grid_ok(self, nt: int) -> bool:
-        """True if Nt is a multiple of Nb/gcd(Nb, EO): full and cyclic AFT sample the same instants."""
-        q = self.n_sectors // gcd(self.n_sectors, self.engine_order)
-        return nt % q == 0
 
     # -- matrices ---------------------------------------------------------------------------
     def _sector_kc(self, j: int | None = None):

@@ -1,4 +1,9 @@
-"""Design studies as data: many frequency responses of the bladed disk, one tidy table.
+"""Parameter studies as data: many frequency responses of the bladed disk, one tidy table.
+
+Not to be confused with :mod:`casadi_hbm.paper` (formerly ``casadi_hbm.studies``): that module
+is the *paper's* three studies (Figs. 2-4, ``casadi-hbm reproduce``); this one runs *your* grid of
+cases (``casadi-hbm study GRID.toml``); the scripts in the repository's ``studies/`` folder call
+either.
 
 A study is a list of :class:`Case` objects (a Cartesian :func:`case_grid`, an explicit list, or
 a TOML file read by :func:`load_grid`).  :func:`run_study` traces each case's frequency response
@@ -21,9 +26,10 @@ one, apart from the timing columns :data:`TIMING_COLUMNS`.
 Parallel: the cases run through any ``concurrent.futures.Executor`` (default: a process pool
 over ``os.cpu_count()`` workers; ``workers=1`` runs in-process; a Dask cluster through
 ``distributed.Client(...).get_executor()``).  Each worker keeps its built (and, with
-``compile``, compiled) residuals in a module-level cache keyed by the model structure
-(model, sectors, Nh, Nt, mistuning): N0, A0, E0, mu and kx are inputs ``p`` of the residual, so
-the cases that differ only in them share one build.  Every case is computed from scratch from its
+``compile``, compiled) residuals in the package's shared cache of built residuals
+(:func:`casadi_hbm.residual_cache.cached_residual`), keyed by the model structure (the disk with
+its sectors and mistuning, the model, Nh, Nt): N0, A0, E0, mu and kx are inputs ``p`` of the
+residual, so the cases that differ only in them share one build.  Every case is computed from scratch from its
 inputs (no warm start from another case), so the table does not depend on the number of workers
 or on which worker ran which case.  The compiled and the virtual-machine evaluations agree to
 rounding only, and ``compile`` is not part of the case id: compare tables made with the same
@@ -39,23 +45,22 @@ import itertools
 import json
 import math
 import os
-import tempfile
 import threading
 import time
-from collections import OrderedDict
 from dataclasses import asdict, dataclass, fields, replace
 from pathlib import Path
 
 import numpy as np
 
+from ._io import atomic_path, atomic_write, write_json
 from ._threads import child_env, limit_blas
 from ._validate import check_int, check_real
-from .bladed_disk import BladedDisk
+from .bladed_disk import F_RANGE_HZ, BladedDisk
 from .continuation import ContinuationOptions, caused_by_interrupt, trace_frf
 from .harmonics import check_nh_nt
 from .mistuning import blade_amplitudes, magnification_factor, worst_blade
 from .records import max_amplitude
-from .residual import HBMResidual
+from .residual_cache import cached_residual, compiles
 from .system import check_contact_param
 
 MODELS = ("cyclic", "full")
@@ -64,17 +69,19 @@ SOLVERS = ("pseudo", "paper")
 
 @dataclass(frozen=True)
 class Case:
-    """One frequency response of the bladed disk (Table 1 for every field not given here)."""
+    """One frequency response of the bladed disk (Table 1 for every field not given here: the
+    defaults of N0, A0, E0, mu, kx and the sectors are :class:`BladedDisk`'s, the range
+    ``bladed_disk.F_RANGE_HZ``)."""
 
-    n0: float = 1100.0
+    n0: float = BladedDisk.n0
     """Static normal load N0, N, > 0."""
-    a0: float = 0.0
+    a0: float = BladedDisk.a0
     """Normal-load fluctuation A0, N, >= 0."""
-    e0: float = 5.0
+    e0: float = BladedDisk.e0
     """Excitation amplitude E0, N, > 0."""
-    mu: float = 0.3
+    mu: float = BladedDisk.mu
     """Friction coefficient, >= 0."""
-    kx: float = 2e8
+    kx: float = BladedDisk.kx
     """Tangential contact stiffness, N/m, >= 0."""
     mistuning_level: float = 0.0
     """Standard deviation of the blade stiffness deviations (BladedDisk.mistuned), [0, 0.2]."""
@@ -82,15 +89,15 @@ class Case:
     """Seed of the deviations; irrelevant (and set to 0) for a tuned case."""
     model: str = "cyclic"
     """"cyclic" (tuned only) or "full" (needed for mistuning)."""
-    n_sectors: int = 30
+    n_sectors: int = BladedDisk.n_sectors
     """Number of blades Nb."""
     nh: int = 7
     """Retained harmonics Nh."""
     nt: int = 256
     """AFT time samples Nt, in [2 Nh + 1, 65536]."""
-    f_start_hz: float = 545.0
+    f_start_hz: float = F_RANGE_HZ[0]
     """Start of the frequency range, Hz."""
-    f_end_hz: float = 556.0
+    f_end_hz: float = F_RANGE_HZ[1]
     """End of the frequency range, Hz."""
     solver: str = "pseudo"
     """Continuation: "pseudo" or "paper"."""
@@ -267,41 +274,20 @@ def load_grid(path) -> tuple[list[Case], ContinuationOptions]:
 
 # -- one case, in a worker ----------------------------------------------------------------------
 _local = threading.local()
-CACHE_SIZE = 8
-"""Residuals kept per worker thread (the least recently used is dropped: mistuned disks each
-need their own build, and a full-model residual holds a few MB)."""
 
 
-def _cache() -> OrderedDict:
-    c = getattr(_local, "residuals", None)
-    if c is None:
-        c = _local.residuals = OrderedDict()
-        _local.tuned_peaks = {}
-    return c
-
-
-def _compiles(case: Case, compile) -> bool:
-    """compile: True, False or "auto" (compiled when the model has more than one contact: the
-    full model; the one-sector model gains only 1.3x on a ~50 ms response)."""
-    return compile is True or (compile == "auto" and case.model == "full")
+def _tuned_peaks() -> dict:
+    """This worker thread's peaks of tuned references (case key -> peak amplitude)."""
+    peaks = getattr(_local, "tuned_peaks", None)
+    if peaks is None:
+        peaks = _local.tuned_peaks = {}
+    return peaks
 
 
 def _residual(case: Case, compile):
-    """The worker's residual for the case's structure: (residual, build seconds, 0 if cached).
-    Thread-local: a residual evaluates into its own buffers, so threads must not share one."""
-    cache = _cache()
-    key = case.structure() + (_compiles(case, compile),)
-    if key in cache:
-        cache.move_to_end(key)
-        return cache[key], 0.0
-    t0 = time.perf_counter()
-    res = HBMResidual(case.disk().system(case.model), nh=case.nh, nt=case.nt)
-    if _compiles(case, compile):
-        res.compile()
-    cache[key] = res
-    while len(cache) > CACHE_SIZE:
-        cache.popitem(last=False)
-    return res, time.perf_counter() - t0
+    """The worker's residual for the case's structure: (residual, build seconds, 0 if cached),
+    from the shared per-thread cache of built residuals (residual_cache.py)."""
+    return cached_residual(case.disk(), case.model, case.nh, case.nt, compile=compile)
 
 
 def _trace(case, options, compile):
@@ -324,9 +310,9 @@ def _trace(case, options, compile):
 
 def _tuned_peak(case, options, compile):
     """Peak of the tuned reference (cyclic model), cached per worker thread."""
-    _cache()
-    key = (case.tuned(), case_id(case.tuned(), options), _compiles(case.tuned(), compile))
-    peaks = _local.tuned_peaks
+    tuned = case.tuned()
+    key = (tuned, case_id(tuned, options), compiles(tuned.disk().system(tuned.model), compile))
+    peaks = _tuned_peaks()
     if key not in peaks:
         peaks[key] = _trace(case.tuned(), options, compile)[0]["peak_amp_m"]
     return peaks[key]
@@ -401,48 +387,9 @@ class StudyResult:
     wall_s: float
 
 
-def _file_mode() -> int:
-    """The mode ``open()`` gives a new file: 0o666 less the umask (mkstemp's 0o600 would make
-    the study's files private, unlike every other file the user writes)."""
-    mask = os.umask(0)
-    os.umask(mask)
-    return 0o666 & ~mask
-
-
-def _atomic_write(path: Path, data: bytes):
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.chmod(tmp, _file_mode())
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(OSError):
-            os.unlink(tmp)
-        raise
-    with contextlib.suppress(OSError):          # make the rename itself durable
-        dfd = os.open(path.parent, os.O_RDONLY)
-        try:
-            os.fsync(dfd)
-        finally:
-            os.close(dfd)
-
-
 def _save_branch(path: Path, branch):
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    os.close(fd)
-    try:
+    with atomic_path(path) as tmp:
         branch.save(tmp)
-        with open(tmp, "rb") as fh:
-            os.fsync(fh.fileno())
-        os.chmod(tmp, _file_mode())
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(OSError):
-            os.unlink(tmp)
-        raise
 
 
 def _fmt(v):
@@ -464,7 +411,7 @@ def write_table(path, rows, columns=COLUMNS):
     w.writerow(columns)
     for r in rows:
         w.writerow([_fmt(r.get(c, "")) for c in columns])
-    _atomic_write(Path(path), buf.getvalue().encode())
+    atomic_write(Path(path), buf.getvalue())
 
 
 def read_table(path, drop_timing: bool = False) -> list[dict]:
@@ -493,14 +440,17 @@ def summarize(rows, by=("n0", "mistuning_level"), value="magnification") -> list
 
 
 def _load_done(case_dir: Path, ids):
+    """The finished rows of an earlier run; a NaN output was written as null (JSON has no NaN)
+    and is NaN again here, so a resumed table equals an uninterrupted one."""
     done = {}
     for k in ids:
         f = case_dir / f"{k}.json"
         if f.is_file():
             try:
-                done[k] = json.loads(f.read_text(encoding="utf-8"))
+                row = json.loads(f.read_text(encoding="utf-8"))
             except (OSError, ValueError):
                 continue        # cannot happen with atomic writes; recompute if it does
+            done[k] = {c: math.nan if v is None else v for c, v in row.items()}
     return done
 
 
@@ -528,10 +478,9 @@ def run_study(cases, out_dir, executor: cf.Executor | None = None, workers: int 
     for d in (out, case_dir, br_dir):
         d.mkdir(parents=True, exist_ok=True)
     ids = [case_id(c, options) for c in cases]
-    _atomic_write(out / "study.json", json.dumps(
-        {"options": _options_key(options), "cases": [{"case_id": k} | asdict(c)
-                                                    for k, c in zip(ids, cases)]},
-        indent=1).encode())
+    write_json(out / "study.json",
+               {"options": _options_key(options), "cases": [{"case_id": k} | asdict(c)
+                                                           for k, c in zip(ids, cases)]})
     done = _load_done(case_dir, ids)
     n_skipped = len(done)
     todo = [(k, c) for k, c in zip(ids, cases) if k not in done]
@@ -547,7 +496,7 @@ def run_study(cases, out_dir, executor: cf.Executor | None = None, workers: int 
             row["branch_file"] = f"branches/{k}.npz"
         else:
             row["branch_file"] = ""
-        _atomic_write(case_dir / f"{k}.json", json.dumps(row).encode())   # the case is done
+        write_json(case_dir / f"{k}.json", row, indent=None)     # the case is done
         done[k] = row
         if progress:
             progress(len(done), len(cases), asdict(case) | row)

@@ -1,0 +1,79 @@
+"""Built residuals, shared: one cache of :class:`~casadi_hbm.residual.HBMResidual` objects of the
+bladed disk, and the one "auto compile" rule.
+
+Building a residual (the CasADi graphs, the contact engine) and compiling it take seconds, while
+N0, A0, E0, mu and kx are symbolic inputs ``p``: every study that traces many responses of one
+model structure builds it once.  :func:`cached_residual` keys a residual by what it is built
+from -- the disk (a frozen, hashable :class:`~casadi_hbm.bladed_disk.BladedDisk`, mistuning
+included), the model, Nh, Nt, the smoothing width eps and whether it is compiled -- and keeps the
+:data:`CACHE_SIZE` most recently used ones.  The cache is per thread: a residual evaluates into
+its own buffers, so two threads must not share one.  Users: the paper's studies
+(:mod:`casadi_hbm.paper`) and the parameter studies' workers (:mod:`casadi_hbm.study`).
+"""
+from __future__ import annotations
+
+import threading
+import time
+from collections import OrderedDict
+
+from .bladed_disk import BladedDisk
+from .residual import HBMResidual
+
+CACHE_SIZE = 8
+"""Residuals kept per thread (the least recently used is dropped: mistuned disks each need their
+own build, and a full-model residual holds a few MB)."""
+
+COMPILE_CHOICES = (True, False, "auto")
+
+_local = threading.local()
+
+
+def compiles(system, compile) -> bool:
+    """The one "auto compile" rule: ``compile`` True (always), False (never) or "auto" =
+    generated C when the system has more than one contact (the full bladed disk: 1.7x faster;
+    the one-sector model gains 1.3x on a ~50 ms response, less than its first compile of ~5-10
+    s; benchmarks/bench.py).  Compiling falls back to the virtual machine, with a warning, if no
+    C compiler works (``HBMResidual.compile``)."""
+    if compile not in COMPILE_CHOICES:
+        raise ValueError(f"compile = {compile!r} is not allowed; allowed True, False or 'auto'")
+    return compile is True or (compile == "auto" and len(system.contacts) > 1)
+
+
+def build_residual(system, nh: int, nt: int, eps=None, compile=False) -> HBMResidual:
+    """A new residual of ``system``, compiled by the :func:`compiles` rule."""
+    res = HBMResidual(system, nh=nh, nt=nt, eps=eps)
+    if compiles(system, compile):
+        res.compile()
+    return res
+
+
+def _store() -> OrderedDict:
+    c = getattr(_local, "residuals", None)
+    if c is None:
+        c = _local.residuals = OrderedDict()
+    return c
+
+
+def cached_residual(disk: BladedDisk | None = None, model: str = "cyclic", nh: int = 7,
+                    nt: int = 256, eps=None, compile=False) -> tuple[HBMResidual, float]:
+    """This thread's residual of ``disk`` (default: Table 1) for the ``model`` ("cyclic" or
+    "full"), Nh, Nt, eps (None: the exact Jenkins law) and ``compile`` (:func:`compiles`):
+    ``(residual, build seconds)``, the seconds 0.0 when it was cached."""
+    disk = BladedDisk() if disk is None else disk
+    system = disk.system(model)
+    key = (disk, model, nh, nt, eps, compiles(system, compile))
+    cache = _store()
+    if key in cache:
+        cache.move_to_end(key)
+        return cache[key], 0.0
+    t0 = time.perf_counter()
+    res = build_residual(system, nh, nt, eps, compile)
+    cache[key] = res
+    while len(cache) > CACHE_SIZE:
+        cache.popitem(last=False)
+    return res, time.perf_counter() - t0
+
+
+def clear():
+    """Drop this thread's cached residuals."""
+    _store().clear()
