@@ -76,3 +76,96 @@ def hysteresis(loops, labels=None, ax=None, path=None, title=None):
     ax.set_xlabel("relative displacement root-disk (µm)")
     ax.set_ylabel("friction force (N)")
     return _finish(plt, ax, own, path, title, labels)
+
+
+# -- the paper's figures (Figs. 2-4; computed by casadi_hbm.paper) ------------------------------
+def _save_figure(plt, fig, path):
+    """Save a figure at 120 dpi (``path``: a file path or a binary file object, then PNG) and
+    close it."""
+    import os
+    fig.savefig(path, dpi=120, format=None if isinstance(path, (str, os.PathLike)) else "png")
+    plt.close(fig)
+
+
+def paper_fig2(branches: dict, spectra: dict, loops: dict, n0, e0, path):
+    """Fig. 2, retained harmonics: the responses (``branches``: Nh -> Branch), the harmonic
+    spectrum of the tip at each peak (``spectra``: Nh -> amplitude per harmonic 0..Nh, m) and
+    the hysteresis loops at each peak (``loops``: Nh -> (Nt, 2) array), at N0 = ``n0`` and E0 =
+    ``e0`` (N); saved at ``path`` (a path, or a binary file object: PNG)."""
+    plt = pyplot()
+    fig, ax = plt.subplots(1, 3, figsize=(16, 4.6), layout="constrained")
+    frf(list(branches.values()), [f"Nh = {nh}" for nh in branches], ax=ax[0],
+        title=f"retained harmonics, N0 = {n0:g} N, E0 = {e0:g} N")
+    # even harmonics vanish (odd-symmetric loop at A0 = 0): bars are floored below the axis
+    width = 0.8 / len(branches)
+    floor = 1e-12 * max((max(v) for v in spectra.values()), default=1.0)
+    for i, nh in enumerate(branches):
+        if nh in spectra:
+            sp = np.maximum(np.asarray(spectra[nh]), floor)
+            ax[1].bar(np.arange(sp.size) + (i - (len(branches) - 1) / 2) * width, sp * 1e3,
+                      width, label=f"Nh = {nh}")
+    ax[1].set_yscale("log")
+    ax[1].set_ylim(bottom=floor * 1e3 * 10)
+    ax[1].set_xlabel("harmonic")
+    ax[1].set_ylabel("tip amplitude at the peak (mm)")
+    ax[1].set_title("harmonic spectrum of the tip response at the peak")
+    ax[1].set_xticks(range(max(branches) + 1))
+    ax[1].legend(fontsize=8)
+    ax[1].grid(alpha=0.3, axis="y")
+    hysteresis(list(loops.values()), [f"Nh = {nh}" for nh in loops], ax=ax[2],
+               title="friction hysteresis at the peak (contact of blade 1)")
+    _save_figure(plt, fig, path)
+
+
+def paper_fig3(branches: dict, rows, n0_opt, f_frictionless_hz, f_bonded_hz, nh, nt, e0, path):
+    """Fig. 3, static normal load: the responses (``branches``: N0 -> Branch), the compliance at
+    the peak against N0 and the resonance frequency against N0 with the linear ND1 frequencies
+    (``rows``: dicts with n0, compliance_m_per_n, peak_freq_hz and source "grid" or
+    "refinement"), the optimum ``n0_opt`` marked; saved at ``path`` as in :func:`paper_fig2`."""
+    plt = pyplot()
+    fig, ax = plt.subplots(1, 3, figsize=(16, 4.6), layout="constrained")
+    frf(list(branches.values()), [f"N0 = {n:g} N" for n in branches], ax=ax[0],
+        title=f"normal load, Nh = {nh}, Nt = {nt}, E0 = {e0:g} N")
+    grid = [r for r in rows if r["source"] == "grid"]
+    ref = [r for r in rows if r["source"] == "refinement"]
+    ax[1].plot([r["n0"] for r in grid], [r["compliance_m_per_n"] for r in grid], "o-", ms=3,
+               label="grid")
+    if ref:
+        ax[1].plot([r["n0"] for r in ref], [r["compliance_m_per_n"] for r in ref], "x", ms=5,
+                   label="Brent refinement")
+    ax[1].axvline(n0_opt, ls=":", color="k", label=f"optimum {n0_opt:.0f} N")
+    ax[1].set_xlabel("static normal load N0 (N)")
+    ax[1].set_ylabel("compliance at the peak (m/N)")
+    ax[1].set_title("tip compliance at resonance")
+    ax[1].legend(fontsize=8)
+    ax[1].grid(alpha=0.3)
+    ax[2].plot([r["n0"] for r in rows], [r["peak_freq_hz"] for r in rows], "o-", ms=3,
+               label="resonance (peak) frequency")
+    ax[2].axhline(f_bonded_hz, ls="--", color="C3", label=f"bonded ND1 {f_bonded_hz:.2f} Hz")
+    ax[2].axhline(f_frictionless_hz, ls="--", color="C2",
+                  label=f"frictionless ND1 {f_frictionless_hz:.2f} Hz")
+    ax[2].set_xlabel("static normal load N0 (N)")
+    ax[2].set_ylabel("frequency (Hz)")
+    ax[2].set_title("resonance frequency against N0")
+    ax[2].legend(fontsize=8)
+    ax[2].grid(alpha=0.3)
+    _save_figure(plt, fig, path)
+
+
+def paper_fig4(branches: dict, loops: dict, rows, n0_opt, nh, path):
+    """Fig. 4, normal-load fluctuation: the responses (``branches``: A0 -> Branch), the
+    hysteresis loops at the peaks (``loops``: A0 -> (Nt, 2) array) and the peak amplitude
+    against A0 (``rows``: dicts with a0 and peak_amp_m) at N0 = ``n0_opt``; saved at ``path``
+    as in :func:`paper_fig2`."""
+    plt = pyplot()
+    fig, ax = plt.subplots(1, 3, figsize=(16, 4.6), layout="constrained")
+    frf(list(branches.values()), [f"A0 = {a:g} N" for a in branches], ax=ax[0],
+        title=f"normal-load fluctuation, N0 = {n0_opt:.1f} N, Nh = {nh}")
+    hysteresis(list(loops.values()), [f"A0 = {a:g} N" for a in loops], ax=ax[1],
+               title="friction hysteresis at the peak (contact of blade 1)")
+    ax[2].plot([r["a0"] for r in rows], [1e3 * r["peak_amp_m"] for r in rows], "o-")
+    ax[2].set_xlabel("normal-load fluctuation A0 (N)")
+    ax[2].set_ylabel("peak tip amplitude (mm)")
+    ax[2].set_title("peak amplitude against A0")
+    ax[2].grid(alpha=0.3)
+    _save_figure(plt, fig, path)

@@ -2,13 +2,13 @@
 
 Cyclic bladed disk, N0 = 1100 N (the paper does not state the N0 of its Fig. 2), E0 = 5 N,
 545-556 Hz, Nh = 1, 3, 5, 7, 9: responses, harmonic spectrum of the tip at each peak and
-hysteresis loops at each peak.  Thin wrapper over ``casadi_hbm.studies.fig2_harmonics``.
+hysteresis loops at each peak.  Thin wrapper over ``casadi_hbm.paper.fig2_harmonics``.
 
     python studies/fig2_harmonics.py --out out/fig2 [--quick]
 """
 import argparse
 
-from casadi_hbm.studies import fig2_harmonics
+from casadi_hbm.paper import fig2_harmonics
 
 
 def main(argv=None) -> int:

@@ -3,13 +3,13 @@
 Cyclic bladed disk, Nh = 7, Nt = 256, E0 = 5 N: responses for N0 = 600 ... 3000 N, the
 compliance at the peak on a grid of N0 with the optimum refined by a bounded Brent search, and
 the resonance frequency against the linear ND1 frequencies (frictionless, bonded).
-Thin wrapper over ``casadi_hbm.studies.fig3_normal_load``.
+Thin wrapper over ``casadi_hbm.paper.fig3_normal_load``.
 
     python studies/fig3_normal_load.py --out out/fig3 [--quick]
 """
 import argparse
 
-from casadi_hbm.studies import fig3_normal_load
+from casadi_hbm.paper import fig3_normal_load
 
 
 def main(argv=None) -> int:

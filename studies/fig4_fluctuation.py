@@ -3,13 +3,13 @@
 Cyclic bladed disk, Nh = 7, Nt = 256, E0 = 5 N, N(t) = N0 + A0 cos(wt + 2 pi j/Nb) (Eq. 19)
 with A0 = 0 ... 1000 N: responses, hysteresis loops at the peaks, peak amplitude against A0
 and a separation check.  N0 is ``--n0``, or the optimum of a Fig. 3 run in the same ``--out``
-directory, or else computed here.  Thin wrapper over ``casadi_hbm.studies.fig4_fluctuation``.
+directory, or else computed here.  Thin wrapper over ``casadi_hbm.paper.fig4_fluctuation``.
 
     python studies/fig4_fluctuation.py --out out/fig4 [--n0 N0] [--quick]
 """
 import argparse
 
-from casadi_hbm.studies import fig4_fluctuation
+from casadi_hbm.paper import fig4_fluctuation
 
 
 def main(argv=None) -> int:

@@ -150,12 +150,12 @@ def test_study_progress_shows_every_varying_input(tmp_path):
 
 def test_reproduce_summary_says_full_settings(tmp_path):
     """summary.md names the settings, not "full" alone (which reads as the full model)."""
-    from casadi_hbm.studies import _markdown
+    from casadi_hbm.paper import markdown
     p = run_cli(["reproduce", "--quick", "--out", "rep"], tmp_path)
     assert p.returncode == 0, p.stderr
     md = (tmp_path / "rep" / "summary.md").read_text()
     assert "Settings: quick (reduced) settings;" in md
     summary = json.loads((tmp_path / "rep" / "summary.json").read_text())
     summary["settings"]["quick"] = False
-    assert "Settings: full settings;" in _markdown(summary)
+    assert "Settings: full settings;" in markdown(summary)
     assert p.stderr == ""                           # no progress lines when not a terminal

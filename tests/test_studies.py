@@ -15,7 +15,7 @@ import pytest
 
 matplotlib.use("Agg")
 
-from casadi_hbm.studies import PAPER, reproduce  # noqa: E402
+from casadi_hbm.paper import PAPER, reproduce  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -30,9 +30,8 @@ EXPECTED = {
 
 
 def _env():
-    # the package may be used from the source tree rather than installed
-    path = os.pathsep.join(p for p in (str(ROOT), os.environ.get("PYTHONPATH")) if p)
-    return os.environ | {"MPLBACKEND": "Agg", "PYTHONPATH": path}
+    # the package is installed (pip install -e .): no PYTHONPATH
+    return os.environ | {"MPLBACKEND": "Agg"}
 
 
 def _start(name, out, cwd):
