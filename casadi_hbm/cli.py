@@ -11,7 +11,6 @@ from __future__ import annotations
 import argparse
 import contextlib
 import io
-import json
 import os
 import signal
 import sys
@@ -21,10 +20,17 @@ import time
 
 import numpy as np
 
-from . import __version__, _interrupts
-from .bladed_disk import BladedDisk
+from . import __version__, _interrupts, plot
+from ._io import to_json
+from ._threads import limited
 from ._validate import check_int, check_real
+from .bladed_disk import F_RANGE_HZ, BladedDisk
+from .checks import run_frf, truncation_check, verify
+from .continuation import ContinuationOptions, caused_by_interrupt
 from .harmonics import NH_MAX, NT_MAX, check_nh_nt
+from .paper import reproduce
+from .stability import folds, is_stable
+from .study import CASE_FIELDS, load_grid, run_study
 from .system import check_contact_param
 
 
@@ -54,25 +60,9 @@ class Interrupted(Exception):
     """Ctrl-C/SIGTERM after a command saved what it had: reported in one line, exit status 130."""
 
 
-def _finite(v):
-    """JSON-safe: non-finite floats become null (json.dumps would write a bare NaN)."""
-    if isinstance(v, dict):
-        return {k: _finite(x) for k, x in v.items()}
-    if isinstance(v, (list, tuple)):
-        return [_finite(x) for x in v]
-    if isinstance(v, (bool, str)) or v is None:
-        return v
-    if isinstance(v, (int, np.integer)):
-        return int(v)
-    try:
-        f = float(v)
-    except (TypeError, ValueError):
-        return str(v)
-    return f if np.isfinite(f) else None
-
-
 def _json(out) -> str:
-    return json.dumps(_finite(out), allow_nan=False)
+    """One JSON line; non-finite floats are null (json.dumps would write a bare NaN)."""
+    return to_json(out)
 
 
 def _stage(args):
@@ -179,57 +169,6 @@ _SWITCH = {"auto": "auto", "on": True, "off": False}
 """The auto|on|off choices of --compile and --condense as the library's "auto"/True/False."""
 
 
-def run_frf(disk: BladedDisk, model="cyclic", nh=7, nt=256, fmin=545.0, fmax=556.0,
-            solver="pseudo", options=None, stability=False, compile=False, check_units=True):
-    """Build the residual and trace one frequency response of the bladed disk; returns
-    (branch, residual, build_s), the branch of an interrupted trace too (status
-    "interrupted").  ``compile``: True, False, or "auto" = generated C when the model has more
-    than one contact (the full model: 1.7x faster; the one-sector model gains 1.3x on a ~50 ms
-    response, less than its first compile of ~5-10 s; benchmarks/bench.py), if a compiler
-    works."""
-    from .continuation import TraceInterrupted, check_frequency_range, trace_frf
-    from .records import default_records
-    from .residual import HBMResidual
-    from .stability import stability_record
-    t0 = time.perf_counter()
-    res = HBMResidual(disk.system(model), nh=nh, nt=nt)
-    if compile is True or (compile == "auto" and len(res.system.contacts) > 1):
-        res.compile()
-    build = time.perf_counter() - t0
-    recs = default_records(res) + ([stability_record(res)] if stability else [])
-    if check_units:
-        check_frequency_range(res, res.system.p(), fmin, fmax, names=("--fmin", "--fmax"))
-    try:
-        br = trace_frf(res, res.system.p(), fmin, fmax, solver=solver, options=options,
-                       records=recs, check_units=False)
-    except TraceInterrupted as e:
-        br = e.branch
-    return br, res, build
-
-
-def truncation_check(disk, model, res, branch, nh_check=None):
-    """A-posteriori harmonic-truncation check of a traced response: the peak is re-solved with
-    ``nh_check`` harmonics (default max(33, 4 Nh + 5): for the Table 1 disk the stick-slip
-    transitions excite the root-disk modes at 8.5-15.4 kHz, harmonics up to ~28, and the time
-    integration agrees within 0.5 % from Nh = 31 on) by Newton from the padded solution, and
-    the relative change of the response measure is reported."""
-    from .records import max_amplitude
-    from .residual import HBMResidual
-    from .solve import solve_at
-    nh = res.layout.nh
-    nh_check = nh_check or max(33, 4 * nh + 5)
-    amp, f_pk, X, w = branch.peak("tip_amp_m")
-    hi = HBMResidual(disk.system(model), nh=nh_check, nt=max(256, 16 * nh_check))
-    nd = res.system.ndof
-    X0 = np.zeros((nd, hi.layout.ncoef))
-    X0[:, :res.layout.ncoef] = res.reshape(X)
-    sol = solve_at(hi, w, res.system.p(), x0=X0.ravel())
-    amp_hi = float(max_amplitude(hi, "tip")(sol.x, w, hi.system.p())) if sol.success else float("nan")
-    return {"check_nh": nh_check, "check_peak_amp_m": amp_hi,
-            "truncation_rel_err": amp / amp_hi - 1.0 if sol.success else float("nan"),
-            "check_converged": bool(sol.success)}
-
-
 def _write_frf_files(args, br):
     """The requested --csv/--save/--plot files, or none if the branch has no points (a failed
     trace must not replace an earlier result with an empty one).  Returns the paths written
@@ -244,7 +183,6 @@ def _write_frf_files(args, br):
     if args.save is not None:
         br.save(args.save)
     if args.plot is not None:
-        from . import plot
         title = f"{args.model} model, Nh = {args.nh}, Nt = {args.nt}"
         if br.status != "completed":
             title += f" ({br.status})"
@@ -258,7 +196,6 @@ def _write_frf_files(args, br):
 
 
 def _cmd_frf(args):
-    from .continuation import ContinuationOptions
     _check_frf_args(args)
     t0 = time.perf_counter()
     disk = BladedDisk(n0=args.n0, a0=args.a0, e0=args.e0)
@@ -267,7 +204,8 @@ def _cmd_frf(args):
                                condense=_SWITCH[args.condense])
     br, res, build = run_frf(disk, args.model, args.nh, args.nt, args.fmin, args.fmax,
                              args.solver, opts, stability=args.stability,
-                             compile=_SWITCH[args.compile], check_units=args.unit_check)
+                             compile=_SWITCH[args.compile], check_units=args.unit_check,
+                             names=("--fmin", "--fmax"))
     has_points = br.n_points > 0
     written, not_written = _write_frf_files(args, br)      # first: a later Ctrl-C keeps them
     if br.status == "interrupted":
@@ -285,7 +223,6 @@ def _cmd_frf(args):
            "unknowns": int(br.meta.get("unknowns", res.nx)),
            "newton_per_point": float(br.newton_iterations.mean()) if br.n_points else 0.0}
     if args.stability:
-        from .stability import folds, is_stable
         out["n_unstable"] = int((~is_stable(br)).sum())
         out["folds_hz"] = [float(br.freq_hz[i]) for i in folds(br)]
     if args.check and has_points:
@@ -394,49 +331,6 @@ def _cmd_robust_load(args):
     return 0
 
 
-VERIFY_CASES = ((600.0, 0.0), (1100.0, 0.0), (3000.0, 0.0), (1100.0, 500.0))
-
-
-def verify(quick=False, nh_list=(7, 33), steps_per_period=None, df_hz=1.0, progress=None):
-    """HBM (cyclic model) against a time integration of the FULL model (timesim.py) at the
-    Nh = 7 peak and +-df_hz around it, for N0 = 600, 1100, 3000 N and (1100 N, A0 = 500 N);
-    ``quick``: the 1100 N peak only, 512 steps per period.  ``progress``: None or a callable
-    taking a one-line message per case.  Returns the --json dict."""
-    from .continuation import ContinuationOptions, trace_frf
-    from .residual import HBMResidual
-    from .timesim import TimeOptions, compare
-    t0 = time.perf_counter()
-    disk = BladedDisk()
-    full = disk.system("full")
-    cases = VERIFY_CASES[1:2] if quick else VERIFY_CASES
-    steps = steps_per_period or (512 if quick else 2048)
-    opts = TimeOptions(steps_per_period=steps)
-    res = {nh: HBMResidual(disk.system("cyclic"), nh=nh, nt=max(256, 16 * nh)) for nh in nh_list}
-    rows = []
-    for i, (n0, a0) in enumerate(cases):
-        if progress:
-            progress(f"case {i + 1}/{len(cases)}: N0 = {n0:g} N, A0 = {a0:g} N (HBM trace, "
-                     f"then {len(nh_list)} x time integration of the full disk)")
-        r7 = res[nh_list[0]]
-        p = r7.system.p(N0=n0, A0=a0)
-        br = trace_frf(r7, p, 545.0, 556.0, options=ContinuationOptions(progress=False))
-        f_pk = br.peak("tip_amp_m")[1]
-        freqs = [f_pk] if quick else [f_pk - df_hz, f_pk, f_pk + df_hz]
-        ref = None
-        for nh in nh_list:
-            r = res[nh]
-            out = compare(full, r, r.system.p(N0=n0, A0=a0), freqs, options=opts,
-                          expand=lambda X, nh=nh: disk.expand_cyclic(X, nh), reference=ref)
-            ref = ref or [o["time_result"] for o in out]
-            for o in out:
-                rows.append({"n0": n0, "a0": a0, "nh": nh, "freq_hz": o["freq_hz"],
-                             "hbm_amp_m": o["hbm_amp_m"], "time_amp_m": o["time_amp_m"],
-                             "rel_err": o["rel_err"], "time_status": o["time_status"]})
-    by_nh = {str(nh): max(abs(r["rel_err"]) for r in rows if r["nh"] == nh) for nh in nh_list}
-    return {"max_rel_err": by_nh[str(nh_list[0])], "max_rel_err_by_nh": by_nh,
-            "steps_per_period": steps, "cases": rows, "wall_s": time.perf_counter() - t0}
-
-
 def _cmd_verify(args):
     try:
         nh_list = tuple(int(v) for v in args.nh.split(","))
@@ -461,7 +355,6 @@ def _cmd_verify(args):
 
 
 def _cmd_reproduce(args):
-    from .studies import reproduce
     if not args.out.strip():
         raise UserError("--out needs a folder path, got an empty one")
     if os.path.exists(args.out) and not os.path.isdir(args.out):
@@ -478,13 +371,11 @@ def _cmd_reproduce(args):
 
 def _varying(cases) -> list:
     """The Case fields that differ between the cases (what a progress line must show)."""
-    from .study import CASE_FIELDS
     return [f for f in CASE_FIELDS if len({getattr(c, f) for c in cases}) > 1]
 
 
 def _cmd_study(args):
     """Run a study grid (casadi_hbm.study); Ctrl-C/SIGTERM keep every finished case."""
-    from .study import load_grid, run_study
     cases, options = load_grid(args.grid)
     name = os.path.splitext(os.path.basename(args.grid))[0]
     out = args.out or os.path.join("out", "study", name)
@@ -608,7 +499,8 @@ def build_parser() -> argparse.ArgumentParser:
              "nodal diameter, with the contact removed (frictionless) and stuck (bonded).")
     m.add_argument("--nd", type=int, default=None,
                    help="only this nodal diameter, 0 to sectors/2 (default: all)")
-    m.add_argument("--sectors", type=int, default=30, help="number of sectors (blades), >= 3")
+    m.add_argument("--sectors", type=int, default=BladedDisk.n_sectors,
+                   help="number of sectors (blades), >= 3")
     _add_json(m)
     m.set_defaults(func=_cmd_modes)
 
@@ -617,16 +509,16 @@ def build_parser() -> argparse.ArgumentParser:
              "harmonic balance and continuation, and report its peak tip amplitude. Ctrl-C "
              "keeps the points traced so far in the --csv/--save/--plot files (status "
              "interrupted).")
-    f.add_argument("--n0", type=float, default=1100.0, help="static normal load N0, N, > 0")
-    f.add_argument("--a0", type=float, default=0.0,
+    f.add_argument("--n0", type=float, default=BladedDisk.n0, help="static normal load N0, N, > 0")
+    f.add_argument("--a0", type=float, default=BladedDisk.a0,
                    help="normal-load fluctuation amplitude A0, N, >= 0 (A0 > N0: the contact "
                         "separates for part of the period)")
-    f.add_argument("--e0", type=float, default=5.0, help="excitation amplitude E0, N, > 0")
+    f.add_argument("--e0", type=float, default=BladedDisk.e0, help="excitation amplitude E0, N, > 0")
     f.add_argument("--nh", type=int, default=7, help=f"retained harmonics Nh, 1 to {NH_MAX}")
     f.add_argument("--nt", type=int, default=256,
                    help=f"AFT time samples per period Nt, 2 Nh + 1 to {NT_MAX}")
-    f.add_argument("--fmin", type=float, default=545.0, help="start frequency, Hz")
-    f.add_argument("--fmax", type=float, default=556.0, help="end frequency, Hz, > --fmin")
+    f.add_argument("--fmin", type=float, default=F_RANGE_HZ[0], help="start frequency, Hz")
+    f.add_argument("--fmax", type=float, default=F_RANGE_HZ[1], help="end frequency, Hz, > --fmin")
     f.add_argument("--model", choices=("cyclic", "full"), default="cyclic",
                    help="cyclic: one sector (exact for the tuned disk); full: all sectors")
     f.add_argument("--solver", choices=("pseudo", "paper"), default="pseudo",
@@ -740,7 +632,6 @@ class _MuteAfterSignal(io.TextIOBase):
 
 
 def main(argv=None) -> int:
-    from ._threads import limited
     args = build_parser().parse_args(argv)
     # Ctrl-C and SIGTERM end a command in one line, status 130, partial results kept.  The
     # signal is also noted: an interrupt that a solver swallowed (CasADi turns one inside its
@@ -762,7 +653,6 @@ def main(argv=None) -> int:
         sys.stderr.write(interrupted())
         return 130
     except Exception as e:
-        from .continuation import caused_by_interrupt
         if _interrupts.noted() or caused_by_interrupt(e):
             sys.stderr.write(interrupted())
             return 130

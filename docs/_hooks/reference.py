@@ -39,7 +39,7 @@ MODULE_ORDER = (
     ("records", "Response measures along a branch"),
     ("bladed_disk", "The bladed disk of the paper"),
     ("mistuning", "Mistuning"),
-    ("study", "Design studies"),
+    ("study", "Parameter studies (grids of cases)"),
     ("timesim", "Time integration (verification)"),
     ("stability", "Stability"),
     ("optimize", "Damper design by optimisation"),
@@ -47,8 +47,12 @@ MODULE_ORDER = (
 )
 """Sections of the API page: (module, title), in the order a computation flows."""
 
-EXTRA = (("studies", "The paper's studies", ("reproduce", "fig2_harmonics", "fig3_normal_load",
-                                             "fig4_fluctuation")),)
+EXTRA = (("paper", "The paper's studies",
+          ("reproduce", "fig2_harmonics", "fig3_normal_load", "fig4_fluctuation")),
+         ("checks", "One response of the bladed disk and its checks",
+          ("run_frf", "truncation_check", "verify")),
+         ("residual_cache", "Built residuals, shared",
+          ("cached_residual", "compiles")))
 """Objects outside ``__all__`` that the tutorials use: (module, title, names)."""
 
 
@@ -169,7 +173,7 @@ def api_page() -> str:
     for mod, title, names in EXTRA:
         module = _import(f"casadi_hbm.{mod}")
         lines += [f"## {title}", "", f"Module `casadi_hbm.{mod}` (not exported from the "
-                  f"package; used by `casadi-hbm reproduce`): {_first_line(module)}", ""]
+                  f"package; used by the `casadi-hbm` commands): {_first_line(module)}", ""]
         lines += [f"::: casadi_hbm.{mod}.{n}\n" for n in names if hasattr(module, n)]
     return "\n".join(lines)
 
