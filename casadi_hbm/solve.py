@@ -11,8 +11,10 @@ import scipy.sparse.linalg as spla
 from ._threads import limit_blas
 from ._validate import check_array, check_int, check_real
 
-DENSE_LIMIT = 400
-"""Systems up to this size are factored densely (faster than sparse LU when tiny)."""
+DENSE_UNKNOWNS = 400
+"""Systems of up to this many unknowns are factored densely (faster than sparse LU when tiny)."""
+DENSE_LIMIT = DENSE_UNKNOWNS
+"""Former name of :data:`DENSE_UNKNOWNS` (residual, condense and continuation import it)."""
 
 
 _GETRF, _GETRS = sla.get_lapack_funcs(("getrf", "getrs"), dtype=np.float64)
@@ -38,7 +40,7 @@ def lin_solve(J, b):
 
     Returns None if J is singular."""
     try:
-        if J.shape[0] <= DENSE_LIMIT or not sp.issparse(J):
+        if J.shape[0] <= DENSE_UNKNOWNS or not sp.issparse(J):
             Jd = J.toarray() if sp.issparse(J) else np.asarray(J, dtype=float)
             return dense_lu(Jd)(b)
         return spla.splu(sp.csc_matrix(J)).solve(b)

@@ -17,7 +17,7 @@ enforced at the end of every step:
     Keff x_{n+1} + B^T f_{n+1} (+ cubic) = fe(t_{n+1}) + M (c0 x_n + c1 v_n + a_n) + C (c2 x_n + v_n)
     Keff = K + c2 C + c0 M,   c0 = 4/h^2, c1 = 4/h, c2 = 2/h,
 
-with Keff factorised once (scipy ``splu``; up to DENSE_LIMIT DOFs the products
+with Keff factorised once (scipy ``splu``; up to DENSE_DOFS DOFs the products
 ``Keff^-1 [M, C]`` are formed once from that factorisation, so a step costs one
 matrix-vector product).  The state is carried as ``p = c0 x + c1 v + a`` and
 ``q = c2 x + v``: the right-hand side is ``M p + C q + fe`` and the update
@@ -73,8 +73,8 @@ from ._validate import check_array, check_int, check_real
 from .harmonics import HarmonicLayout, basis
 from .system import MechanicalSystem
 
-DENSE_LIMIT = 2000
-"""Systems up to this many DOFs use the dense inverse of Keff (formed once from its LU)."""
+DENSE_DOFS = 2000
+"""Systems of up to this many DOFs use the dense inverse of Keff (formed once from its LU)."""
 
 STATUSES = ("steady", "max_periods", "not_finite")
 
@@ -384,7 +384,7 @@ class _Model:
         n = self.n = system.ndof
         self.lu = spla.splu(sp.csc_matrix(K + self.c2 * C + self.c0 * M))
         self.Mlu = spla.splu(sp.csc_matrix(M))
-        self.dense = n <= DENSE_LIMIT
+        self.dense = n <= DENSE_DOFS
         # forcing fe(t) = Fq @ g(t), g = [cos(h w t) | sin(h w t)] per forcing
         cols, hs, kinds = [], [], []
         for fo in system.forcing:
