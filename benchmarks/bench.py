@@ -19,7 +19,7 @@ Sections (all ratios are measured in the same run):
 
 Timings are the median of several repeats (the machine is shared and noisy).
 
-    PYTHONPATH=. python benchmarks/bench.py [--out out/bench] [--quick] [--no-compile]
+    python benchmarks/bench.py [--out out/bench] [--quick] [--no-compile]
                                             [--compile-scaling] [--no-pyharm]
 """
 from __future__ import annotations
@@ -56,12 +56,6 @@ _early_blas_threads(sys.argv[1:])
 
 import numpy as np  # noqa: E402
 import scipy.sparse as sp_  # noqa: E402
-
-HERE = Path(__file__).resolve().parent
-ROOT = HERE.parent
-if str(ROOT) not in sys.path:
-    sys.path.insert(0, str(ROOT))
-
 import casadi as ca  # noqa: E402
 
 import casadi_hbm as ch  # noqa: E402
@@ -831,8 +825,7 @@ def child_memory(args):
 
 def run_child(argv, timeout):
     """Run this script as a child; returns (last JSON line as dict or None, stderr tail, wall)."""
-    env = dict(os.environ)
-    env["PYTHONPATH"] = str(ROOT) + os.pathsep + env.get("PYTHONPATH", "")
+    env = dict(os.environ)             # the child imports the installed package, as this one
     t0 = now()
     try:
         proc = subprocess.run([sys.executable, str(Path(__file__).resolve()), *argv], capture_output=True,

@@ -21,8 +21,8 @@ agreement_wide.csv, time_convergence.csv, harmonic_map.csv (harmonic -> nodal di
 root-disk natural frequencies), summary.json (worst error per configuration, the smallest Nh
 within --threshold, runtimes).
 
-    PYTHONPATH=. python benchmarks/verify_time.py --seed-check --jobs 2 --out OUT
-    PYTHONPATH=. python benchmarks/verify_time.py --reuse-time OUT --configs 7:256,33:528 --out OUT2
+    python benchmarks/verify_time.py --seed-check --jobs 2 --out OUT
+    python benchmarks/verify_time.py --reuse-time OUT --configs 7:256,33:528 --out OUT2
 """
 from __future__ import annotations
 

@@ -44,8 +44,8 @@ a0 = 300.0
 
 
 def _env():
-    path = os.pathsep.join(p for p in (str(ROOT), os.environ.get("PYTHONPATH")) if p)
-    return os.environ | {"PYTHONPATH": path, "OPENBLAS_NUM_THREADS": "1"}
+    # the package is installed (pip install -e .): no PYTHONPATH
+    return os.environ | {"OPENBLAS_NUM_THREADS": "1"}
 
 
 def _cases():
