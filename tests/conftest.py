@@ -24,6 +24,31 @@ def jenkins_oscillator(m=1.0, c=0.5, k=1e4, kx=5e4, mu=0.3, n0=10.0, a0=0.0, f=5
         params={"kx": kx, "mu": mu, "N0": n0, "A0": a0, "E0": f})
 
 
+SLOW_ELSEWHERE = {
+    "test_optimal_load_study_script_quick": "studies/optimal_load.py as a script",
+    "test_verify_time_benchmark_quick": "benchmarks/verify_time.py as a script",
+}
+"""Slow tests (``-m slow``; deselected by default, pyproject ``addopts``) in modules other
+developers edit concurrently, marked here by name rather than by a decorator in their file; the
+others carry ``@pytest.mark.slow``.  A script's run is slow and not needed in every run: the
+library functions it calls have their own tests."""
+
+
+@pytest.hookimpl(tryfirst=True)                 # before -m deselects anything
+def pytest_collection_modifyitems(config, items):
+    found = set()
+    for item in items:
+        name = getattr(item, "originalname", None) or item.name
+        if name in SLOW_ELSEWHERE:
+            item.add_marker(pytest.mark.slow)
+            found.add(name)
+    tests = os.path.dirname(os.path.abspath(__file__))
+    whole = all(os.path.abspath(str(a).split("::")[0]) == tests for a in config.args)
+    if whole and set(SLOW_ELSEWHERE) - found:      # a renamed test would silently turn default
+        raise pytest.UsageError(f"tests/conftest.py SLOW_ELSEWHERE names no test: "
+                                f"{sorted(set(SLOW_ELSEWHERE) - found)}")
+
+
 @pytest.fixture(scope="session")
 def disk():
     return BladedDisk()

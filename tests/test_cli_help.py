@@ -118,6 +118,7 @@ def test_frf_stability_in_text_mode(tmp_path):
     assert "folds" in line
 
 
+@pytest.mark.slow
 def test_robust_load_says_its_worst_scenario_and_price(tmp_path):
     p = run_cli(["robust-load", "--n-a0", "2", "--delta", "20", "--nh", "3", "--nt", "64"],
              tmp_path)
@@ -148,6 +149,7 @@ def test_study_progress_shows_every_varying_input(tmp_path):
     assert all("nan" not in ln for ln in lines)
 
 
+@pytest.mark.slow
 def test_reproduce_summary_says_full_settings(tmp_path):
     """summary.md names the settings, not "full" alone (which reads as the full model)."""
     from casadi_hbm.paper import markdown

@@ -203,10 +203,12 @@ def run_page(tmp_path_factory):
 
 
 @pytest.mark.parametrize("page", PAGES)
+@pytest.mark.slow
 def test_page_code_runs(page, run_page):
     run_page(page)
 
 
+@pytest.mark.slow
 def test_mistuning_study_on_dask(run_page):
     pytest.importorskip("distributed")
     page = "tutorials/mistuning.md"

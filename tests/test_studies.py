@@ -52,6 +52,7 @@ def _finish(name, out, proc):
     return data
 
 
+@pytest.mark.slow
 def test_study_scripts_quick(tmp_path):
     # Figs. 2 and 3 side by side; Fig. 4 then runs in Fig. 3's directory and takes its optimum
     out2, out3 = tmp_path / "fig2", tmp_path / "fig3"
