@@ -79,7 +79,8 @@ def test_frf_interrupted_keeps_its_points(tmp_path, sig):
 
 @pytest.mark.parametrize("args, ready", [
     (["optimize-load"], "Ipopt"),
-    (["robust-load", "--n-a0", "2"], "Ipopt"),
+    # robust-load is interrupted in every run by test_robust_load_sigterm_is_not_a_solver_failure
+    pytest.param(["robust-load", "--n-a0", "2"], "Ipopt", marks=pytest.mark.slow),
     (["verify", "--quick"], "case 1/1"),
     (["reproduce", "--quick", "--out", "rep"], "Fig. 3"),
 ])
