@@ -118,6 +118,7 @@ def test_frf_stability_in_text_mode(tmp_path):
     assert "folds" in line
 
 
+@pytest.mark.slow
 def test_robust_load_says_its_worst_scenario_and_price(tmp_path):
     p = run_cli(["robust-load", "--n-a0", "2", "--delta", "20", "--nh", "3", "--nt", "64"],
              tmp_path)
@@ -148,14 +149,15 @@ def test_study_progress_shows_every_varying_input(tmp_path):
     assert all("nan" not in ln for ln in lines)
 
 
+@pytest.mark.slow
 def test_reproduce_summary_says_full_settings(tmp_path):
     """summary.md names the settings, not "full" alone (which reads as the full model)."""
-    from casadi_hbm.studies import _markdown
+    from casadi_hbm.paper import markdown
     p = run_cli(["reproduce", "--quick", "--out", "rep"], tmp_path)
     assert p.returncode == 0, p.stderr
     md = (tmp_path / "rep" / "summary.md").read_text()
     assert "Settings: quick (reduced) settings;" in md
     summary = json.loads((tmp_path / "rep" / "summary.json").read_text())
     summary["settings"]["quick"] = False
-    assert "Settings: full settings;" in _markdown(summary)
+    assert "Settings: full settings;" in markdown(summary)
     assert p.stderr == ""                           # no progress lines when not a terminal
