@@ -47,6 +47,7 @@ from ._io import atomic_path, atomic_write, jsonable, write_json
 from ._threads import limit_blas
 from .bladed_disk import F_RANGE_HZ, TIP, BladedDisk
 from .continuation import ContinuationOptions, trace_frf
+from .laws import normal_load
 from .records import harmonic_amplitudes, hysteresis
 from .residual import HBMResidual
 from .residual_cache import cached_residual
@@ -334,7 +335,7 @@ def fig4_fluctuation(out_dir, quick: bool = False, n0_opt: float | None = None) 
         r.branch.to_csv(out / f"fig4_frf_a0_{a0:g}.csv")
         anomalies += r.anomalies(f"fig4 A0={a0:g} N")
         # separation check on the AFT samples of every contact (Eq. 19, N <= 0: no force)
-        n_min = min(float(np.min(n0 + a0_ * np.cos(theta + ph)))
+        n_min = min(float(np.min(normal_load(n0, a0_, ph, theta)))
                     for _, _, n0, a0_, ph in res.system.contact_values(p))
         rows.append({"a0": a0, "peak_amp_m": r.amp, "peak_freq_hz": r.freq,
                      "min_normal_load_n": n_min,
