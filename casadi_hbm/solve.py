@@ -1,7 +1,7 @@
 """Newton's method at a fixed frequency on the sparse HBM Jacobian."""
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import scipy.linalg as sla
@@ -46,49 +46,91 @@ def lin_solve(J, b):
         return None
 
 
+NEWTON_STATUSES = ("converged", "max_iter", "not_finite", "singular", "diverged")
+"""``status`` of a :class:`NewtonResult`; only ``converged`` is a success."""
+
+
 @dataclass
 class NewtonResult:
+    """The outcome of :func:`newton` (scipy's vocabulary: ``success``, ``status``, ``message``
+    and the counters ``nfev``, ``nfact``)."""
+
     x: np.ndarray
     """Solution (the last iterate if not converged)."""
     success: bool
     iterations: int
+    """Newton iterations (steps) taken."""
     residual_norm: float
-    """||R||_2 / r_scale at x."""
+    """The norm tested against ``tol`` at x (default ||R||_2 / r_scale)."""
     message: str
+    status: str = "converged"
+    """One of ``NEWTON_STATUSES``."""
+    nfev: int = 0
+    """Residual (with Jacobian) evaluations, backtracking trials included."""
+    nfact: int = 0
+    """Linear solves with a new Jacobian (factorisations)."""
+    jac: object = field(default=None, repr=False, compare=False)
+    """The Jacobian at x, as ``fun_jac`` returned it (reused by the continuation's tangent)."""
 
 
-def newton(fun_jac, x0, r_scale=1.0, tol=1e-9, max_iter=50, max_backtracks=8):
-    """Damped Newton on R(x) = 0 with ``fun_jac(x) -> (R, J)``.
+def newton(fun_jac, x0, r_scale=1.0, tol=1e-9, max_iter=50, max_backtracks=8, *,
+           linear_solve=None, norm=None, converged=None, max_growth=None,
+           decrease=1e-4) -> NewtonResult:
+    """Damped Newton on R(x) = 0 with ``fun_jac(x) -> (R, J)``: the one Newton loop of the
+    package (fixed-frequency solves, the continuation's bordered corrector, and any square
+    system such as the optimisation's resonance conditions).
 
-    Converged when ``||R||_2 <= tol * r_scale``.  Backtracking halves the step while the
-    residual norm grows (the exact Jenkins Jacobian makes full steps terminate once the
-    stick/slip pattern settles; halving guards the first iterations)."""
+    Converged when ``norm(R) <= tol`` and, if given, ``converged(R, norm(R), previous norm)``
+    (e.g. the arc-length condition, or a roundoff-floor test); ``norm`` defaults to
+    ``||R||_2 / r_scale``.  Each step ``dx = linear_solve(J, -R)`` (default :func:`lin_solve`;
+    None means singular) is halved while the norm does not fall by ``decrease * t`` (Armijo),
+    at most ``max_backtracks`` times, the last trial taken anyway (the exact Jenkins Jacobian
+    makes full steps terminate once the stick/slip pattern settles; halving guards the first
+    iterations); ``max_backtracks=0`` takes full steps.  ``max_growth``: give up (status
+    ``diverged``) when the norm exceeds ``max_growth * max(smallest norm so far, 1)``.
+    Every trial point is evaluated with its Jacobian, so an accepted trial costs nothing more.
+    """
     tol = check_real("tol", tol, lo=0, lo_open=True)
     max_iter = check_int("max_iter", max_iter, lo=1)
+    linear_solve = lin_solve if linear_solve is None else linear_solve
+    if norm is None:
+        def norm(R):
+            return np.linalg.norm(R) / r_scale
     x = np.array(x0, dtype=float)
     R, J = fun_jac(x)
-    nr = np.linalg.norm(R) / r_scale
+    nfev, nfact = 1, 0
+    nr = norm(R)
+    best, prev = nr, np.inf
+
+    def result(success, it, status, message):
+        return NewtonResult(x, success, it, nr, message, status, nfev, nfact, J)
+
     for it in range(max_iter + 1):
         if not np.isfinite(nr):
-            return NewtonResult(x, False, it, nr, "residual is not finite")
-        if nr <= tol:
-            return NewtonResult(x, True, it, nr, "converged")
+            return result(False, it, "not_finite", "residual is not finite")
+        if max_growth is not None and nr > max_growth * max(best, 1.0):
+            return result(False, it, "diverged", f"the residual grew to {nr:.3g}")
+        best = min(best, nr)
+        if nr <= tol and (converged is None or converged(R, nr, prev)):
+            return result(True, it, "converged", "converged")
         if it == max_iter:
             break
-        dx = lin_solve(J, -R)
+        dx = linear_solve(J, -R)
+        nfact += 1
         if dx is None or not np.all(np.isfinite(dx)):
-            return NewtonResult(x, False, it, nr, "singular Jacobian")
+            return result(False, it, "singular", "singular Jacobian")
         t = 1.0
         for _ in range(max_backtracks + 1):
             xn = x + t * dx
             Rn, Jn = fun_jac(xn)
-            nrn = np.linalg.norm(Rn) / r_scale
-            if np.isfinite(nrn) and nrn < nr * (1 - 1e-4 * t) or t < 2 ** -max_backtracks:
+            nfev += 1
+            nrn = norm(Rn)
+            if np.isfinite(nrn) and nrn < nr * (1 - decrease * t) or t < 2 ** -max_backtracks:
                 break
             t *= 0.5
-        x, R, J, nr = xn, Rn, Jn, nrn
-    return NewtonResult(x, False, max_iter, nr,
-                        f"no convergence in {max_iter} iterations (||R||/scale = {nr:.3g})")
+        x, R, J, prev, nr = xn, Rn, Jn, nr, nrn
+    return result(False, max_iter, "max_iter",
+                  f"no convergence in {max_iter} iterations (||R||/scale = {nr:.3g})")
 
 
 @limit_blas
