@@ -9,9 +9,11 @@ from .solve import solve_at
 from .results import Branch, Peak
 from .records import (Measure, Record, harmonic_amplitudes, hysteresis, max_amplitude,
                       measure)
-from .continuation import (ContinuationOptions, IterationStepRule, SecantPredictor,
+from .continuation import (ArcLengthLagrange, ContinuationOptions, FRFProblem,
+                           IterationStepRule, PseudoArclength, SecantPredictor,
                            TangentPredictor, Tracer, check_frequency_range,
                            natural_frequencies_hz, trace_frf)
+from .peaks import refine_peak
 from .bladed_disk import BladedDisk
 from .mistuning import blade_amplitudes, magnification_factor, worst_blade
 from .study import (Case, StudyResult, case_grid, case_id, load_grid, read_table, run_case,
@@ -25,6 +27,7 @@ __all__ = ["HarmonicLayout", "Contact", "CubicSpring", "Forcing", "MechanicalSys
            "jenkins_time", "HBMResidual", "CondensedResidual", "condense", "solve_at", "Branch", "Peak", "Record", "Measure", "measure", "max_amplitude",
            "harmonic_amplitudes", "hysteresis", "ContinuationOptions", "IterationStepRule",
            "SecantPredictor", "TangentPredictor", "Tracer", "trace_frf", "check_frequency_range",
+           "FRFProblem", "PseudoArclength", "ArcLengthLagrange", "refine_peak",
            "natural_frequencies_hz", "BladedDisk",
            "optimal_load", "robust_load", "peak_sensitivity", "OptimalLoadResult",
            "RobustLoadResult", "PeakSensitivity", "TimeOptions", "TimeResult", "compare",

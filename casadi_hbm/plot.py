@@ -37,13 +37,26 @@ def _finish(plt, ax, own, path, title, labels):
 def frf(branches, labels=None, record="tip_amp_m", scale=1e3, ylabel="max tip amplitude (mm)",
         ax=None, path=None, title=None, peaks=True):
     """Frequency responses of several branches on one axis.  Without ``ax`` a figure is made,
-    saved to ``path`` and closed (returns None); with ``ax`` it draws there and returns it."""
+    saved to ``path`` and closed (returns None); with ``ax`` it draws there and returns it.
+
+    Plotting never solves: each branch is drawn through its points.  ``peaks``: True marks
+    each branch's best point, False none, or a sequence with one entry per branch, each a
+    :class:`~casadi_hbm.results.Peak` (e.g. ``branch.peak()``, refined between points), a
+    ``(value, f_hz)`` pair, or None (no mark)."""
     plt = pyplot()
     own = ax is None
     if own:
         fig, ax = plt.subplots(figsize=(6.4, 4.2))
     labels = labels or [None] * len(branches)
-    for b, lab in zip(branches, labels):
+    if peaks is True or peaks is False or peaks is None:
+        marks = [(b.peak(record, refine=False)[:2] if peaks and b.n_points else None)
+                 for b in branches]
+    else:
+        marks = [None if m is None else tuple(m)[:2] for m in peaks]
+        if len(marks) != len(branches):
+            raise ValueError(f"peaks must have one entry per branch ({len(branches)}), got "
+                             f"{len(marks)}")
+    for b, lab, mark in zip(branches, labels, marks):
         y = scale * np.asarray(b.records[record])
         if "max_real_floquet" in b.records:          # stable solid, unstable dashed
             from .stability import is_stable
@@ -54,8 +67,8 @@ def frf(branches, labels=None, record="tip_amp_m", scale=1e3, ylabel="max tip am
             ax.plot(b.freq_hz, np.where(~uns, y, np.nan), "--", lw=1.3, color=line.get_color())
         else:
             line, = ax.plot(b.freq_hz, y, label=lab, lw=1.3)
-        if peaks and b.n_points > 2:
-            v, f, _, _ = b.peak(record)
+        if mark is not None:
+            v, f = mark
             ax.plot([f], [scale * v], "o", ms=3, color=line.get_color())
     ax.set_xlabel("excitation frequency (Hz)")
     ax.set_ylabel(ylabel)

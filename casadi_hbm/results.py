@@ -61,7 +61,7 @@ def versions() -> dict:
             "scipy": scipy.__version__}
 
 
-def _utc_now() -> str:
+def utc_now() -> str:
     return datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")
 
 
@@ -90,8 +90,11 @@ class Branch:
     """Settings of the run: solver, nh, nt, system, p (parameters by name), measure (the
     default measure of ``peak``), scales, tol, condensed, versions, timestamp_utc."""
     wall_s: float = float("nan")
-    tracer: object = field(default=None, repr=False, compare=False)
-    """The continuation object that traced it (gives ``peak`` its refinement); not saved."""
+    problem: object = field(default=None, repr=False, compare=False)
+    """The :class:`~casadi_hbm.continuation.FRFProblem` it was traced from (residual,
+    parameters, range, records), so that ``peak()`` can refine between points; not a solver.
+    Neither saved nor pickled (a loaded or unpickled branch has None: pass ``problem=`` to
+    ``peak``)."""
     Z: np.ndarray | None = None
     """(npoints, nz) contact coordinates, the unknowns of a condensed trace (else None)."""
 
@@ -99,10 +102,27 @@ class Branch:
         if self.status not in STATUSES:
             raise ValueError(f"status = {self.status!r} is not allowed; allowed {STATUSES}")
 
+    def __getstate__(self):
+        # plain data only: the problem holds the residual (CasADi functions, compiled code)
+        state = self.__dict__.copy()
+        state["problem"] = None
+        return state
+
+    @property
+    def success(self) -> bool:
+        """True only if the whole requested frequency range was traced (status completed)."""
+        return self.status == "completed"
+
     @property
     def converged(self) -> bool:
-        """True only if the whole requested frequency range was traced."""
-        return self.status == "completed"
+        """The same as :attr:`success` (the former name)."""
+        return self.success
+
+    @property
+    def counters(self) -> dict:
+        """Work of the trace: ``residual_evaluations``, ``factorizations``,
+        ``newton_iterations`` (``meta["counters"]``; empty for a branch saved before them)."""
+        return dict(self.meta.get("counters", {}))
 
     @property
     def freq_hz(self) -> np.ndarray:
@@ -137,29 +157,34 @@ class Branch:
                 return name
         return m[0] if m else None
 
-    def _measure(self, measure):
-        """(name, values, bound record or None) of a measure given by name or Record."""
+    def resolve_measure(self, measure=None, problem=None):
+        """(name, values per point, bound record or None) of a measure given by name (default
+        :attr:`default_measure`) or as a ``casadi_hbm.measure(...)``; the record is the
+        problem's (``problem`` or :attr:`problem`), None without one.  A measure the branch
+        does not record is computed from the points' X (needs the problem)."""
+        problem = self.problem if problem is None else problem
         name = getattr(measure, "name", measure)
         if name is None:
             name = self.default_measure
             if name is None:
                 raise ValueError("the branch has no scalar measure; trace it with "
                                  "measure=casadi_hbm.measure(...)")
-        tr = self.tracer
-        rec = next((r for r in getattr(tr, "records", ()) if r.name == name), None)
+        rec = None if problem is None else problem.record(name)
         if name in self.records:
             vals = np.asarray(self.records[name])
             if vals.ndim != 1:
                 raise ValueError(f"record {name!r} is not scalar per point (shape "
                                  f"{vals.shape[1:]} per point); scalar measures: "
                                  f"{self.measures}")
+            if rec is None and problem is not None and hasattr(measure, "bind"):
+                rec = measure.bind(problem.full)
             return name, vals, rec
         if not isinstance(name, str):
             raise ValueError(f"measure must be a record name or a casadi_hbm.measure(...), got "
                              f"{measure!r}")
-        if hasattr(measure, "bind") and tr is not None:      # computed from the points' X
-            rec = measure.bind(tr.full)
-            vals = np.array([float(rec(X, w, tr.p)) for X, w in zip(self.X, self.omega)])
+        if hasattr(measure, "bind") and problem is not None:   # computed from the points' X
+            rec = measure.bind(problem.full)
+            vals = np.array([float(rec(X, w, problem.p)) for X, w in zip(self.X, self.omega)])
             return name, vals, rec
         hint = ""
         if name in RENAMED_RECORDS:
@@ -168,59 +193,33 @@ class Branch:
                          f"measures are {self.measures}")
 
     @limit_blas
-    def peak(self, measure=None, refine: bool = True) -> Peak:
+    def peak(self, measure=None, refine: bool = True, problem=None) -> Peak:
         """The largest value of a scalar measure along the whole branch, as a :class:`Peak`
         ``(value, f_hz, X, omega)``.
 
         ``measure`` is a record name (default: :attr:`default_measure`) or a
         ``casadi_hbm.measure(...)`` (computed from the points' X if the branch does not hold
-        it; needs the tracer).  With ``refine`` (and the tracer attached: a loaded branch has
-        none) the maximum is located between points, each trial a corrected solution on the
-        branch (``Tracer.refine_peak``): first around the best point, then in every gap between
-        points where the measure could exceed the best so far (:func:`gap_bounds`, a slope
-        bound of twice the steepest neighbouring slope), outside the bands searched already,
-        highest bound first; such a gap is first screened by a few bisections and searched in
-        full only if it still could; the largest wins (a best point at an end of the range is
-        not searched around, its gap is).  Without refinement the best point is returned.
-        A hump that lies wholly inside one gap is found only if the gap's arc or slopes
-        betray it: the bound uses the points alone."""
-        name, vals, rec = self._measure(measure)
+        it; needs the problem).  With ``refine`` and a problem (``problem``: the
+        :class:`~casadi_hbm.continuation.FRFProblem` or the residual the branch was traced
+        with; default :attr:`problem`, which a trace attaches and a loaded or unpickled branch
+        lacks) the maximum is located between points by
+        :func:`casadi_hbm.peaks.refine_peak`; without, the best point is returned."""
+        given = problem is not None
+        problem = self.problem if problem is None else problem
+        if problem is not None and not hasattr(problem, "record"):      # a residual
+            from .continuation import FRFProblem
+            problem = FRFProblem.for_branch(problem, self, measure=measure)
+        name, vals, rec = self.resolve_measure(measure, problem)
         if vals.size == 0:
             raise ValueError("the branch has no points")
         k = int(np.nanargmax(vals))
-        best = self._point_peak(vals, k)
-        n = vals.size
-        if not (refine and self.tracer is not None and rec is not None and n >= 3):
-            return best
-        tr = self.tracer
-        band = tr.peak_band(self)
-        covered = np.zeros(n - 1, bool)       # gaps searched already
-
-        def refine(i):
-            lo, hi = tr._peak_window(self, i, band)
-            covered[lo:hi] = True
-            return tr.refine_peak(self, rec, i)
-
-        if 0 < k < n - 1:
-            best = max(best, refine(k), key=lambda q: q.value)
-        # every other gap between points where the measure could exceed the best so far
-        # (gap_bounds: arithmetic only), highest bound first: screened by a few bisections,
-        # searched in full around its higher end only if it still could
-        v = np.where(np.isfinite(vals), vals, -np.inf)
-        bound = gap_bounds(v, self.omega, self.s)
-        for g in np.argsort(-bound, kind="stable"):
-            if bound[g] <= best.value:
-                break
-            if covered[g]:
-                continue
-            covered[g] = True
-            pk, could = tr._screen(self, rec, g, best.value)
-            if could:
-                i = int(np.clip(g if v[g] >= v[g + 1] else g + 1, 1, n - 2))
-                pk = max([q for q in (pk, refine(i)) if q is not None], key=lambda q: q.value)
-            if pk is not None and pk.value > best.value:
-                best = pk
-        return best
+        if refine and given and rec is None:
+            raise ValueError(f"measure {name!r} is not a record of the problem given; pass it "
+                             "as measure=casadi_hbm.measure(...) to refine it")
+        if not (refine and rec is not None and vals.size >= 3):
+            return self._point_peak(vals, k)
+        from .peaks import refine_peak      # the solver's side: results.py imports no solver
+        return refine_peak(self, problem, measure)
 
     def _point_peak(self, vals, k) -> Peak:
         return Peak(float(vals[k]), float(self.freq_hz[k]), self.X[k].copy(),
@@ -242,13 +241,15 @@ class Branch:
         parameters by name, nh, nt, solver, versions, timestamp (what ``save`` and the CSV
         sidecar hold)."""
         m = self.meta
-        out = {"status": self.status, "converged": self.converged, "message": self.message,
+        out = {"status": self.status, "success": self.success, "converged": self.converged,
+               "message": self.message,
                "f_range_hz": [float(v) for v in self.f_range_hz], "n_points": self.n_points,
                "parameters": m.get("p", {}), "nh": m.get("nh"), "nt": m.get("nt"),
                "solver": m.get("solver"), "system": m.get("system"),
                "default_measure": self.default_measure, "condensed": m.get("condensed"),
                "tol": m.get("tol"), "wall_s": _json_float(self.wall_s),
-               "versions": m.get("versions", {}), "timestamp_utc": m.get("timestamp_utc")}
+               "versions": m.get("versions", {}), "timestamp_utc": m.get("timestamp_utc"),
+               "counters": m.get("counters", {})}
         return json.loads(json.dumps(out, default=_json_default))
 
     # -- persistence --------------------------------------------------------------------------
@@ -261,7 +262,7 @@ class Branch:
             arrays["Z"] = self.Z
         head = {"format": "casadi_hbm.Branch", "version": 2, "status": self.status,
                 "message": self.message, "f_range_hz": list(map(float, self.f_range_hz)),
-                "meta": self.meta, "wall_s": self.wall_s, "saved_utc": _utc_now(),
+                "meta": self.meta, "wall_s": self.wall_s, "saved_utc": utc_now(),
                 "saved_by": versions()}
         with open(path, "wb") as fh:      # a file object: numpy must not append ".npz"
             np.savez_compressed(fh, omega=self.omega, X=self.X, s=self.s, ds=self.ds,
@@ -274,7 +275,7 @@ class Branch:
     def load(cls, path) -> "Branch":
         """A branch written by ``save`` (also version-1 files: ``f_range`` and the records
         ``tip_amp``/``blade_amp`` are read as ``f_range_hz``, ``tip_amp_m``/``blade_amp_m``).
-        It has no tracer: ``peak`` returns the best point."""
+        It has no problem: ``peak`` returns the best point unless given ``problem=``."""
         try:
             with np.load(path, allow_pickle=False) as z:
                 head = json.loads(str(z["header"]))
@@ -336,7 +337,7 @@ class Branch:
         omitted = {k: list(np.shape(v)[1:]) for k, v in self.records.items()
                    if k not in cols and not any(c.startswith(k + "_") for c in cols)}
         meta = {"format": "casadi_hbm.Branch.csv", "csv": Path(path).name} | self.metadata() \
-            | {"columns": desc, "omitted_records": omitted, "written_utc": _utc_now()}
+            | {"columns": desc, "omitted_records": omitted, "written_utc": utc_now()}
         side.write_text(json.dumps(meta, indent=1, default=_json_default) + "\n")
         return side
 
@@ -355,7 +356,7 @@ def gap_bounds(v, w, s, safety=GAP_SAFETY):
     stick/slip sawtooth), the latter only where the frequency is monotone over those three
     gaps (not at a fold).  A gap with an end that is not finite gets -inf (its neighbours'
     slopes then come from their other sides).  Used by ``Branch.peak`` over the branch's
-    points and by ``Tracer.refine_peak`` over its trials."""
+    points and by ``peaks.refine_near`` over its trials."""
     v = np.asarray(v, float)
     w = np.asarray(w, float)
     s = np.asarray(s, float)

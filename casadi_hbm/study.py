@@ -319,7 +319,7 @@ def _trace(case, options, compile):
         amp, f_pk, X, w = br.peak("tip_amp_m")
         out.update(peak_amp_m=float(amp), peak_freq_hz=float(f_pk),
                    peak_at_end=k in (0, br.n_points - 1), worst_blade=worst_blade(recs[1](X, w, p)))
-    return out, replace(br, tracer=None), build_s
+    return out, br, build_s
 
 
 def _tuned_peak(case, options, compile):

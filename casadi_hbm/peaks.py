@@ -1,0 +1,340 @@
+"""Peak refinement: the maximum of a response measure along a traced branch, located between
+its points by corrected solutions on the branch.
+
+A function of the branch (plain data: points, records, the continuation's scales in
+``branch.meta``) and of the problem it was traced from (:class:`~casadi_hbm.continuation.
+FRFProblem`: the residual, parameters and records), so a saved, loaded or unpickled branch is
+refined as well as one straight from a trace once its problem is given again.
+``Branch.peak()`` calls :func:`refine_peak` with the problem the trace attached to the branch.
+"""
+from __future__ import annotations
+
+import numpy as np
+from scipy.optimize import minimize_scalar
+
+from ._threads import limit_blas
+from .continuation import BorderedCorrector, FRFProblem, lagrange
+from .results import Peak, gap_bounds
+
+WINDOW_FRACTION = 5e-3
+"""Half-width of the band scanned around a peak, as a fraction of the range."""
+
+
+def peak_band(branch, window_fraction=WINDOW_FRACTION) -> float:
+    """Half-width (rad/s) of the frequency band one :func:`refine_near` scans."""
+    return window_fraction * float(branch.meta["omega_scale"])
+
+
+def as_problem(branch, problem=None) -> FRFProblem:
+    """The problem to refine ``branch`` with: ``problem`` (an :class:`FRFProblem`, or the
+    residual the branch was traced with, rebuilt by :meth:`FRFProblem.for_branch`), else the
+    problem the trace attached to the branch (``branch.problem``)."""
+    if problem is None:
+        problem = branch.problem
+    if problem is None:
+        raise ValueError("refining a peak needs the branch's problem: pass problem= (the "
+                         "FRFProblem or the residual it was traced with); a loaded or unpickled "
+                         "branch does not keep it")
+    if not isinstance(problem, FRFProblem):
+        problem = FRFProblem.for_branch(problem, branch)
+    return problem
+
+
+@limit_blas
+def refine_peak(branch, problem=None, measure=None) -> Peak:
+    """The largest value of a scalar measure along the whole branch, located between points,
+    as a :class:`~casadi_hbm.results.Peak` ``(value, f_hz, X, omega)``.
+
+    ``problem``: see :func:`as_problem` (default: ``branch.problem``).  ``measure``: a record
+    name (default ``branch.default_measure``) or a ``casadi_hbm.measure(...)``.  Each trial is
+    a corrected solution on the branch (:func:`refine_near`): first around the best point, then
+    in every gap between points where the measure could exceed the best so far
+    (:func:`~casadi_hbm.results.gap_bounds`, a slope bound of twice the steepest neighbouring
+    slope), outside the bands searched already, highest bound first; such a gap is first
+    screened by a few bisections and searched in full only if it still could; the largest wins
+    (a best point at an end of the range is not searched around, its gap is).  A hump that
+    lies wholly inside one gap is found only if the gap's arc or slopes betray it: the bound
+    uses the points alone."""
+    problem = as_problem(branch, problem)
+    name, vals, rec = branch.resolve_measure(measure, problem)
+    if vals.size == 0:
+        raise ValueError("the branch has no points")
+    k = int(np.nanargmax(vals))
+    best = _point_peak(branch, vals, k)
+    n = vals.size
+    if rec is None or n < 3:
+        return best
+    cor = BorderedCorrector.for_branch(problem, branch)
+    band = peak_band(branch)
+    covered = np.zeros(n - 1, bool)       # gaps searched already
+
+    def refine(i):
+        lo, hi = _peak_window(branch, i, band)
+        covered[lo:hi] = True
+        return _refine_near(cor, branch, rec, i)
+
+    if 0 < k < n - 1:
+        best = max(best, refine(k), key=lambda q: q.value)
+    # every other gap between points where the measure could exceed the best so far
+    # (gap_bounds: arithmetic only), highest bound first: screened by a few bisections,
+    # searched in full around its higher end only if it still could
+    v = np.where(np.isfinite(vals), vals, -np.inf)
+    bound = gap_bounds(v, branch.omega, branch.s)
+    for g in np.argsort(-bound, kind="stable"):
+        if bound[g] <= best.value:
+            break
+        if covered[g]:
+            continue
+        covered[g] = True
+        pk, could = _screen(cor, branch, rec, g, best.value)
+        if could:
+            i = int(np.clip(g if v[g] >= v[g + 1] else g + 1, 1, n - 2))
+            pk = max([q for q in (pk, refine(i)) if q is not None], key=lambda q: q.value)
+        if pk is not None and pk.value > best.value:
+            best = pk
+    return best
+
+
+def _point_peak(branch, vals, k) -> Peak:
+    return Peak(float(vals[k]), float(branch.freq_hz[k]), branch.X[k].copy(),
+                float(branch.omega[k]))
+
+
+@limit_blas
+def refine_near(branch, problem, record, k, window_fraction=None, grid_fraction=2e-4,
+                max_extra=200) -> Peak:
+    """Maximise a scalar record (a bound Record, or a name of the problem's records) along the
+    branch around point k; returns a :class:`~casadi_hbm.results.Peak`.
+
+    The peak of a friction-damped response carries a fine sawtooth (stick/slip switching
+    between AFT time samples, ~1e-4 relative and ~0.01 Hz wide on the disk; on a small
+    chain ~1e-3 and 3e-5 Hz wide), so a local search from the best point would stop on
+    whichever tooth is nearest.  The search therefore covers a fixed band of frequency,
+    the same for any branch of the same response: a coarse scan of the arc through the
+    neighbouring points (and all points within the band of point k) finds the envelope's
+    maximum, the band ``+- window_fraction * |range|`` around it is scanned with trials
+    at the absolute frequencies ``j * grid_fraction * |range|`` (the same for any
+    branch), and the best of them is refined by a bounded Brent search between its two
+    grid neighbours.  Then every gap between trials where the measure could exceed the
+    best trial -- by :func:`~casadi_hbm.results.gap_bounds`, ``(v_a + v_b + 2 L h) / 2``
+    with h the gap's width and L the steepest slope of the gap and its two neighbours, per
+    arc length (h the longer of the chord between the two trials and their arc positions'
+    gap) and per frequency -- is bisected, highest bound first, until no gap can (by more
+    than 1e-7 relative) or is shorter than 2e-7 of the arc, at most ``max_extra``
+    trials: a tooth narrower than the grid is found; if one was, the bisection goes on to
+    1e-9 relative and so converges on its top (the gaps next to the best trial always
+    could).  Each grid and Brent trial is the quadratic Lagrange interpolant (Eq. 12) of
+    the nearest points, shifted by the previous trial's correction, each bisection trial
+    the middle of its gap's two trials, corrected onto R = 0 on the hyperplane orthogonal
+    to the local chord (so folds are fine).  The largest trial wins; the grid and Brent
+    trials are those of the search before the bisection was added, so the result is never
+    below that search's.
+    """
+    problem = as_problem(branch, problem)
+    rec = problem.record(record) if isinstance(record, str) else record
+    if rec is None:
+        raise ValueError(f"record {record!r} is not one of the problem's records "
+                         f"{[r.name for r in problem.records]}")
+    cor = BorderedCorrector.for_branch(problem, branch)
+    return _refine_near(cor, branch, rec, k, window_fraction, grid_fraction, max_extra)
+
+
+def _refine_near(cor, branch, rec, k, window_fraction=None, grid_fraction=2e-4, max_extra=200):
+    name = rec.name
+    wf = WINDOW_FRACTION if window_fraction is None else window_fraction
+    band = wf * cor.ws
+    lo, hi = _peak_window(branch, k, band)
+    vk = float(rec(branch.X[k], branch.omega[k], cor.p)) if name not in branch.records \
+        else float(branch.records[name][k])
+    out = _refine_on_arc(cor, branch, rec, lo, hi, band, grid_fraction * cor.ws, max_extra)
+    if out is not None and out[0] >= vk:
+        return Peak(*out)
+    return Peak(vk, float(branch.freq_hz[k]), branch.X[k].copy(), float(branch.omega[k]))
+
+
+def _peak_window(branch, k, band):
+    """First and last point of the arc refine_near searches around point k: the points
+    within ``band`` (rad/s) of it and its two neighbours."""
+    w = branch.omega
+    near = np.flatnonzero(np.abs(w - w[k]) <= band)
+    return (max(min(near.min(), k - 1), 0),
+            min(max(near.max(), k + 1), branch.n_points - 1))
+
+
+def _arc(cor, branch, lo, hi):
+    """Packed unknowns of points lo..hi and their arc positions from point lo."""
+    U = branch.unknowns
+    Y = [cor.pack(U[i], branch.omega[i]) for i in range(lo, hi + 1)]
+    s = np.concatenate([[0.0], np.cumsum([np.linalg.norm(b - a) for a, b in zip(Y, Y[1:])])])
+    return Y, s
+
+
+def _between(cor, rec, cache):
+    """Trial function for _bisect_gaps: at arc position sig, the middle of the chord of two
+    corrected trials ya, yb, corrected on the hyperplane orthogonal to it."""
+    def between(sig, ya, yb):
+        chord = yb - ya
+        nc = np.linalg.norm(chord)
+        if not nc > 0:
+            return np.inf
+        yp = 0.5 * (ya + yb)
+        out = cor.correct(yp, chord / nc, yp)
+        if out is None:
+            cache[sig] = (-np.inf, None, None, None)
+            return np.inf
+        X, w = cor.unpack(out[0])
+        X = cor.full_X(X, w)
+        v = float(rec(X, w, cor.p))
+        cache[sig] = (v, X, w, out[0])
+        return -v
+    return between
+
+
+def _screen(cor, branch, rec, g, beat, budget=12):
+    """Whether the measure could exceed ``beat`` in the gap between branch points g and
+    g + 1: bisect it (as refine_near does, slopes from the neighbouring gaps too) while
+    a part could, at most ``budget`` trials.  Returns (the best trial as a Peak or None,
+    True if a trial exceeds ``beat`` or the budget ran out first)."""
+    lo, hi = max(g - 1, 0), min(g + 2, branch.n_points - 1)
+    Y, _ = _arc(cor, branch, lo, hi)
+    s = np.asarray(branch.s[lo:hi + 1], float) - float(branch.s[lo])   # the traced arc
+    vals = branch.records.get(rec.name)
+    cache = {}
+    for j, i in enumerate(range(lo, hi + 1)):
+        v = float(vals[i]) if vals is not None else float(rec(branch.X[i], branch.omega[i],
+                                                              cor.p))
+        cache[float(s[j])] = (v if np.isfinite(v) else -np.inf, branch.X[i],
+                              float(branch.omega[i]), Y[j])
+    points = set(cache)
+    a, b = s[g - lo], s[g + 1 - lo]
+    done = _bisect_gaps(_between(cor, rec, cache), cache, a, b,
+                        1e-7 * (s[-1] - s[0]) + 1e-14, budget, target=beat, context=True)
+    trials = [c for q, c in cache.items() if q not in points and c[1] is not None]
+    top = max(trials, key=lambda c: c[0]) if trials else None
+    pk = None if top is None else Peak(top[0], top[2] / (2 * np.pi), top[1], top[2])
+    return pk, (not done) or (pk is not None and pk.value > beat)
+
+
+def _refine_on_arc(cor, branch, rec, lo, hi, band, dw, max_extra):
+    Y, s = _arc(cor, branch, lo, hi)
+    cache = {}
+    shift = [np.zeros_like(Y[0])]
+
+    def predict(sig):
+        i = int(np.clip(np.searchsorted(s, sig) - 1, 0, len(Y) - 2))
+        j = int(np.clip(i - 1 if sig - s[i] < s[i + 1] - sig else i, 0, len(Y) - 3))
+        return lagrange(s[j:j + 3], Y[j:j + 3], sig), i
+
+    def neg(sig):
+        yl, i = predict(sig)
+        yp = yl + shift[0]
+        chord = (Y[i + 1] - Y[i]) / np.linalg.norm(Y[i + 1] - Y[i])
+        out = cor.correct(yp, chord, yp)
+        if out is None:
+            return np.inf
+        shift[0] = out[0] - yl                      # the next trial starts corrected
+        X, w = cor.unpack(out[0])
+        X = cor.full_X(X, w)
+        v = float(rec(X, w, cor.p))
+        cache[sig] = (v, X, w, out[0])
+        return -v
+
+    coarse = np.linspace(s[0], s[-1], 17)
+    cv = -np.array([neg(g) for g in coarse])
+    ok = np.isfinite(cv)
+    w_lo, w_hi = _envelope_max(np.array([cache[g][2] for g in coarse[ok]]), cv[ok])
+    # trials at the absolute frequencies j*dw inside the band around the envelope's
+    # maximum (the same frequencies for any branch), placed on the arc where the
+    # interpolant crosses them (no solves; several crossings near a fold)
+    fine = np.linspace(s[0], s[-1], 2001)
+    wf = cor.w0 + np.array([predict(g)[0][-1] for g in fine]) * cor.ws
+    targets = dw * np.arange(np.ceil((w_lo - band) / dw), np.floor((w_hi + band) / dw) + 1)
+    grid = []
+    for wt in targets:
+        d = wf - wt
+        i = np.flatnonzero(d[:-1] * d[1:] <= 0)
+        i = i[d[i] != d[i + 1]]
+        grid.extend(fine[i] + (fine[i + 1] - fine[i]) * d[i] / (d[i] - d[i + 1]))
+    grid = np.unique(grid)
+    if grid.size < 3:
+        grid = np.linspace(s[0], s[-1], 9)
+    vals = np.array([neg(g) for g in grid])
+    xatol = 1e-7 * (s[-1] - s[0]) + 1e-14
+    # Brent between the best grid trial's grid neighbours: the envelope's peak tooth
+    g = int(np.argmin(vals))
+    minimize_scalar(neg, bounds=(grid[max(g - 1, 0)], grid[min(g + 1, grid.size - 1)]),
+                    method="bounded", options={"xatol": xatol})
+    # teeth narrower than the grid: bisect the gaps that could hold a value higher by
+    # 1e-7 relative, and, if one did, converge on it to 1e-9 (Brent has converged on the
+    # grid's best tooth: proving it to 1e-9 cost the corrections of a second search)
+    top = max((c[0] for c in cache.values()), default=-np.inf)
+    between = _between(cor, rec, cache)
+    n0 = len(cache)
+    _bisect_gaps(between, cache, grid[0], grid[-1], xatol, max_extra, rtol=1e-7)
+    if max((c[0] for c in cache.values()), default=-np.inf) > top:
+        _bisect_gaps(between, cache, grid[0], grid[-1], xatol, max_extra - (len(cache) - n0))
+    good = [t for t in cache.values() if t[1] is not None]
+    if not good:
+        return None
+    v, X, w, _ = max(good, key=lambda t: t[0])
+    return v, w / (2 * np.pi), X, w
+
+
+def _bisect_gaps(between, cache, a, b, xatol, budget, rtol=1e-9, target=-np.inf,
+                 context=False):
+    """Bisect (in arc length), highest bound first, the gaps between the trials in [a, b]
+    (``cache``: arc position -> (v, X, omega, y)) whose bound
+    :func:`~casadi_hbm.results.gap_bounds` exceeds the best trial and ``target`` by more
+    than ``rtol`` relative, while wider than 2 xatol of arc, at most ``budget`` trials.
+    With ``context`` the trials just outside [a, b] give the outer gaps' slopes.
+    Returns True if it stopped because no gap could, False if the budget ran out."""
+    lo, hi = a, b
+    if context:
+        keys = np.array(sorted(cache))
+        lo = keys[max(np.searchsorted(keys, a) - 1, 0)]
+        hi = keys[min(np.searchsorted(keys, b, side="right"), keys.size - 1)]
+    for _ in range(budget):
+        sig = np.array(sorted(g for g in cache if lo <= g <= hi))
+        if sig.size < 2:
+            return True
+        v = np.array([cache[g][0] for g in sig])
+        w = np.array([np.nan if cache[g][2] is None else cache[g][2] for g in sig])
+        # the gaps' lengths: the chords between the trials, or their arc positions' gap
+        # if longer (the positions are keys: the predictor can jump along the branch
+        # within a tiny step of them; a traced arc is longer than its chord)
+        ys = [cache[g][3] for g in sig]
+        h = np.array([np.nan if ya is None or yb is None else np.linalg.norm(yb - ya)
+                      for ya, yb in zip(ys, ys[1:])])
+        h = np.maximum(h, np.diff(sig))
+        bound = gap_bounds(v, w, np.r_[0.0, np.cumsum(np.nan_to_num(h, nan=0.0))])
+        best = max(v.max(), target)
+        mid = 0.5 * (sig[:-1] + sig[1:])
+        bound[~(h > 2 * xatol) | (mid <= sig[:-1]) | (mid >= sig[1:])
+              | (sig[:-1] < a) | (sig[1:] > b)] = -np.inf
+        j = int(np.argmax(bound))
+        if not np.isfinite(bound[j]) or bound[j] <= best + rtol * abs(best):
+            return True
+        between(mid[j], ys[j], ys[j + 1])
+    return False
+
+
+def _envelope_max(w, v):
+    """Frequency interval that holds the maximum of samples (w, v) of a sawtoothed curve: the
+    vertex of a least-squares parabola (the smooth envelope; a plain argmax of coarse samples
+    follows the stick/slip teeth) together with every sample within twice the fit's largest
+    deviation (the teeth's height) of the best one."""
+    if w.size == 0:
+        return float("nan"), float("nan")
+    k = int(np.argmax(v))
+    lo = hi = float(w[k])
+    if w.size >= 5:
+        c = np.polyfit(w - w[k], v, 2)
+        dev = np.abs(np.polyval(c, w - w[k]) - v).max()
+        near = w[v >= v[k] - 2 * dev]
+        lo, hi = float(near.min()), float(near.max())
+        if c[0] < 0:
+            wv = float(w[k] - c[1] / (2 * c[0]))
+            if w.min() <= wv <= w.max():
+                lo, hi = min(lo, wv), max(hi, wv)
+    return lo, hi
+
