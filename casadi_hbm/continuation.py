@@ -676,6 +676,7 @@ class PseudoArclength(_Continuation):
         ds = opt.ds
         prog = run.progress = _Progress(opt.progress)
         status, message = "max_points", f"stopped at max_points = {opt.max_points}"
+        may_step_over = False           # a corrector step was accepted since the last one
         while pts.n < opt.max_points:
             yp = self.predictor(ys, ts, ds)
             out = cor.correct(yp, ts[-1], yp)
@@ -685,20 +686,29 @@ class PseudoArclength(_Continuation):
                 step = yn - ys[-1]
                 # reject a corrector that jumped backwards or far away (another branch)
                 ok = step @ ts[-1] > 0 and np.linalg.norm(step) < 3 * ds
-            if not ok:
+            t_ref = ts[-1]
+            if ok:
+                may_step_over = True
+            else:
                 ds = self.step_rule.after_failure(ds)
-                if ds < opt.ds_min:
+                if ds >= opt.ds_min:
+                    continue
+                over = self._step_over(cor, ys[-1], direction) if may_step_over else None
+                if over is None:
                     status = "step_too_small"
                     message = (f"corrector failed with ds < ds_min = {opt.ds_min:g} "
                                f"at {pts.last_f:.6f} Hz")
                     break
-                continue
+                yn, its, nr, Jn = over
+                ds = float(np.linalg.norm(yn - ys[-1]))
+                t_ref = (yn - ys[-1]) / ds              # orients the tangent past the corner
+                may_step_over = False
             end = run.range_exit(ys[-1], yn, ds, its, nr, direction, w_beg, w_end)
             if end is not None:
                 status, message = end
                 break
             pts.add(yn, ds, its, nr)
-            ts.append(cor.tangent(Jn, ts[-1]))
+            ts.append(cor.tangent(Jn, t_ref))
             ys.append(yn)
             if len(ys) > 3:
                 ys.pop(0)
@@ -709,6 +719,31 @@ class PseudoArclength(_Continuation):
             ds = float(np.clip(ds, opt.ds_min, opt.ds_max))
         prog.close()
         return pts.branch(status, message, self.name)
+
+    STEP_OVER = (1e-5, 1e-4, 1e-3)
+    """Frequency steps (fractions of the range) tried by :meth:`_step_over`, smallest first."""
+
+    def _step_over(self, cor, y, direction):
+        """The last resort when no corrector step converges down to ds_min: a step at fixed
+        frequency from the last point, as small as converges (``STEP_OVER``).  It passes a
+        corner of the branch -- an AFT sample switching between stick and slip, where the
+        Jacobian is one-sided: the tangent of one side points off the other side's piece, and
+        Newton on the hyperplane alternates between the two sides' linearisations at any step
+        size, while the branch goes on smoothly in frequency.  Taken at most once between two
+        accepted corrector steps (a corrector that never converges still ends the branch);
+        refused if the solution found lies farther than ``3 * options.ds`` away (another
+        branch).  Returns (y, iterations, ||R||, Jy) or None."""
+        X, w = cor.unpack(y)
+        for h in self.STEP_OVER:
+            wn = w + direction * h * cor.ws
+            sol = cor.solve_at(wn, x0=X, max_iter=self.options.max_newton)
+            if not sol.success:
+                continue
+            yn = cor.pack(sol.x, wn)
+            if np.linalg.norm(yn - y) > 3 * self.options.ds:
+                continue
+            return yn, sol.iterations, sol.residual_norm, cor.evaluate(yn)[1]
+        return None
 
 
 class ArcLengthLagrange(_Continuation):

@@ -269,3 +269,34 @@ def test_tracing_methods_take_the_range_by_keyword(cyclic_small, method):
     with pytest.raises(TraceInterrupted) as e:
         getattr(tr, method)(f_end_hz=556.0, f_start_hz=545.0)
     assert e.value.branch.status == "interrupted" and e.value.branch.f_range_hz == (545.0, 556.0)
+
+
+def test_corner_of_a_stick_slip_switch_is_passed():
+    """2-DOF chain, Jenkins on x1 to ground, forced on x2 (issue 13): at 8.4177 Hz an AFT
+    sample switches between stick and slip, the Jacobian is one-sided, and Newton on the
+    hyperplane alternated between the two sides at every step size (the trace stopped there
+    with step_too_small).  The branch goes on smoothly in frequency; with one fixed-frequency
+    step over the corner the whole range is traced, and every point is the solution an
+    independent fixed-frequency sweep (each solve from the previous one, not from the branch)
+    finds at its frequency."""
+    K = np.array([[3e4, -2e4], [-2e4, 2e4]])
+    s = ch.MechanicalSystem(M=np.diag([1.0, 0.5]), C=1e-4 * K + 0.5 * np.eye(2), K=K,
+                            contacts=[ch.Contact(b=np.array([1.0, 0.0]), kx=5e4, mu=0.3,
+                                                 n0="N0")],
+                            forcing=[ch.Forcing(1, np.array([0.0, 1.0]), scale="F")],
+                            params={"N0": 5.0, "F": 2.0})
+    res = ch.HBMResidual(s, nh=7, nt=128)
+    p = res.system.p()
+    br = trace_frf(res, p, 8.0, 40.0, options=QUIET)
+    assert br.converged, br.message
+    assert np.all(np.diff(br.omega) > 0)                    # no fold: a sweep can follow it
+    scale = np.linalg.norm(res.excitation(p))
+    x = None
+    for X, w, v in zip(br.X, br.omega, br.records["amp_m"]):
+        assert np.linalg.norm(res.residual(X, w, p)) / scale <= 1e-8
+        sol = ch.solve_at(res, w, p, x0=x)
+        assert sol.success, sol.message
+        x = sol.x
+        assert np.linalg.norm(x - X) <= 1e-6 * np.linalg.norm(X)
+    pk = br.peak()
+    assert pk.value >= br.records["amp_m"].max() and 12.0 < pk.f_hz < 13.5
