@@ -59,17 +59,15 @@ def floquet_exponents(residual, X, omega, p):
     return lam[keep]
 
 
-def stability_record(residual, name="max_real_floquet", tol=1e-9) -> Record:
+def stability_record(residual, name="max_real_floquet") -> Record:
     """Record of the largest real part of the selected Floquet exponents (1/s): negative means
-    stable.  ``tol`` is relative to omega (exponents within it of 0 count as neutral)."""
+    stable (:func:`is_stable` reads it with its tolerance relative to omega)."""
 
     def fn(X, omega, p):
         lam = floquet_exponents(residual, X, omega, p)
         return float(lam.real.max())
 
-    rec = Record(name, fn)
-    rec.tol = tol
-    return rec
+    return Record(name, fn)
 
 
 def is_stable(branch, record="max_real_floquet", tol=1e-9):
