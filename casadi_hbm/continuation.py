@@ -693,7 +693,8 @@ class PseudoArclength(_Continuation):
                 ds = self.step_rule.after_failure(ds)
                 if ds >= opt.ds_min:
                     continue
-                over = self._step_over(cor, ys[-1], direction) if may_step_over else None
+                over = self._step_over(cor, ys[-1], ts[-1], direction) if may_step_over \
+                    else None
                 if over is None:
                     status = "step_too_small"
                     message = (f"corrector failed with ds < ds_min = {opt.ds_min:g} "
@@ -723,16 +724,21 @@ class PseudoArclength(_Continuation):
     STEP_OVER = (1e-5, 1e-4, 1e-3)
     """Frequency steps (fractions of the range) tried by :meth:`_step_over`, smallest first."""
 
-    def _step_over(self, cor, y, direction):
+    def _step_over(self, cor, y, t, direction):
         """The last resort when no corrector step converges down to ds_min: a step at fixed
         frequency from the last point, as small as converges (``STEP_OVER``).  It passes a
         corner of the branch -- an AFT sample switching between stick and slip, where the
         Jacobian is one-sided: the tangent of one side points off the other side's piece, and
         Newton on the hyperplane alternates between the two sides' linearisations at any step
         size, while the branch goes on smoothly in frequency.  Taken at most once between two
-        accepted corrector steps (a corrector that never converges still ends the branch);
-        refused if the solution found lies farther than ``3 * options.ds`` away (another
-        branch).  Returns (y, iterations, ||R||, Jy) or None."""
+        accepted corrector steps (a corrector that never converges still ends the branch),
+        only where the branch advances towards the end of the range (not past a fold, going
+        back), and only if the solution found is as near as the branch's slope says: within 3
+        times the length of a step along the last tangent ``t`` that advances the frequency as
+        much (farther, it is another branch, or the branch turns there).  Returns (y,
+        iterations, ||R||, Jy) or None."""
+        if np.sign(t[-1]) != direction:
+            return None                       # past a fold, going back: not a corner
         X, w = cor.unpack(y)
         for h in self.STEP_OVER:
             wn = w + direction * h * cor.ws
@@ -740,7 +746,7 @@ class PseudoArclength(_Continuation):
             if not sol.success:
                 continue
             yn = cor.pack(sol.x, wn)
-            if np.linalg.norm(yn - y) > 3 * self.options.ds:
+            if np.linalg.norm(yn - y) > 3 * h / max(abs(t[-1]), 1e-12):
                 continue
             return yn, sol.iterations, sol.residual_norm, cor.evaluate(yn)[1]
         return None
