@@ -6,10 +6,11 @@ in m (their names end in ``_m``, e.g. ``tip_amp_m``).
 """
 from __future__ import annotations
 
+import copy
 import datetime
 import json
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import NamedTuple
 
@@ -107,6 +108,17 @@ class Branch:
         state = self.__dict__.copy()
         state["problem"] = None
         return state
+
+    def __copy__(self):
+        return replace(self)
+
+    def __deepcopy__(self, memo):
+        """A deep copy of the data that shares the problem (the model is not copied)."""
+        new = copy.copy(self)
+        for k, v in self.__dict__.items():
+            if k != "problem":
+                setattr(new, k, copy.deepcopy(v, memo))
+        return new
 
     @property
     def success(self) -> bool:

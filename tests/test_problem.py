@@ -1,6 +1,7 @@
 """Problem / algorithm / result: the FRFProblem's checks, the algorithm objects against the
 front door trace_frf, a Branch that is plain data (pickle, peak refinement given its problem
 again), the work counters, and plotting that never solves."""
+import copy
 import pickle
 
 import numpy as np
@@ -53,6 +54,11 @@ def test_tracer_keeps_its_methods(cyclic_small):
                  ch.trace_frf(res, p, 548.0, 552.0, options=QUIET))
     _same_branch(tr.paper(548.0, 552.0, m=3),
                  ch.trace_frf(res, p, 548.0, 552.0, solver="paper", m=3, options=QUIET))
+    br = tr.pseudo_arclength(548.0, 552.0)
+    k = int(np.argmax(br.records["tip_amp_m"]))
+    from casadi_hbm.peaks import refine_near
+    a, b = tr.refine_peak(br, "tip_amp_m", k), refine_near(br, br.problem, "tip_amp_m", k)
+    assert a.value == b.value and a.f_hz == b.f_hz and a.value > br.records["tip_amp_m"][k]
 
 
 def test_problem_is_checked_once_with_clear_errors(cyclic_small, disk):
@@ -102,6 +108,9 @@ def test_a_traced_branch_pickles_and_refines_again_with_its_problem(cyclic_small
         np.testing.assert_array_equal(again.X, pk.X)
     with pytest.raises(ValueError, match="problem"):
         ch.refine_peak(back)
+    # a copy keeps the problem (shared, not copied); only pickling drops it
+    assert copy.copy(br).problem is problem and copy.deepcopy(br).problem is problem
+    assert copy.deepcopy(br).peak().value == pk.value
     other = ch.FRFProblem(res, res.system.p(N0=1000.0), 548.0, 552.0)
     with pytest.raises(ValueError, match="other parameters"):
         back.peak(problem=other)
