@@ -163,12 +163,14 @@ class _Progress:
 
 
 def _bordered_solve(Jy, row, rhs):
-    """Solve [[Jx, jw], [row]] z = rhs with Jy = (Jx, jw) from ``Tracer._eval``."""
+    """Solve [[Jx, jw], [row]] z = rhs with Jy = (Jx, jw) from
+    ``BorderedCorrector.evaluate``."""
     return _bordered_factor(Jy, row)(rhs)
 
 
 def _bordered_factor(Jy, row):
-    """Factor [[Jx, jw], [row]] (Jy = (Jx, jw) from ``Tracer._eval``); returns its solve.
+    """Factor [[Jx, jw], [row]] (Jy = (Jx, jw) from ``BorderedCorrector.evaluate``); returns
+    its solve.
 
     Small or dense systems: one dense LU.  Large sparse ones: the bordered sparse matrix with
     natural ordering (DOF-major unknowns are banded; a fill-reducing ordering is spoilt by the
