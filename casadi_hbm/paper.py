@@ -253,7 +253,7 @@ def fig2_harmonics(out_dir, quick: bool = False) -> dict:
 
     with _figure_file(out / "fig2_harmonics.png") as fh:
         plot.paper_fig2({nh: r.branch for nh, r in resp.items()}, spectra, loops, s2["n0"],
-                        s["e0"], fh)
+                        s["e0"], fh, peaks={nh: (r.amp, r.freq) for nh, r in resp.items()})
 
     amps = [row["peak_amp_m"] for row in table]
     result = {"settings": s2 | {"e0": s["e0"], "f_range_hz": s["f_range_hz"]}, "quick": quick,
@@ -290,7 +290,8 @@ def fig3_normal_load(out_dir, quick: bool = False) -> dict:
 
     with _figure_file(out / "fig3_normal_load.png") as fh:
         plot.paper_fig3({n: cache[n].branch for n in s3["n0_show"]}, rows, opt["n0_opt"],
-                        f_free, f_bond, s3["nh"], s3["nt"], s["e0"], fh)
+                        f_free, f_bond, s3["nh"], s3["nt"], s["e0"], fh,
+                        peaks={n: (cache[n].amp, cache[n].freq) for n in s3["n0_show"]})
 
     result = {"settings": s3 | {"e0": s["e0"], "f_range_hz": s["f_range_hz"]}, "quick": quick,
               "n0_opt": opt["n0_opt"], "peak_amp_opt_m": opt["peak_amp_opt_m"],
@@ -350,7 +351,7 @@ def fig4_fluctuation(out_dir, quick: bool = False, n0_opt: float | None = None) 
 
     with _figure_file(out / "fig4_fluctuation.png") as fh:
         plot.paper_fig4({a0: r.branch for a0, r in resp.items()}, loops, rows, n0_opt, s4["nh"],
-                        fh)
+                        fh, peaks={a0: (r.amp, r.freq) for a0, r in resp.items()})
 
     max_rel = max(abs(r["rel_amp_change_vs_a0_0"]) for r in rows)
     d = np.diff([r["peak_amp_m"] for r in rows])

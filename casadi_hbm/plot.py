@@ -100,7 +100,15 @@ def _save_figure(plt, fig, path):
     plt.close(fig)
 
 
-def paper_fig2(branches: dict, spectra: dict, loops: dict, n0, e0, path):
+def _marks(branches: dict, peaks):
+    """The peak marks of the paper's figures: ``peaks`` maps a branch key to its refined
+    (value, f_hz) (the studies' own, so the figure does not solve); None marks best points."""
+    if peaks is None:
+        return True
+    return [peaks[k] if k in peaks and np.all(np.isfinite(peaks[k])) else None for k in branches]
+
+
+def paper_fig2(branches: dict, spectra: dict, loops: dict, n0, e0, path, peaks=None):
     """Fig. 2, retained harmonics: the responses (``branches``: Nh -> Branch), the harmonic
     spectrum of the tip at each peak (``spectra``: Nh -> amplitude per harmonic 0..Nh, m) and
     the hysteresis loops at each peak (``loops``: Nh -> (Nt, 2) array), at N0 = ``n0`` and E0 =
@@ -108,6 +116,7 @@ def paper_fig2(branches: dict, spectra: dict, loops: dict, n0, e0, path):
     plt = pyplot()
     fig, ax = plt.subplots(1, 3, figsize=(16, 4.6), layout="constrained")
     frf(list(branches.values()), [f"Nh = {nh}" for nh in branches], ax=ax[0],
+        peaks=_marks(branches, peaks),
         title=f"retained harmonics, N0 = {n0:g} N, E0 = {e0:g} N")
     # even harmonics vanish (odd-symmetric loop at A0 = 0): bars are floored below the axis
     width = 0.8 / len(branches)
@@ -130,7 +139,8 @@ def paper_fig2(branches: dict, spectra: dict, loops: dict, n0, e0, path):
     _save_figure(plt, fig, path)
 
 
-def paper_fig3(branches: dict, rows, n0_opt, f_frictionless_hz, f_bonded_hz, nh, nt, e0, path):
+def paper_fig3(branches: dict, rows, n0_opt, f_frictionless_hz, f_bonded_hz, nh, nt, e0, path,
+               peaks=None):
     """Fig. 3, static normal load: the responses (``branches``: N0 -> Branch), the compliance at
     the peak against N0 and the resonance frequency against N0 with the linear ND1 frequencies
     (``rows``: dicts with n0, compliance_m_per_n, peak_freq_hz and source "grid" or
@@ -138,6 +148,7 @@ def paper_fig3(branches: dict, rows, n0_opt, f_frictionless_hz, f_bonded_hz, nh,
     plt = pyplot()
     fig, ax = plt.subplots(1, 3, figsize=(16, 4.6), layout="constrained")
     frf(list(branches.values()), [f"N0 = {n:g} N" for n in branches], ax=ax[0],
+        peaks=_marks(branches, peaks),
         title=f"normal load, Nh = {nh}, Nt = {nt}, E0 = {e0:g} N")
     grid = [r for r in rows if r["source"] == "grid"]
     ref = [r for r in rows if r["source"] == "refinement"]
@@ -165,7 +176,7 @@ def paper_fig3(branches: dict, rows, n0_opt, f_frictionless_hz, f_bonded_hz, nh,
     _save_figure(plt, fig, path)
 
 
-def paper_fig4(branches: dict, loops: dict, rows, n0_opt, nh, path):
+def paper_fig4(branches: dict, loops: dict, rows, n0_opt, nh, path, peaks=None):
     """Fig. 4, normal-load fluctuation: the responses (``branches``: A0 -> Branch), the
     hysteresis loops at the peaks (``loops``: A0 -> (Nt, 2) array) and the peak amplitude
     against A0 (``rows``: dicts with a0 and peak_amp_m) at N0 = ``n0_opt``; saved at ``path``
@@ -173,6 +184,7 @@ def paper_fig4(branches: dict, loops: dict, rows, n0_opt, nh, path):
     plt = pyplot()
     fig, ax = plt.subplots(1, 3, figsize=(16, 4.6), layout="constrained")
     frf(list(branches.values()), [f"A0 = {a:g} N" for a in branches], ax=ax[0],
+        peaks=_marks(branches, peaks),
         title=f"normal-load fluctuation, N0 = {n0_opt:.1f} N, Nh = {nh}")
     hysteresis(list(loops.values()), [f"A0 = {a:g} N" for a in loops], ax=ax[1],
                title="friction hysteresis at the peak (contact of blade 1)")
