@@ -86,8 +86,9 @@ def atomic_path(path):
     """A temporary path in the folder of ``path`` for a writer that takes a path; when the block
     ends without an exception the file is fsync'ed and moved to ``path`` (``os.replace``),
     otherwise it is removed and ``path`` is untouched.  The temporary name ends in ``.tmp``:
-    the writer must write exactly at the path it is given."""
-    path = Path(path)
+    the writer must write exactly at the path it is given.  A symbolic link is followed (its
+    target is written, as ``open()`` would), never replaced by a file."""
+    path = Path(os.path.realpath(path))
     folder = path.parent
     tmp = _create(folder, path.name)
     try:

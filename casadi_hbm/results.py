@@ -8,14 +8,15 @@ from __future__ import annotations
 
 import copy
 import datetime
+import io
 import json
-import math
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import NamedTuple
 
 import numpy as np
 
+from ._io import atomic_path, atomic_write, jsonable, to_json, write_json
 from ._threads import limit_blas
 
 STATUSES = ("completed", "max_points", "step_too_small", "left_range", "start_failed", "failed",
@@ -259,10 +260,10 @@ class Branch:
                "parameters": m.get("p", {}), "nh": m.get("nh"), "nt": m.get("nt"),
                "solver": m.get("solver"), "system": m.get("system"),
                "default_measure": self.default_measure, "condensed": m.get("condensed"),
-               "tol": m.get("tol"), "wall_s": _json_float(self.wall_s),
+               "tol": m.get("tol"), "wall_s": self.wall_s,
                "versions": m.get("versions", {}), "timestamp_utc": m.get("timestamp_utc"),
                "counters": m.get("counters", {})}
-        return json.loads(json.dumps(out, default=_json_default))
+        return jsonable(out)
 
     # -- persistence --------------------------------------------------------------------------
     def save(self, path):
@@ -276,12 +277,12 @@ class Branch:
                 "message": self.message, "f_range_hz": list(map(float, self.f_range_hz)),
                 "meta": self.meta, "wall_s": self.wall_s, "saved_utc": utc_now(),
                 "saved_by": versions()}
-        with open(path, "wb") as fh:      # a file object: numpy must not append ".npz"
+        # atomically, through a file object (numpy must not append ".npz")
+        with atomic_path(path) as tmp, open(tmp, "wb") as fh:
             np.savez_compressed(fh, omega=self.omega, X=self.X, s=self.s, ds=self.ds,
                                 newton_iterations=self.newton_iterations,
                                 residual_norm=self.residual_norm,
-                                header=np.array(json.dumps(head, default=_json_default)),
-                                **arrays)
+                                header=np.array(to_json(head)), **arrays)
 
     @classmethod
     def load(cls, path) -> "Branch":
@@ -301,7 +302,7 @@ class Branch:
                            residual_norm=z["residual_norm"], status=head["status"],
                            message=head["message"], f_range_hz=tuple(f_range),
                            records=recs, meta=head.get("meta", {}),
-                           wall_s=head.get("wall_s", float("nan")),
+                           wall_s=_float_or_nan(head.get("wall_s")),
                            Z=z["Z"] if "Z" in z.files else None)
         except (OSError, KeyError, ValueError, json.JSONDecodeError, EOFError) as e:
             raise ValueError(f"cannot load branch from {path!s}: {e}") from None
@@ -340,8 +341,9 @@ class Branch:
         names = list(cols)
         data = np.column_stack([np.asarray(cols[n], dtype=float) for n in names]) \
             if self.n_points else np.zeros((0, len(names)))
-        np.savetxt(path, data, delimiter=",", header=",".join(names), comments="",
-                   fmt="%.17g")
+        text = io.StringIO()
+        np.savetxt(text, data, delimiter=",", header=",".join(names), comments="", fmt="%.17g")
+        atomic_write(path, text.getvalue())
         desc = dict(CSV_COLUMNS)
         for n in names[len(CSV_COLUMNS):]:
             desc[n] = "record" if n in self.records else "entry of a vector record"
@@ -350,7 +352,7 @@ class Branch:
                    if k not in cols and not any(c.startswith(k + "_") for c in cols)}
         meta = {"format": "casadi_hbm.Branch.csv", "csv": Path(path).name} | self.metadata() \
             | {"columns": desc, "omitted_records": omitted, "written_utc": utc_now()}
-        side.write_text(json.dumps(meta, indent=1, default=_json_default) + "\n")
+        write_json(side, meta)
         return side
 
 
@@ -391,14 +393,6 @@ def gap_bounds(v, w, s, safety=GAP_SAFETY):
     return out
 
 
-def _json_float(x):
-    x = float(x)
-    return x if math.isfinite(x) else None
-
-
-def _json_default(o):
-    if isinstance(o, np.generic):
-        return o.item()
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    raise TypeError(f"not JSON serialisable: {type(o).__name__}")
+def _float_or_nan(x):
+    """A float read from JSON, where a non-finite value was written as null."""
+    return float("nan") if x is None else float(x)
