@@ -18,6 +18,7 @@ from .study import (Case, StudyResult, case_grid, case_id, load_grid, read_table
                     run_study, summarize)
 from .timesim import TimeOptions, TimeResult, compare, integrate
 from .stability import floquet_exponents, folds, is_stable, stability_record
+from .design import DesignResult, RobustDesignResult, optimal_design, robust_design
 from .optimize import (OptimalLoadResult, PeakSensitivity, RobustLoadResult, optimal_load,
                        peak_sensitivity, robust_load)
 
@@ -26,6 +27,7 @@ __all__ = ["HarmonicLayout", "Contact", "CubicSpring", "Forcing", "MechanicalSys
            "harmonic_amplitudes", "hysteresis", "ContinuationOptions", "IterationStepRule",
            "SecantPredictor", "TangentPredictor", "Tracer", "trace_frf", "check_frequency_range",
            "natural_frequencies_hz", "BladedDisk",
+           "optimal_design", "robust_design", "DesignResult", "RobustDesignResult",
            "optimal_load", "robust_load", "peak_sensitivity", "OptimalLoadResult",
            "RobustLoadResult", "PeakSensitivity", "TimeOptions", "TimeResult", "compare",
            "integrate", "floquet_exponents", "folds", "is_stable", "stability_record",

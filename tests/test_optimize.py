@@ -9,8 +9,9 @@ import pytest
 from scipy.optimize import minimize_scalar
 
 import casadi_hbm as ch
-from casadi_hbm.optimize import (IPOPT_SUCCESS, _residual, _resonance, optimal_load,
-                                 peak_sensitivity, robust_load)
+from casadi_hbm.design import _form, _resonance
+from casadi_hbm.optimize import (IPOPT_SUCCESS, _residual, optimal_load, peak_sensitivity,
+                                 robust_load)
 
 NH, NT, EPS = 3, 64, 0.1
 SMALL = dict(nh=NH, nt=NT, eps=EPS)
@@ -79,7 +80,8 @@ def test_sensitivity_matches_finite_differences(smooth):
     # the excitation scales a friction-damped response more than linearly? at least positively
     assert s.d_amp_dp["E0"] > 0
     # one resonance build serves every call on this residual
-    assert _resonance(smooth, 0, "time_max") is _resonance(smooth, 0, "time_max")
+    tip = ch.measure("max", dof=0)                      # peak_sensitivity's "time_max"
+    assert _resonance(smooth, _form(smooth, tip)) is _resonance(smooth, _form(smooth, tip))
 
 
 def test_ipopt_failure_is_reported_with_its_status():
