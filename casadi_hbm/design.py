@@ -20,10 +20,12 @@ a non-smooth, semi-infinite objective.  It is turned into a smooth NLP in three 
    ``R`` is the residual's differentiable graph ``residual.f_R`` and ``J_X V`` its forward
    directional derivative (``casadi.jtimes``), ``J_omega`` its derivative in omega, so the NLP
    never forms J_X and there is no second copy of the residual; Ipopt differentiates through it
-   (L-BFGS: second derivatives of the smoothed contact law; exact Hessian: third).  ``f_R`` is
-   called through one function with ``max_num_dir = 4`` (its derivatives are then built in at
-   most 4 directions at a time; the bladed disk's nominal Ipopt round at Nh = 7, Nt = 256 took
-   ~3 s with it, ~9 s without, on a loaded machine).  The min-max problem of :func:`robust_design` has nearby local
+   (L-BFGS: second derivatives of the smoothed contact law; exact Hessian: third).  ``f_R``
+   and the resonance functions on it are called with ``max_num_dir = 4`` (their derivatives
+   are built in at most 4 directions at a time): the bladed disk's nominal NLP at Nh = 7,
+   Nt = 256 is built in ~1.8 s and solved in ~2.6 s (~6.5 s + ~0.8 s with CasADi's default of
+   64 directions; the former hand-built per-contact pair of R and its derivative: ~1.0 s +
+   ~0.9 s; all on a loaded 2-core machine).  The min-max problem of :func:`robust_design` has nearby local
    solutions and Ipopt's L-BFGS path is sensitive to the rounding of these derivatives: the
    directional derivative as ``f_R.forward(1)`` instead of ``jtimes`` (the same numbers to
    rounding) ended the bladed disk's robust load (``casadi-hbm robust-load --n-a0 2``) 10 N
@@ -101,7 +103,7 @@ IPOPT_SUCCESS = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
 N_TIME = 4096
 """Phase samples of the period scan that checks the time maximum (as records.max_amplitude)."""
 R_OPTS = {"max_num_dir": 4}
-"""Options of the function through which the NLP calls ``residual.f_R`` (module docstring)."""
+"""Options of the functions through which the NLP calls ``residual.f_R`` (module docstring)."""
 
 
 # -- results ----------------------------------------------------------------------------------
@@ -292,7 +294,7 @@ class _Resonance:
                         ["R"], R_OPTS)
         R = f(X, w, p)
         G = ca.jtimes(R, X, V) + ca.jacobian(R, w)                     # J_X V + J_omega
-        return ca.Function("resonance_rg", [X, V, w, p], [R, G])
+        return ca.Function("resonance_rg", [X, V, w, p], [R, G], R_OPTS)
 
     def coord(self, Z, j):
         """Coefficients (2Nh+1) of coordinate j of the form from DOF-major coefficients Z
@@ -328,7 +330,7 @@ class _Resonance:
                 s = ca.MX(0)
             self._parts[j] = ca.Function("resonance_parts", [X, V, w, th, p], [R, G, g, s, m],
                                          ["X", "V", "omega", "theta", "p"],
-                                         ["R", "G", "g", "s", "m"])
+                                         ["R", "G", "g", "s", "m"], R_OPTS)
         return self._parts[j]
 
     def system(self, j) -> ca.Function:

@@ -3,8 +3,8 @@
 forcing is scaled by "Fs".
 
 The classic friction damper: with a small load the contact slips freely (the free first mode,
-~9.8 Hz, barely damped), with a large one it sticks (the bonded mode, ~18.7 Hz, barely damped);
-in between the peak has a minimum.  The law is homogeneous (the slip force mu*N and the forcing
+~9.8 Hz, 3 % damping), with a large one it sticks (the bonded mode, ~18.7 Hz, 6 %); in between
+the friction dissipates most and the peak has a minimum (Nc ~ 2 N at Fs = 1 N).  The law is homogeneous (the slip force mu*N and the forcing
 scale together, the smoothing width eps*mu*N too): x(Fs = 2, Nc = 2n) = 2 x(Fs = 1, Nc = n).
 """
 import numpy as np
