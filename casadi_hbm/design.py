@@ -655,7 +655,8 @@ def ipopt_options(user):
 def _solve_nlp(reso, cands, index, bounds, scale, f_range_hz, ipopt, hessian, value):
     """One NLP solve: (value, t, sols, status, iterations, ok).  ``hessian="auto"``: L-BFGS
     first (robust far from the optimum), then the exact Hessian warm-started from its solution
-    (fast and accurate near it, e.g. at a min-max kink); if that second solve fails, the L-BFGS
+    (fast and accurate near it, e.g. at a min-max kink); if that second solve fails, or ends at
+    another local solution with a higher objective (a min-max problem has several), the L-BFGS
     answer is kept and its status says so."""
     phases = ["limited-memory", "exact"] if hessian == "auto" else [hessian]
     best, iters = None, 0
@@ -665,6 +666,8 @@ def _solve_nlp(reso, cands, index, bounds, scale, f_range_hz, ipopt, hessian, va
         iters += max(it, 0)
         ok = ok and status in IPOPT_SUCCESS
         v_h, t, sols = nlp.unpack(x)
+        if ok and best is not None and best[4] and t > best[1] * (1 + 1e-9):
+            break       # a local solution with a higher worst peak (min-max: several exist)
         if ok or best is None:
             tag = status if len(phases) == 1 else f"{status} ({h})"
             best = (v_h, t, sols, tag, ok)
