@@ -4,6 +4,7 @@ from .harmonics import HarmonicLayout
 from .system import Contact, CubicSpring, Forcing, MechanicalSystem
 from .laws import ContactLaw, Jenkins, get_law, register_law
 from .friction import jenkins_aft, jenkins_time
+from .protocol import Residual
 from .residual import HBMResidual
 from .condense import CondensedResidual, condense
 from .solve import solve_at
@@ -26,7 +27,9 @@ from .optimize import (OptimalLoadResult, PeakSensitivity, RobustLoadResult, opt
                        peak_sensitivity, robust_load)
 
 __all__ = ["HarmonicLayout", "Contact", "CubicSpring", "Forcing", "MechanicalSystem",
-           "ContactLaw", "Jenkins", "register_law", "get_law", "jenkins_aft", "jenkins_time", "HBMResidual", "CondensedResidual", "condense", "solve_at", "Branch", "Peak", "Record", "Measure", "measure", "max_amplitude",
+           "ContactLaw", "Jenkins", "register_law", "get_law", "jenkins_aft", "jenkins_time",
+           "Residual", "HBMResidual", "CondensedResidual", "condense", "solve_at", "Branch",
+           "Peak", "Record", "Measure", "measure", "max_amplitude",
            "harmonic_amplitudes", "hysteresis", "ContinuationOptions", "IterationStepRule",
            "SecantPredictor", "TangentPredictor", "Tracer", "trace_frf", "check_frequency_range",
            "FRFProblem", "PseudoArclength", "ArcLengthLagrange", "refine_peak",

@@ -23,16 +23,17 @@ from pathlib import Path
 import numpy as np
 
 
-def jsonable(v):
+def jsonable(v, nonfinite=None):
     """``v`` as plain JSON data: dict keys as strings, tuples and arrays as lists, NumPy scalars
-    as Python ones, non-finite floats as None; anything else that converts to float as a float,
-    else its ``str``."""
+    as Python ones, non-finite floats as ``nonfinite`` (None: JSON null; ``"keep"``: left as
+    the float, for plain Python data that is not written as JSON); anything else that
+    converts to float as a float, else its ``str``."""
     if isinstance(v, dict):
-        return {str(k): jsonable(x) for k, x in v.items()}
+        return {str(k): jsonable(x, nonfinite) for k, x in v.items()}
     if isinstance(v, (list, tuple)):
-        return [jsonable(x) for x in v]
+        return [jsonable(x, nonfinite) for x in v]
     if isinstance(v, np.ndarray):
-        return jsonable(v.tolist())
+        return jsonable(v.tolist(), nonfinite)
     if isinstance(v, str) or v is None:
         return v
     if isinstance(v, (bool, np.bool_)):
@@ -43,7 +44,7 @@ def jsonable(v):
         f = float(v)
     except (TypeError, ValueError):
         return str(v)
-    return f if math.isfinite(f) else None
+    return f if math.isfinite(f) or nonfinite == "keep" else nonfinite
 
 
 def to_json(v, indent=None) -> str:

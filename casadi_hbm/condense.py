@@ -29,7 +29,7 @@ import scipy.sparse.linalg as spla
 
 from ._threads import limit_blas
 from ._validate import check_array, check_real
-from .solve import DENSE_LIMIT
+from .solve import DENSE_UNKNOWNS
 
 MODAL_LIMIT = 1000
 """Systems up to this many DOFs use the exact modal (state-space) receptance; larger ones a
@@ -319,7 +319,7 @@ class CondensedResidual:
 def condense(residual, mode="auto"):
     """The residual to solve: ``mode=True`` condensed (error if not possible), ``False`` the
     full residual, ``"auto"`` condensed when the nonlinearity is local to the contacts, the
-    full system is not tiny (more than ``solve.DENSE_LIMIT`` unknowns), the condensed unknowns
+    full system is not tiny (more than ``solve.DENSE_UNKNOWNS`` unknowns), the condensed unknowns
     nz = nc (2Nh+1) are at most a quarter of the full ones, and its dense Newton matrix is
     cheap: nz <= ``DENSE_CONDENSED`` or no larger than the full sparse one (nz^2 <= nnz(A)).
 
@@ -339,7 +339,7 @@ def condense(residual, mode="auto"):
         raise ValueError(f"condense = {mode!r} is not allowed; allowed True, False or 'auto'")
     nz = len(residual.system.contacts) * residual.layout.ncoef
     if (not residual.local_contacts or 4 * nz > residual.nx
-            or residual.nx + 1 <= DENSE_LIMIT):
+            or residual.nx + 1 <= DENSE_UNKNOWNS):
         return residual
     nnz = (abs(residual.A0) + abs(residual.A1) + abs(residual.A2)).nnz
     if nz > DENSE_CONDENSED and nz * nz > nnz:

@@ -38,7 +38,7 @@ from ._validate import check_array, check_int, check_real
 from .condense import condense
 from .records import Record, default_records
 from .results import Branch, utc_now, versions
-from .solve import DENSE_LIMIT, dense_lu, newton, solve_at
+from .solve import DENSE_UNKNOWNS, dense_lu, newton, solve_at
 
 
 @dataclass(frozen=True)
@@ -177,7 +177,7 @@ def _bordered_factor(Jy, row):
     dense border row, docs/design-notes.md) -- it stays regular at folds, where Jx alone is singular."""
     Jx, jw = Jy
     n = Jx.shape[0]
-    if n + 1 <= DENSE_LIMIT or not sp.issparse(Jx):
+    if n + 1 <= DENSE_UNKNOWNS or not sp.issparse(Jx):
         A = np.empty((n + 1, n + 1))
         A[:n, :n] = Jx
         A[:n, n] = jw
@@ -396,7 +396,7 @@ class BorderedCorrector:
         R, J, Jw = self.res.evaluate(X, w, self.p)
         self.counters.residual_evaluations += 1
         c = 1.0 / self.r_scale
-        if J.shape[0] + 1 <= DENSE_LIMIT and sp.issparse(J):
+        if J.shape[0] + 1 <= DENSE_UNKNOWNS and sp.issparse(J):
             J = J.toarray()
         Jx = J * (self.xs * c)
         return R * c, (Jx, Jw * (self.ws * c))

@@ -87,6 +87,7 @@ import scipy.sparse as sp
 from scipy.signal import find_peaks
 
 from . import _interrupts
+from ._io import jsonable
 from ._threads import limit_blas
 from ._validate import check_int, check_real
 from .continuation import ContinuationOptions, trace_frf
@@ -1156,13 +1157,6 @@ def resonance_sensitivity(residual, p, f_range_hz=None, measure=None, x0=None, o
 
 
 def plain(d):
-    """JSON-ready copy: numpy scalars/arrays to floats/lists."""
-    if isinstance(d, dict):
-        return {str(k): plain(v) for k, v in d.items()}
-    if isinstance(d, (list, tuple)):
-        return [plain(v) for v in d]
-    if isinstance(d, np.ndarray):
-        return d.tolist()
-    if isinstance(d, (np.floating, np.integer, np.bool_)):
-        return d.item()
-    return d
+    """Plain Python data of a result (numpy scalars/arrays to floats/lists; NaN kept): the
+    package's one converter, ``_io.jsonable``."""
+    return jsonable(d, nonfinite="keep")

@@ -23,22 +23,22 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import asdict, dataclass, field
-from functools import lru_cache
 from itertools import product
 
 import numpy as np
 
 from ._threads import limit_blas
 from ._validate import check_int, check_real
-from .bladed_disk import BladedDisk
+from .bladed_disk import F_RANGE_HZ, BladedDisk
 from .design import (EPS, HESSIANS, IPOPT_SUCCESS, DesignResult,  # noqa: F401 (re-exported)
                      optimal_design, plain, resonance_sensitivity, robust_design)
 from .harmonics import check_nh_nt
 from .records import Measure, measure as make_measure
 from .residual import HBMResidual
+from .residual_cache import cached_residual
 from .system import check_contact_param
 
-F_RANGE = (545.0, 556.0)
+F_RANGE = F_RANGE_HZ
 """Default frequency range, Hz (the paper's figures, around the ND1 resonance)."""
 N_SCALE = 1e3
 """Scale of N0 in the NLP, N."""
@@ -148,10 +148,10 @@ class PeakSensitivity:
         return plain(d)
 
 
-@lru_cache(maxsize=8)
 def _residual(disk: BladedDisk, nh: int, nt: int, eps):
-    """One residual per (disk, Nh, Nt, eps); N0, A0, E0, mu, kx are symbolic parameters."""
-    return HBMResidual(disk.system("cyclic"), nh=nh, nt=nt, eps=eps)
+    """The cyclic residual of ``disk`` from the package's one cache (residual_cache); N0, A0,
+    E0, mu, kx are symbolic parameters."""
+    return cached_residual(disk, "cyclic", nh, nt, eps=eps)[0]
 
 
 def _disk_measures(measure):

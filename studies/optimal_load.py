@@ -1,7 +1,7 @@
 """Optimal and robust normal load by Ipopt (casadi_hbm.optimize) against the brute-force sweep.
 
 Left: compliance at the peak (peak / E0) against N0 from the refined exact-law sweep of Fig. 3
-(``casadi_hbm.studies.optimal_normal_load``), with the NLP optimum (verified by the exact law) on
+(``casadi_hbm.paper.optimal_normal_load``), with the NLP optimum (verified by the exact law) on
 top.  Right: the A0 study, worst exact-law peaks against A0 for the clamp tolerance N0 - delta,
 N0, N0 + delta at the nominal and at the robust N0.  Both computations are timed in one run.
 
@@ -15,7 +15,7 @@ from pathlib import Path
 import matplotlib.pyplot as plt
 
 from casadi_hbm.optimize import optimal_load, robust_load
-from casadi_hbm.studies import optimal_normal_load
+from casadi_hbm.paper import optimal_normal_load
 
 
 def main(argv=None) -> int:
