@@ -8,19 +8,13 @@ from casadi_hbm.condense import CondensedResidual, condense
 
 from conftest import jenkins_oscillator
 
-QUIET = ch.ContinuationOptions(progress=False)
 W = 2 * np.pi * 550.3
-
-
-@pytest.fixture(scope="module")
-def full5(disk):
-    return ch.HBMResidual(disk.system("full"), nh=3, nt=60)
 
 
 @pytest.mark.parametrize("method", ["modal", "direct"])
 @pytest.mark.parametrize("model", ["cyclic", "full"])
-def test_condensed_solution_is_the_full_solution(disk, cyclic_small, full5, model, method):
-    res = cyclic_small if model == "cyclic" else full5
+def test_condensed_solution_is_the_full_solution(disk, cyclic_small, full_small, model, method):
+    res = cyclic_small if model == "cyclic" else full_small
     c = CondensedResidual(res, method=method)
     assert c.method == method and c.nx == len(res.system.contacts) * res.layout.ncoef
     p = res.system.p()
@@ -102,8 +96,8 @@ def test_condensed_branch_points_solve_the_full_residual(cyclic_small, tmp_path)
     assert np.array_equal(back.Z, br.Z) and np.array_equal(back.X, br.X)
 
 
-def test_auto_rule_and_errors(disk):
-    cyc = ch.HBMResidual(disk.system("cyclic"), nh=3, nt=60)
+def test_auto_rule_and_errors(disk, cyclic_small):
+    cyc = cyclic_small
     full = ch.HBMResidual(disk.system("full"), nh=7, nt=64)
     ten = ch.HBMResidual(disk.with_(n_sectors=10).system("full"), nh=7, nt=64)
     assert condense(cyc) is cyc                      # tiny: nothing to gain

@@ -1,7 +1,5 @@
 """Continuation: Duffing against the analytic single-harmonic relation, the bladed disk with
-both solvers and both models, branch invariants, failures, results persistence, the CLI."""
-import json
-
+both solvers and both models, branch invariants, failures, options, interrupts by keyword."""
 import numpy as np
 import pytest
 
@@ -9,16 +7,7 @@ import casadi_hbm as ch
 from casadi_hbm.continuation import ContinuationOptions, SecantPredictor, Tracer, trace_frf
 from casadi_hbm.records import harmonic_amplitudes
 
-M_, C_, K_, K3, F_ = 1.0, 0.05, 1.0, 1.0, 0.05
-QUIET = ContinuationOptions(progress=False)
-
-
-def duffing(nh, nt=None):
-    s = ch.MechanicalSystem(M=[[M_]], C=[[C_]], K=[[K_]],
-                            cubic_springs=[ch.CubicSpring(b=np.ones(1), k3="k3")],
-                            forcing=[ch.Forcing(1, np.ones(1), scale="F")],
-                            params={"k3": K3, "F": F_})
-    return ch.HBMResidual(s, nh=nh, nt=nt or 8 * nh + 8)
+from conftest import C_, F_, K3, K_, M_, QUIET, duffing
 
 
 def test_duffing_single_harmonic_against_analytic_relation():
@@ -137,10 +126,10 @@ def test_peak_is_not_below_a_dense_scan(disk_branches):
     assert pk.value >= best * (1 - 1e-9)
 
 
-def test_full_and_cyclic_peaks_agree(disk):
+def test_full_and_cyclic_peaks_agree(cyclic_small, full_small):
     pk = {}
     for model in ("cyclic", "full"):
-        res = ch.HBMResidual(disk.system(model), nh=3, nt=60)
+        res = {"cyclic": cyclic_small, "full": full_small}[model]
         br = trace_frf(res, res.system.p(), 548, 552.5, options=QUIET)
         assert br.converged, br.message
         pk[model] = br.peak("tip_amp_m")
@@ -161,27 +150,6 @@ def test_impossible_runs_return_partial_branches(cyclic_small):
     assert "ds_min" in br.message
 
 
-def test_save_load_csv(tmp_path, cyclic_small):
-    res = cyclic_small
-    br = trace_frf(res, res.system.p(), 548, 552, options=QUIET)
-    br.save(tmp_path / "b.npz")
-    back = ch.Branch.load(tmp_path / "b.npz")
-    np.testing.assert_array_equal(back.X, br.X)
-    np.testing.assert_array_equal(back.records["tip_amp_m"], br.records["tip_amp_m"])
-    assert back.status == br.status and back.converged
-    assert back.peak("tip_amp_m", refine=False)[0] == br.records["tip_amp_m"].max()
-    br.to_csv(tmp_path / "b.csv")
-    data = np.loadtxt(tmp_path / "b.csv", delimiter=",", skiprows=1)
-    assert data.shape[0] == br.n_points
-    np.testing.assert_allclose(data[:, 0], br.freq_hz, rtol=1e-9)
-    (tmp_path / "bad.npz").write_bytes(b"not a file")
-    with pytest.raises(ValueError, match="cannot load"):
-        ch.Branch.load(tmp_path / "bad.npz")
-    np.savez(tmp_path / "foreign.npz", a=np.zeros(3))
-    with pytest.raises(ValueError, match="cannot load"):
-        ch.Branch.load(tmp_path / "foreign.npz")
-
-
 def test_options_validation():
     with pytest.raises(ValueError, match="ds"):
         ContinuationOptions(ds=1.0, ds_max=0.5)
@@ -189,53 +157,6 @@ def test_options_validation():
         ContinuationOptions(max_points=0)
     with pytest.raises(ValueError, match="solver"):
         trace_frf(duffing(1), duffing(1).system.p(), 0.1, 0.2, solver="newton")
-
-
-def test_cli_frf_json(capsys, tmp_path):
-    from casadi_hbm.cli import main
-    rc = main(["frf", "--nh", "3", "--nt", "64", "--json", "--csv", str(tmp_path / "f.csv"),
-               "--plot", str(tmp_path / "f.png")])
-    out = json.loads(capsys.readouterr().out)
-    assert rc == 0
-    for k in ("peak_amp_m", "peak_freq_hz", "n_points", "wall_s", "converged", "model", "nh", "nt"):
-        assert k in out
-    assert out["converged"] is True and out["model"] == "cyclic" and out["nh"] == 3
-    assert 5e-4 < out["peak_amp_m"] < 5e-3
-    assert (tmp_path / "f.csv").exists() and (tmp_path / "f.png").stat().st_size > 1000
-
-
-@pytest.mark.parametrize("argv", [["frf", "--fmin", "556", "--fmax", "545"], ["frf", "--n0", "-5"],
-                                  ["frf", "--nh", "0"], ["frf", "--nh", "7", "--nt", "10"],
-                                  ["frf", "--model", "half"]])
-def test_cli_frf_bad_arguments(argv):
-    import subprocess
-    import sys
-    p = subprocess.run([sys.executable, "-m", "casadi_hbm", *argv], capture_output=True, text=True)
-    assert p.returncode == 2
-    assert "Traceback" not in p.stderr and len(p.stderr.strip().splitlines()) == 1
-
-
-def test_cli_json_never_writes_nan():
-    from casadi_hbm.cli import _json
-    out = json.loads(_json({"a": float("nan"), "b": [1.0, float("inf")], "c": np.float64(2.5)}))
-    assert out == {"a": None, "b": [1.0, None], "c": 2.5}
-
-
-def test_cli_bad_output_path_fails_before_tracing(tmp_path):
-    import subprocess
-    import sys
-    (tmp_path / "f").write_text("a file, not a folder")
-    p = subprocess.run([sys.executable, "-m", "casadi_hbm", "frf", "--csv",
-                        str(tmp_path / "f" / "x.csv")], capture_output=True, text=True,
-                       timeout=60)
-    assert p.returncode == 2 and "Traceback" not in p.stderr and "--csv" in p.stderr
-
-
-def test_save_keeps_the_given_name(tmp_path, cyclic_small):
-    br = trace_frf(cyclic_small, cyclic_small.system.p(), 548, 549, options=QUIET)
-    br.save(tmp_path / "branch.dat")
-    assert (tmp_path / "branch.dat").exists() and not (tmp_path / "branch.dat.npz").exists()
-    assert ch.Branch.load(tmp_path / "branch.dat").n_points == br.n_points
 
 
 def test_paper_initial_points_must_fit_the_range(cyclic_small):

@@ -61,9 +61,9 @@ def test_jacobian_is_sparse(full7):
     assert J.nnz < 0.02 * J.shape[0] ** 2
 
 
-def test_one_function_serves_many_parameter_values(disk):
+def test_one_function_serves_many_parameter_values(disk, cyclic_small):
     import casadi_hbm as ch
-    base = ch.HBMResidual(disk.system("cyclic"), nh=3, nt=60)
+    base = cyclic_small
     X = solve_at(base, W, disk.system("cyclic").p()).x
     for n0, a0, e0 in ((600.0, 0.0, 5.0), (2000.0, 700.0, 2.0)):
         other = ch.HBMResidual(disk.with_(n0=n0, a0=a0, e0=e0).system("cyclic"), nh=3, nt=60)

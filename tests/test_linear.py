@@ -4,28 +4,7 @@ import numpy as np
 import casadi_hbm as ch
 from casadi_hbm.solve import solve_at
 
-
-def complex_solution(system, nh, omega, p, kx_bonded=None):
-    """solve(K_h - (h w)^2 M + i h w C, Fc - i Fs) per harmonic, returned in HBM layout."""
-    n = system.ndof
-    X = np.zeros((n, 2 * nh + 1))
-    d = system.param_dict(p)
-    for h in range(0, nh + 1):
-        F = np.zeros(n, dtype=complex)
-        for f in system.forcing:
-            if f.harmonic == h:
-                s = d[f.scale] if isinstance(f.scale, str) else f.scale
-                sin = np.zeros(n) if f.sin_amp is None else f.sin_amp
-                F += s * (f.cos_amp - 1j * sin)
-        if not np.any(F):
-            continue
-        K, C, M = system.dynamic_matrices(h, kx_bonded)
-        Z = np.linalg.solve(K - (h * omega) ** 2 * M + 1j * h * omega * C, F)
-        if h == 0:
-            X[:, 0] = Z.real
-        else:
-            X[:, 2 * h - 1], X[:, 2 * h] = Z.real, -Z.imag
-    return X.ravel()
+from conftest import complex_solution
 
 
 def chain_system():

@@ -4,7 +4,7 @@ import numpy as np
 import casadi_hbm as ch
 from casadi_hbm.stability import floquet_exponents, folds, is_stable, stability_record
 
-from test_continuation import QUIET, duffing
+from conftest import QUIET, duffing
 
 
 def test_duffing_stability_changes_exactly_at_the_folds():

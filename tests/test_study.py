@@ -267,39 +267,3 @@ def test_case_defaults_are_the_disks_and_the_default_range():
     assert (c.n0, c.a0, c.e0, c.mu, c.kx, c.n_sectors) == (d.n0, d.a0, d.e0, d.mu, d.kx,
                                                           d.n_sectors)
     assert (c.f_start_hz, c.f_end_hz) == F_RANGE_HZ
-
-
-def test_shared_residual_cache_and_the_one_compile_rule():
-    from casadi_hbm import residual_cache as rc
-    disk = ch.BladedDisk(n_sectors=6)
-    a, build = rc.cached_residual(disk, "cyclic", 1, 16)
-    b, again = rc.cached_residual(ch.BladedDisk(n_sectors=6), "cyclic", 1, 16)
-    assert a is b and build > 0 and again == 0.0           # an equal disk is the same key
-    assert rc.cached_residual(disk, "cyclic", 1, 17)[0] is not a
-    assert rc.cached_residual(disk, "cyclic", 1, 16, eps=1e-3)[0].eps == 1e-3
-    full, cyc = disk.system("full"), disk.system("cyclic")
-    assert rc.compiles(full, "auto") and not rc.compiles(cyc, "auto")
-    assert rc.compiles(cyc, True) and not rc.compiles(full, False)
-    with pytest.raises(ValueError, match="compile"):
-        rc.compiles(full, "yes")
-
-
-def test_atomic_write_keeps_the_umask_mode_and_the_old_file_on_failure(tmp_path):
-    from casadi_hbm._io import atomic_path, atomic_write, to_json, write_json
-    old = os.umask(0o027)
-    try:
-        atomic_write(tmp_path / "a.txt", "new")
-        assert os.umask(0o027) == 0o027                     # the umask was left alone
-    finally:
-        os.umask(old)
-    assert (tmp_path / "a.txt").read_text() == "new"
-    assert (tmp_path / "a.txt").stat().st_mode & 0o777 == 0o640
-    with pytest.raises(RuntimeError), atomic_path(tmp_path / "a.txt") as tmp:
-        tmp.write_text("half")
-        raise RuntimeError("the writer failed")
-    assert (tmp_path / "a.txt").read_text() == "new"
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["a.txt"]      # no temporary left
-    data = write_json(tmp_path / "b.json", {"x": np.float64("nan"), 1: (np.int64(2), np.True_)})
-    assert data == {"x": None, "1": [2, True]}
-    assert json.loads((tmp_path / "b.json").read_text()) == data
-    assert to_json([float("inf"), np.arange(2)]) == "[null, [0, 1]]"

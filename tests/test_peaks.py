@@ -1,86 +1,13 @@
-"""Response measures by name (casadi_hbm.measure), the default measure of any system, and
-Branch.peak's global maximum: separated humps and a sawtooth of teeth between branch points."""
+"""Peak refinement (peaks.py, Branch.peak): the global maximum of a measure along a branch, on a
+system without the disk's tip group, a sawtooth of stick/slip teeth between branch points, and
+separated humps (one inside a gap of a monotone stretch)."""
 import numpy as np
 import pytest
 
 import casadi_hbm as ch
 from casadi_hbm.continuation import ContinuationOptions
 
-QUIET = ContinuationOptions(progress=False)
-
-
-def jenkins_chain():
-    """ground - m1 - m2 - m3, unit masses and springs, c = 0.02 k on every spring; Jenkins
-    elements (kx = 20, mu N = 1) in parallel with the m1-m2 and m2-m3 springs; unit force on
-    m2 (issue 12)."""
-    K = np.array([[2.0, -1, 0], [-1, 2, -1], [0, -1, 1]])
-    contacts = [ch.Contact(b=np.array(b, float), kx=20.0, mu=1.0, n0=1.0)
-                for b in ([-1, 1, 0], [0, -1, 1])]
-    return ch.MechanicalSystem(M=np.eye(3), C=0.02 * K, K=K, contacts=contacts,
-                               forcing=[ch.Forcing(1, np.array([0.0, 1.0, 0.0]))])
-
-
-@pytest.fixture(scope="module")
-def chain_res():
-    return ch.HBMResidual(jenkins_chain(), nh=7, nt=128)
-
-
-def _samples(res, X, dof=None, b=None, n=4096):
-    """x(t) of a DOF (or b . x) on a dense time grid, from the harmonic series."""
-    from casadi_hbm.harmonics import basis
-    Xr = res.reshape(X)
-    c = Xr[dof] if b is None else np.asarray(b, float) @ Xr
-    return basis(res.layout.nh, 2 * np.pi * np.arange(n) / n) @ c
-
-
-def test_measure_values_against_time_samples(chain_res):
-    res = chain_res
-    p = res.system.p()
-    X = ch.solve_at(res, 2 * np.pi * 0.09, p).x
-    w = 2 * np.pi * 0.09
-    x2 = _samples(res, X, dof=2)
-    rel = _samples(res, X, b=[0, 1, -1])
-    vals = {m.name: m.bind(res)(X, w, p) for m in (
-        ch.measure("rms", dof=2), ch.measure("max", dof=2), ch.measure("harmonic", dof=2, k=3),
-        ch.measure("rms", b=[0, 1, -1]), ch.measure("max", contact=1), ch.measure("max"),
-        ch.measure("rms", dof=[0, 2]))}
-    assert set(vals) == {"dof2_rms_m", "dof2_amp_m", "dof2_h3_amp_m", "rel_rms_m",
-                         "contact1_amp_m", "amp_m", "dof0_2_rms_m"}
-    assert vals["dof2_rms_m"] == pytest.approx(np.sqrt(np.mean(x2 ** 2)), rel=1e-12)
-    assert vals["dof2_amp_m"] == pytest.approx(np.abs(x2).max(), rel=1e-7)
-    spec = np.fft.rfft(x2) / x2.size
-    assert vals["dof2_h3_amp_m"] == pytest.approx(2 * abs(spec[3]), rel=1e-10)
-    assert vals["rel_rms_m"] == pytest.approx(np.sqrt(np.mean(rel ** 2)), rel=1e-12)
-    # contact 1 is b = (0, -1, 1): max |x3 - x2|
-    assert vals["contact1_amp_m"] == pytest.approx(np.abs(rel).max(), rel=1e-7)
-    every = [np.abs(_samples(res, X, dof=d)).max() for d in range(3)]
-    assert vals["amp_m"] == pytest.approx(max(every), rel=1e-7)
-    rms02 = max(np.sqrt(np.mean(_samples(res, X, dof=d) ** 2)) for d in (0, 2))
-    assert vals["dof0_2_rms_m"] == pytest.approx(rms02, rel=1e-12)
-
-
-def test_measure_errors(chain_res):
-    with pytest.raises(ValueError, match="kind"):
-        ch.measure("peak")
-    with pytest.raises(ValueError, match="at most one of dof, group"):
-        ch.measure("rms", dof=1, group="tip")
-    with pytest.raises(ValueError, match="dof"):
-        ch.measure("rms", dof=3).bind(chain_res)
-    with pytest.raises(ValueError, match="k"):
-        ch.measure("harmonic", dof=0, k=8).bind(chain_res)
-    with pytest.raises(ValueError, match="group"):
-        ch.measure("max", group="tip").bind(chain_res)
-    with pytest.raises(ValueError, match="not bound"):
-        ch.measure("rms", dof=0)(np.zeros(chain_res.nx), 1.0, chain_res.system.p())
-
-
-def test_group_measure_is_the_disk_record(cyclic_small):
-    res = cyclic_small
-    p = res.system.p()
-    X = ch.solve_at(res, 2 * np.pi * 550.0, p).x
-    m = ch.measure("max", group="tip")
-    assert m.name == "tip_amp_m"
-    assert m.bind(res)(X, 1.0, p) == ch.max_amplitude(res, "tip")(X, 1.0, p)
+from conftest import QUIET
 
 
 def test_peak_on_a_system_without_tip_group(chain_res):
@@ -203,23 +130,3 @@ def test_peak_finds_a_higher_hump_inside_a_gap_of_a_monotone_stretch():
     pk = br.peak()
     assert pk.value == pytest.approx(exact[1], rel=1e-7)
     assert pk.f_hz == pytest.approx(f_exact, abs=1e-6)
-
-
-def test_gap_bounds_cover_each_gap_of_smooth_samples():
-    """The slope bound Branch.peak and refine_peak share: on samples of smooth humps it lies
-    above the true maximum of every gap; a failed sample (nan) gives -inf; at a fold (the
-    frequency turns) only the arc length counts."""
-    from casadi_hbm.results import gap_bounds
-    for x in (np.linspace(0.0, np.pi, 9), np.r_[0.0, 0.2, 1.0, 1.1, 1.9, 2.5, np.pi]):
-        for f in (np.sin, lambda t: np.sin(t) ** 8):
-            b = gap_bounds(f(x), x, x)
-            top = [f(np.linspace(a, c, 1001)).max() for a, c in zip(x, x[1:])]
-            assert np.all(b >= np.array(top)), (b, top)
-    v = np.array([1.0, 2.0, np.nan, 2.0, 1.0])
-    b = gap_bounds(v, np.arange(5.0), np.arange(5.0))
-    assert np.all(b[1:3] == -np.inf) and np.all(np.isfinite(b[[0, 3]]))
-    w = np.array([0.0, 1.0, 2.0, 1.5, 1.0])                    # a fold at the third sample
-    s = np.array([0.0, 1.0, 2.0, 10.0, 11.0])
-    v = np.array([0.0, 1.0, 2.0, 3.0, 4.0])
-    b = gap_bounds(v, w, s)
-    assert b[2] == pytest.approx(0.5 * (2.0 + 3.0 + 2.0 * 1.0 * 8.0))   # per arc: L = 1/1

@@ -1,5 +1,6 @@
-"""Branch files other tools read: the CSV (one header line, names with units) in csv,
-numpy.genfromtxt and pandas, its JSON sidecar, the .npz with the metadata, and repr."""
+"""Branch results (results.py): the files other tools read — the CSV (one header line, names
+with units) in csv, numpy.genfromtxt and pandas, its JSON sidecar, the .npz with the metadata
+and the exact name given — repr, and the gap bound Branch.peak and refine_peak share."""
 import csv
 import json
 
@@ -7,9 +8,9 @@ import numpy as np
 import pytest
 
 import casadi_hbm as ch
-from casadi_hbm.continuation import ContinuationOptions
+from casadi_hbm.continuation import trace_frf
 
-QUIET = ContinuationOptions(progress=False)
+from conftest import QUIET
 
 
 @pytest.fixture(scope="module")
@@ -105,3 +106,51 @@ def test_repr_is_a_short_summary(branch):
                       residual_norm=z, status="start_failed", message="no start",
                       f_range_hz=(548.0, 552.0))
     assert repr(empty) == "Branch(status='start_failed', 548-552 Hz, 0 points)"
+
+
+def test_gap_bounds_cover_each_gap_of_smooth_samples():
+    """The slope bound Branch.peak and refine_peak share: on samples of smooth humps it lies
+    above the true maximum of every gap; a failed sample (nan) gives -inf; at a fold (the
+    frequency turns) only the arc length counts."""
+    from casadi_hbm.results import gap_bounds
+    for x in (np.linspace(0.0, np.pi, 9), np.r_[0.0, 0.2, 1.0, 1.1, 1.9, 2.5, np.pi]):
+        for f in (np.sin, lambda t: np.sin(t) ** 8):
+            b = gap_bounds(f(x), x, x)
+            top = [f(np.linspace(a, c, 1001)).max() for a, c in zip(x, x[1:])]
+            assert np.all(b >= np.array(top)), (b, top)
+    v = np.array([1.0, 2.0, np.nan, 2.0, 1.0])
+    b = gap_bounds(v, np.arange(5.0), np.arange(5.0))
+    assert np.all(b[1:3] == -np.inf) and np.all(np.isfinite(b[[0, 3]]))
+    w = np.array([0.0, 1.0, 2.0, 1.5, 1.0])                    # a fold at the third sample
+    s = np.array([0.0, 1.0, 2.0, 10.0, 11.0])
+    v = np.array([0.0, 1.0, 2.0, 3.0, 4.0])
+    b = gap_bounds(v, w, s)
+    assert b[2] == pytest.approx(0.5 * (2.0 + 3.0 + 2.0 * 1.0 * 8.0))   # per arc: L = 1/1
+
+
+def test_save_load_csv(tmp_path, cyclic_small):
+    res = cyclic_small
+    br = trace_frf(res, res.system.p(), 548, 552, options=QUIET)
+    br.save(tmp_path / "b.npz")
+    back = ch.Branch.load(tmp_path / "b.npz")
+    np.testing.assert_array_equal(back.X, br.X)
+    np.testing.assert_array_equal(back.records["tip_amp_m"], br.records["tip_amp_m"])
+    assert back.status == br.status and back.converged
+    assert back.peak("tip_amp_m", refine=False)[0] == br.records["tip_amp_m"].max()
+    br.to_csv(tmp_path / "b.csv")
+    data = np.loadtxt(tmp_path / "b.csv", delimiter=",", skiprows=1)
+    assert data.shape[0] == br.n_points
+    np.testing.assert_allclose(data[:, 0], br.freq_hz, rtol=1e-9)
+    (tmp_path / "bad.npz").write_bytes(b"not a file")
+    with pytest.raises(ValueError, match="cannot load"):
+        ch.Branch.load(tmp_path / "bad.npz")
+    np.savez(tmp_path / "foreign.npz", a=np.zeros(3))
+    with pytest.raises(ValueError, match="cannot load"):
+        ch.Branch.load(tmp_path / "foreign.npz")
+
+
+def test_save_keeps_the_given_name(tmp_path, cyclic_small):
+    br = trace_frf(cyclic_small, cyclic_small.system.p(), 548, 549, options=QUIET)
+    br.save(tmp_path / "branch.dat")
+    assert (tmp_path / "branch.dat").exists() and not (tmp_path / "branch.dat.npz").exists()
+    assert ch.Branch.load(tmp_path / "branch.dat").n_points == br.n_points

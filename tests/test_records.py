@@ -1,0 +1,65 @@
+"""Per-point records and response measures (records.py): measures by name
+(casadi_hbm.measure) against time samples of the harmonic series, their errors, and the group
+measure that is the disk's tip record."""
+import numpy as np
+import pytest
+
+import casadi_hbm as ch
+
+
+def _samples(res, X, dof=None, b=None, n=4096):
+    """x(t) of a DOF (or b . x) on a dense time grid, from the harmonic series."""
+    from casadi_hbm.harmonics import basis
+    Xr = res.reshape(X)
+    c = Xr[dof] if b is None else np.asarray(b, float) @ Xr
+    return basis(res.layout.nh, 2 * np.pi * np.arange(n) / n) @ c
+
+
+def test_measure_values_against_time_samples(chain_res):
+    res = chain_res
+    p = res.system.p()
+    X = ch.solve_at(res, 2 * np.pi * 0.09, p).x
+    w = 2 * np.pi * 0.09
+    x2 = _samples(res, X, dof=2)
+    rel = _samples(res, X, b=[0, 1, -1])
+    vals = {m.name: m.bind(res)(X, w, p) for m in (
+        ch.measure("rms", dof=2), ch.measure("max", dof=2), ch.measure("harmonic", dof=2, k=3),
+        ch.measure("rms", b=[0, 1, -1]), ch.measure("max", contact=1), ch.measure("max"),
+        ch.measure("rms", dof=[0, 2]))}
+    assert set(vals) == {"dof2_rms_m", "dof2_amp_m", "dof2_h3_amp_m", "rel_rms_m",
+                         "contact1_amp_m", "amp_m", "dof0_2_rms_m"}
+    assert vals["dof2_rms_m"] == pytest.approx(np.sqrt(np.mean(x2 ** 2)), rel=1e-12)
+    assert vals["dof2_amp_m"] == pytest.approx(np.abs(x2).max(), rel=1e-7)
+    spec = np.fft.rfft(x2) / x2.size
+    assert vals["dof2_h3_amp_m"] == pytest.approx(2 * abs(spec[3]), rel=1e-10)
+    assert vals["rel_rms_m"] == pytest.approx(np.sqrt(np.mean(rel ** 2)), rel=1e-12)
+    # contact 1 is b = (0, -1, 1): max |x3 - x2|
+    assert vals["contact1_amp_m"] == pytest.approx(np.abs(rel).max(), rel=1e-7)
+    every = [np.abs(_samples(res, X, dof=d)).max() for d in range(3)]
+    assert vals["amp_m"] == pytest.approx(max(every), rel=1e-7)
+    rms02 = max(np.sqrt(np.mean(_samples(res, X, dof=d) ** 2)) for d in (0, 2))
+    assert vals["dof0_2_rms_m"] == pytest.approx(rms02, rel=1e-12)
+
+
+def test_measure_errors(chain_res):
+    with pytest.raises(ValueError, match="kind"):
+        ch.measure("peak")
+    with pytest.raises(ValueError, match="at most one of dof, group"):
+        ch.measure("rms", dof=1, group="tip")
+    with pytest.raises(ValueError, match="dof"):
+        ch.measure("rms", dof=3).bind(chain_res)
+    with pytest.raises(ValueError, match="k"):
+        ch.measure("harmonic", dof=0, k=8).bind(chain_res)
+    with pytest.raises(ValueError, match="group"):
+        ch.measure("max", group="tip").bind(chain_res)
+    with pytest.raises(ValueError, match="not bound"):
+        ch.measure("rms", dof=0)(np.zeros(chain_res.nx), 1.0, chain_res.system.p())
+
+
+def test_group_measure_is_the_disk_record(cyclic_small):
+    res = cyclic_small
+    p = res.system.p()
+    X = ch.solve_at(res, 2 * np.pi * 550.0, p).x
+    m = ch.measure("max", group="tip")
+    assert m.name == "tip_amp_m"
+    assert m.bind(res)(X, 1.0, p) == ch.max_amplitude(res, "tip")(X, 1.0, p)
