@@ -60,11 +60,6 @@ class Interrupted(Exception):
     """Ctrl-C/SIGTERM after a command saved what it had: reported in one line, exit status 130."""
 
 
-def _json(out) -> str:
-    """One JSON line; non-finite floats are null (json.dumps would write a bare NaN)."""
-    return to_json(out)
-
-
 def _stage(args):
     """Progress lines on stderr, one per stage, only on a terminal (and never with --json)."""
     if getattr(args, "json", False) or getattr(args, "quiet", False) or not sys.stderr.isatty():
@@ -140,7 +135,7 @@ def _cmd_modes(args):
         i = out["nd"].index(args.nd)
         out = {k: [v[i]] for k, v in out.items()}
     if args.json:
-        print(_json(out))
+        print(to_json(out))
         return
     print("first-family natural frequencies of the linear bladed disk (Table 1)")
     print(f"{'ND':>4} {'frictionless Hz':>16} {'bonded Hz':>12}")
@@ -228,7 +223,7 @@ def _cmd_frf(args):
     if args.check and has_points:
         out.update(truncation_check(disk, args.model, res, br))
     if args.json:
-        print(_json(out))
+        print(to_json(out))
         return 0 if br.converged else 1
     print(f"{br.status}: {br.message}")
     peak = (f"peak tip amplitude {amp * 1e3:.6f} mm at {f_pk:.5f} Hz" if has_points
@@ -279,7 +274,7 @@ def _cmd_optimize_load(args):
            "ipopt_iterations": r.ipopt_iterations, "ipopt_status": r.ipopt_status,
            "success": r.success, "message": r.message, "wall_s": time.perf_counter() - t0}
     if args.json:
-        print(_json(out))
+        print(to_json(out))
     elif not r.success:
         print(f"{r.ipopt_status}: {r.message}")
         print(f"no optimal N0 ({out['wall_s']:.1f} s)")
@@ -311,7 +306,7 @@ def _cmd_robust_load(args):
            "scenarios": [{k: v for k, v in sc.items()} for sc in r.scenarios],
            "wall_s": time.perf_counter() - t0}
     if args.json:
-        print(_json(out))
+        print(to_json(out))
         return 0 if r.success else 1
     if not r.success or not r.verified_worst_scenario:
         print(f"{r.ipopt_status}: {r.message}")
@@ -340,7 +335,7 @@ def _cmd_verify(args):
         check_int("--nh", v, lo=1, hi=NH_MAX)
     out = verify(quick=args.quick, nh_list=nh_list, progress=_stage(args))
     if args.json:
-        print(_json(out))
+        print(to_json(out))
         return 0
     print(f"HBM (cyclic) vs time integration (full model, {out['steps_per_period']} steps/period)")
     print(f"{'N0':>6} {'A0':>6} {'Nh':>4} {'f (Hz)':>10} {'HBM (mm)':>10} {'time (mm)':>10} {'rel err':>9}")
@@ -423,7 +418,7 @@ def _cmd_study(args):
     summary = {"results": str(r.path), "n_cases": r.n_cases, "n_run": r.n_run,
                "n_skipped": r.n_skipped, "n_not_completed": failed, "wall_s": r.wall_s}
     if args.json:
-        print(_json(summary))
+        print(to_json(summary))
     else:
         print(f"{r.n_cases} cases ({r.n_run} run, {r.n_skipped} already finished, {failed} not "
               f"completed) in {r.wall_s:.1f} s -> {r.path}")

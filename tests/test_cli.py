@@ -5,7 +5,6 @@ import json
 import subprocess
 import sys
 
-import numpy as np
 import pytest
 
 from casadi_hbm.cli import main
@@ -49,12 +48,6 @@ def test_cli_frf_bad_arguments(argv):
     p = subprocess.run([sys.executable, "-m", "casadi_hbm", *argv], capture_output=True, text=True)
     assert p.returncode == 2
     assert "Traceback" not in p.stderr and len(p.stderr.strip().splitlines()) == 1
-
-
-def test_cli_json_never_writes_nan():
-    from casadi_hbm.cli import _json
-    out = json.loads(_json({"a": float("nan"), "b": [1.0, float("inf")], "c": np.float64(2.5)}))
-    assert out == {"a": None, "b": [1.0, None], "c": 2.5}
 
 
 def test_cli_bad_output_path_fails_before_tracing(tmp_path):

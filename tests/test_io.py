@@ -26,3 +26,14 @@ def test_atomic_write_keeps_the_umask_mode_and_the_old_file_on_failure(tmp_path)
     assert data == {"x": None, "1": [2, True]}
     assert json.loads((tmp_path / "b.json").read_text()) == data
     assert to_json([float("inf"), np.arange(2)]) == "[null, [0, 1]]"
+
+
+def test_json_never_writes_nan():
+    """What every --json output goes through (cli prints _io.to_json)."""
+    import json
+
+    import numpy as np
+
+    from casadi_hbm._io import to_json
+    out = json.loads(to_json({"a": float("nan"), "b": [1.0, float("inf")], "c": np.float64(2.5)}))
+    assert out == {"a": None, "b": [1.0, None], "c": 2.5}
