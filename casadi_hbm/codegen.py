@@ -42,7 +42,8 @@ def find_compiler() -> str | None:
     return None
 
 
-def _compiler_version(cc: str) -> str:
+def compiler_version(cc: str) -> str:
+    """The first line of ``cc --version`` ("unknown" if it does not run)."""
     try:
         return subprocess.run([cc, "--version"], capture_output=True, text=True,
                               timeout=30).stdout.splitlines()[0]
@@ -53,7 +54,7 @@ def _compiler_version(cc: str) -> str:
 def cache_key(f: ca.Function, cc: str, flags) -> str:
     h = hashlib.sha256()
     h.update(f.serialize().encode())
-    for part in (cc, _compiler_version(cc), " ".join(flags), ca.__version__):
+    for part in (cc, compiler_version(cc), " ".join(flags), ca.__version__):
         h.update(b"\0" + part.encode())
     return h.hexdigest()[:24]
 

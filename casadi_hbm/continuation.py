@@ -162,13 +162,7 @@ class _Progress:
             sys.stderr.flush()
 
 
-def _bordered_solve(Jy, row, rhs):
-    """Solve [[Jx, jw], [row]] z = rhs with Jy = (Jx, jw) from
-    ``BorderedCorrector.evaluate``."""
-    return _bordered_factor(Jy, row)(rhs)
-
-
-def _bordered_factor(Jy, row):
+def bordered_factor(Jy, row):
     """Factor [[Jx, jw], [row]] (Jy = (Jx, jw) from ``BorderedCorrector.evaluate``); returns
     its solve.
 
@@ -411,7 +405,7 @@ class BorderedCorrector:
         if last is not None and last[1] is t_ref:
             solve = last[0]
         else:
-            solve = _bordered_factor(Jy, t_ref)
+            solve = bordered_factor(Jy, t_ref)
             self.counters.factorizations += 1
         t = solve(rhs)
         return t / np.linalg.norm(t)
@@ -437,7 +431,7 @@ class BorderedCorrector:
 
         def linear_solve(J, rhs):
             try:
-                solve = _bordered_factor(*J)
+                solve = bordered_factor(*J)
                 dy = solve(rhs)
             except (RuntimeError, ValueError, np.linalg.LinAlgError):
                 return None
