@@ -7,10 +7,11 @@ Sections (all ratios are measured in the same run):
   1. wall time: build (HBMResidual construction), compile (first run into a fresh temporary cache
      directory; cached run = a second HBMResidual(...).compile(directory=same)), solve
      (trace_frf and peak refinement separately), points, Newton iterations, R+J evaluations.
-  2. evaluation rates: ``res._rj`` at a converged resonant solution, compiled vs VM; one contact
-     (``res._engine.forces`` of the cyclic model) compiled vs VM vs a plain numpy AFT written here
-     (inverse DFT, Python loop over the time samples for the Jenkins march with its tangent, DFT),
-     checked against the engine to 1e-10, with the multiply-add count and the achieved rate.
+  2. evaluation rates: ``res.evaluate`` at a converged resonant solution, compiled vs VM; one
+     contact (``res.contact_forces`` of the cyclic model) compiled vs VM vs a plain numpy AFT
+     written here (inverse DFT, Python loop over the time samples for the Jenkins march with its
+     tangent, DFT), checked against ``contact_forces`` to 1e-10, with the multiply-add count and
+     the achieved rate.
   3. cost against Nh, Nt and the number of sectors (VM unless --compile-scaling): table, CSV and
      a log-log PNG.
   4. peak memory of the full-model run (child process: ru_maxrss, and tracemalloc for Python
@@ -59,7 +60,12 @@ import scipy.sparse as sp_  # noqa: E402
 import casadi as ca  # noqa: E402
 
 import casadi_hbm as ch  # noqa: E402
-from casadi_hbm.codegen import DEFAULT_FLAGS, find_compiler, _compiler_version  # noqa: E402
+from casadi_hbm.codegen import (DEFAULT_FLAGS, BufferedCall, compile_function,  # noqa: E402
+                                compiler_version, find_compiler)
+from casadi_hbm.continuation import bordered_factor  # noqa: E402
+from casadi_hbm.laws import (get_law, kernel_function, march_function, normal_load,  # noqa: E402
+                             slip_limit)
+from casadi_hbm.solve import DENSE_UNKNOWNS  # noqa: E402
 
 N0 = 1100.0
 NH, NT = 7, 256
@@ -132,32 +138,15 @@ def write_csv(path, rows):
             wr.writerow(r)
 
 
-class CountRJ:
-    """Counts and times the R+J evaluations of one residual (shadows ``res._rj`` on the
-    instance) and, while active, the linear solves of the continuation and of Newton
-    (the factorisations ``continuation._bordered_factor`` and ``solve.lin_solve``, patched in
-    this process only; the solves with a factorisation are cheap and not counted)."""
+class EvalTimer:
+    """Times the R+J evaluations of one residual: while active, the instance's public
+    ``evaluate`` (the residual contract every solver calls) is wrapped on this instance only.
+    The counts of a trace come from its ``Branch.counters``; this counts the peak refinement,
+    which reports none."""
 
     def __init__(self, res):
-        import casadi_hbm.continuation as cont
-        import casadi_hbm.solve as solve
-        self.res, self.f, self.n, self.t = res, res._rj, 0, 0.0
-        self.nl, self.tl = 0, 0.0
-        res._rj = self
-        self._mods = [(cont, "_bordered_factor", cont._bordered_factor),
-                      (solve, "lin_solve", solve.lin_solve)]
-        for mod, name, fn in self._mods:
-            setattr(mod, name, self._timed(fn))
-
-    def _timed(self, fn):
-        def wrapper(*a, **k):
-            t0 = now()
-            try:
-                return fn(*a, **k)
-            finally:
-                self.nl += 1
-                self.tl += now() - t0
-        return wrapper
+        self.res, self.f, self.n, self.t = res, res.evaluate, 0, 0.0
+        res.evaluate = self
 
     def __call__(self, *a):
         t0 = now()
@@ -168,14 +157,36 @@ class CountRJ:
             self.t += now() - t0
 
     def take(self):
-        out = (self.n, self.t, self.nl, self.tl)
-        self.n, self.t, self.nl, self.tl = 0, 0.0, 0, 0.0
+        out = (self.n, self.t)
+        self.n, self.t = 0, 0.0
         return out
 
     def close(self):
-        del self.res.__dict__["_rj"]
-        for mod, name, fn in self._mods:
-            setattr(mod, name, fn)
+        del self.res.__dict__["evaluate"]
+
+
+def bordered_args(res, X, w, p):
+    """(R, (J, J_omega), border row) of one continuation iteration at (X, w): J dense when
+    small, as the continuation's corrector has it."""
+    R, J, Jw = res.evaluate(X, w, p)
+    if sp_.issparse(J) and J.shape[0] + 1 <= DENSE_UNKNOWNS:
+        J = J.toarray()
+    return R, (J, Jw), np.ones(res.nx + 1) / np.sqrt(res.nx + 1)
+
+
+def lin_share(res, X, w, p, trace_s, factorizations, rj_s, rj_n, repeats):
+    """Estimated share of a trace's wall time ``trace_s`` in its ``factorizations`` linear
+    solves: one bordered factorisation and solve (``continuation.bordered_factor``, the
+    continuation's own) is timed at (X, w) together with one R+J evaluation there; the
+    factorisation time is scaled by the trace's own time per R+J evaluation (``rj_s / rj_n``)
+    over that R+J time, so that a change of the machine's load between the two cancels."""
+    R, Jy, row = bordered_args(res, X, w, p)
+    rhs = np.append(R, 0.0)
+    t_f = median_time(lambda: bordered_factor(Jy, row)(rhs), repeats=repeats, min_time=0.05,
+                      max_number=50)
+    t_e = median_time(lambda: res.evaluate(X, w, p), repeats=repeats, min_time=0.05,
+                      max_number=50)
+    return factorizations * t_f * (rj_s / max(rj_n, 1) / t_e) / trace_s
 
 
 def disk(nb=N_SECTORS):
@@ -205,11 +216,14 @@ def pad_x(X, ndof, nh_from, nh_to):
 # ------------------------------------------------------------------------------------------
 # 1. the frequency response, split into build / compile / trace / peak
 # ------------------------------------------------------------------------------------------
-def frf_run(res, p, repeats, f_range=F_RANGE, records=None):
-    """Trace + peak refinement ``repeats`` times; medians (times and the shares of R+J and of
-    the linear solves) and the counts of the last run.  ``res`` is solved as given: a
-    CondensedResidual condensed, an HBMResidual uncondensed."""
-    cnt = CountRJ(res)
+def frf_run(res, p, repeats, f_range=F_RANGE, records=None, fact_repeats=3):
+    """Trace + peak refinement ``repeats`` times; medians (times and the share of R+J) and the
+    counts of the last run: the trace's R+J evaluations and factorisations from its
+    ``Branch.counters``, the peak refinement's R+J evaluations by :class:`EvalTimer` (it
+    reports no counters).  The linear solves' share of the last trace is estimated by
+    :func:`lin_share` at the refined peak.  ``res`` is solved as given: a CondensedResidual
+    condensed, an HBMResidual uncondensed."""
+    tim = EvalTimer(res)
     opts = dataclasses.replace(OPTS, condense=bool(getattr(res, "condensed", False)))
     tt, tp, sh = [], [], []
     try:
@@ -217,21 +231,29 @@ def frf_run(res, p, repeats, f_range=F_RANGE, records=None):
             t0 = now()
             br = ch.trace_frf(res, p, *f_range, options=opts, records=records)
             tt.append(now() - t0)
-            n_trace, t_rj, n_lin, t_lin = cnt.take()
+            n_timed, t_rj = tim.take()
             t0 = now()
             amp, f_pk, X_pk, w_pk = br.peak("tip_amp_m")
             tp.append(now() - t0)
-            n_peak, tp_rj, np_lin, tp_lin = cnt.take()
-            sh.append((t_rj / tt[-1], t_lin / tt[-1], tp_rj / tp[-1], tp_lin / tp[-1]))
+            n_peak, tp_rj = tim.take()
+            sh.append((t_rj / tt[-1], tp_rj / tp[-1]))
     finally:
-        cnt.close()
+        tim.close()
+    cnt = br.counters
+    if n_timed != cnt["residual_evaluations"]:
+        print(f"  note: {n_timed} timed R+J evaluations, the branch counts "
+              f"{cnt['residual_evaluations']}")
     sh = np.median(np.array(sh), axis=0)
-    return {"trace_s": float(np.median(tt)), "peak_s": float(np.median(tp)),
+    trace_s = float(np.median(tt))
+    lin = lin_share(res, res.reduce(X_pk), w_pk, p, tt[-1], cnt["factorizations"], t_rj,
+                    n_timed, fact_repeats)
+    return {"trace_s": trace_s, "peak_s": float(np.median(tp)),
             "trace_all_s": tt, "peak_all_s": tp, "status": br.status,
             "points": br.n_points, "newton": int(np.sum(br.newton_iterations)),
-            "rj_trace": n_trace, "rj_peak": n_peak, "lin_trace": n_lin, "lin_peak": np_lin,
-            "rj_share_trace": sh[0], "lin_share_trace": sh[1], "rj_share_peak": sh[2],
-            "lin_share_peak": sh[3], "peak_amp_m": amp, "peak_hz": f_pk,
+            "rj_trace": cnt["residual_evaluations"], "rj_peak": n_peak,
+            "lin_trace": cnt["factorizations"], "lin_peak": None,
+            "rj_share_trace": sh[0], "lin_share_trace": lin,
+            "rj_share_peak": sh[1], "lin_share_peak": None, "peak_amp_m": amp, "peak_hz": f_pk,
             "X_peak": X_pk, "omega_peak": w_pk, "branch": br}
 
 
@@ -305,8 +327,10 @@ def section_frf(args, cache_dir):
                  ("lin_share_trace", "lin.solve", "{:.0%}"),
                  ("rj_share_peak", "peak: R+J", "{:.0%}"), ("lin_peak", "lin.solves", "{}"),
                  ("lin_share_peak", "lin.solve", "{:.0%}")],
-          title="  where the solve time goes (share of wall time in R+J evaluations and in the linear "
-                "solves -- bordered LU / Newton LU; the rest is predictor, records, Python):")
+          title="  where the solve time goes (share of wall time in R+J evaluations, timed, and in the "
+                "linear solves -- bordered LU / Newton LU: the branch's factorisation count x one "
+                "factorisation timed at the peak, estimated; the rest is predictor, records, "
+                "Python; the peak refinement reports no factorisation count):")
     print("  condensation onto the contact DOFs: section 1b")
     ratios = {}
     for model in ("full", "cyclic"):
@@ -360,18 +384,13 @@ def dense_disk(nb=N_SECTORS, seed=0):
 def _iteration_ms(res, X, w, p, repeats):
     """One Newton iteration of the continuation at a new frequency: R+J (with the condensed
     residual's per-frequency receptance) and one bordered factorisation and solve (ms)."""
-    from casadi_hbm.continuation import _bordered_solve
-    R, J, Jw = res._rj(X, w, p)
-    row = np.ones(res.nx + 1) / np.sqrt(res.nx + 1)
-
+    row = bordered_args(res, X, w, p)[2]
     k = [0]
 
     def one():      # a new frequency each call: the condensed per-frequency work is included
         k[0] += 1
-        R, J, Jw = res._rj(X, w * (1 + 1e-13 * k[0]), p)
-        if sp_.issparse(J) and J.shape[0] + 1 <= 400:
-            J = J.toarray()
-        _bordered_solve((J, Jw), row, np.append(R, 0.0))
+        R, Jy, _ = bordered_args(res, X, w * (1 + 1e-13 * k[0]), p)
+        bordered_factor(Jy, row)(np.append(R, 0.0))
     return 1e3 * median_time(one, repeats=repeats, min_time=0.05, max_number=20)
 
 
@@ -454,11 +473,12 @@ def section_condense(args, keep, cache_dir):
 def numpy_aft(r, kx, mu, n0, a0, phase, layout, periods=2):
     """Plain numpy AFT of one Jenkins contact with its exact tangent: inverse DFT, a Python loop
     over the time samples (periods*Nt + 1 steps, the force and its row df/dr), DFT.  Same map as
-    friction.jenkins_march: the slider starts at the mean X0, the last period is kept."""
+    the residual's Jenkins march (laws.py): the slider starts at the mean X0, the last period is
+    kept; the slip limit mu N(theta) is the library's (laws.normal_load, Eq. 19)."""
     E, P, nt = layout.idft, layout.dft, layout.nt
     m = layout.ncoef
     rt = E @ r                                            # inverse DFT: Nt*(2Nh+1)
-    a = np.maximum(mu * (n0 + a0 * np.cos(layout.theta + phase)), 0.0)
+    a = slip_limit(mu, normal_load(n0, a0, phase, layout.theta))   # Eq. 19, laws.py
     dE = kx * (E - np.roll(E, 1, axis=0))                 # kx*(E_n - E_{n-1}), constant
     e0 = E[0].copy()
     e0[0] -= 1.0
@@ -492,7 +512,7 @@ def mac_count(nh, nt, periods=2):
     return {"idft": idft, "march": march, "projection": proj, "total": idft + march + proj}
 
 
-def section_rates(args, keep):
+def section_rates(args, keep, cache_dir):
     print("\n" + "=" * 100)
     print("2. EVALUATION RATES (at the converged, refined resonant solution of section 1)")
     print("=" * 100)
@@ -504,14 +524,14 @@ def section_rates(args, keep):
             if (model, mode) not in keep:
                 continue
             res = keep[(model, mode)][0]
-            t = median_time(lambda: res._rj(X, w, p), repeats=args.rate_repeats)
-            tf = median_time(lambda: res._engine.forces(X, p), repeats=args.rate_repeats)
+            t = median_time(lambda: res.evaluate(X, w, p), repeats=args.rate_repeats)
+            tf = median_time(lambda: res.contact_forces(res.Bh @ X, p), repeats=args.rate_repeats)
             nc = len(res.system.contacts)
             rows.append(dict(model=model, mode=mode, contacts=nc, rj_s=t, rj_per_s=1 / t,
                              forces_s=tf, forces_per_contact_s=tf / nc))
     table(rows, [("model", "model", "{}"), ("mode", "eval", "{}"), ("contacts", "contacts", "{}"),
                  ("rj_s", "R+J eval", fmt_t), ("rj_per_s", "R+J evals/s", "{:.0f}"),
-                 ("forces_s", "engine.forces", fmt_t),
+                 ("forces_s", "contact_forces", fmt_t),
                  ("forces_per_contact_s", "forces/contact", fmt_t)])
     ratios = {}
     for model in ("full", "cyclic"):
@@ -522,12 +542,14 @@ def section_rates(args, keep):
     # ---- one contact: compiled vs VM vs plain numpy -------------------------------------
     res_v, p, r = keep[("cyclic", "VM")]
     res_c = keep.get(("cyclic", "compiled"), (None,))[0]
-    eng = res_v._engine
-    lay = res_v.layout
+    lay, sysm = res_v.layout, res_v.system
     X = r["X_peak"]
-    kx, mu, n0, a0, ph = (float(v[0]) for v in eng.contact_q(p))
-    rc = (eng.Bh @ X).reshape(eng.nc, eng.ncoef)[0]
-    F_ref, dF_ref = eng.forces(X, p)
+    law = get_law(sysm.contacts[0].law)
+    qv = sysm.contact_law_values(p, 0)
+    kx, mu, n0, a0, ph = (float(v) for v in qv)
+    rcs = (res_v.Bh @ X).reshape(len(sysm.contacts), lay.ncoef)
+    rc = rcs[0]
+    F_ref, dF_ref = res_v.contact_forces(rcs, p)
     F_np, dF_np = numpy_aft(rc, kx, mu, n0, a0, ph, lay, periods=res_v.periods)
     eF = np.max(np.abs(F_np - F_ref[0])) / np.max(np.abs(F_ref[0]))
     eJ = np.max(np.abs(dF_np - dF_ref[0])) / np.max(np.abs(dF_ref[0]))
@@ -536,48 +558,56 @@ def section_rates(args, keep):
     for name, res in (("VM", res_v), ("compiled", res_c)):
         if res is None:
             continue
-        Fm, dFm = res._engine.forces(X, p)
+        Fm, dFm = res.contact_forces(res.Bh @ X, p)
         mats[name] = (np.max(np.abs(Fm - F_ref)) / np.max(np.abs(F_ref)),
                       np.max(np.abs(dFm - dF_ref)) / np.max(np.abs(dF_ref)))
     print(f"\n  one contact (cyclic model, Nh = {lay.nh}, Nt = {lay.nt}, {res_v.periods} periods), at "
           f"the resonant solution:")
-    print(f"  plain numpy vs engine: max |dF|/max|F| = {eF:.1e}, max |d(dF/dr)|/max|dF/dr| = {eJ:.1e}"
-          f"  -> {'OK (<= 1e-10)' if ok else 'MISMATCH (> 1e-10)'}")
+    print(f"  plain numpy vs contact_forces: max |dF|/max|F| = {eF:.1e}, max |d(dF/dr)|/max|dF/dr| "
+          f"= {eJ:.1e}  -> {'OK (<= 1e-10)' if ok else 'MISMATCH (> 1e-10)'}")
     for k, (a, b) in mats.items():
-        print(f"  engine {k:8s} vs engine VM: F {a:.1e}, dF/dr {b:.1e}")
+        print(f"  contact_forces {k:8s} vs VM: F {a:.1e}, dF/dr {b:.1e}")
 
     macs = mac_count(lay.nh, lay.nt, res_v.periods)
     t_np = median_time(lambda: numpy_aft(rc, kx, mu, n0, a0, ph, lay, periods=res_v.periods),
                        repeats=args.rate_repeats)
     cands = [("plain numpy (Python loop)", t_np)]
-    # the same F and dF/dr as one CasADi Function (friction.jenkins_kernel: MX transforms
-    # around the SX march) evaluated by CasADi's VM: a plain call, and into buffers
-    from casadi_hbm.codegen import BufferedCall
-    from casadi_hbm.friction import jenkins_kernel
-    kern = jenkins_kernel(lay, periods=res_v.periods)
-    qv = np.array([kx, mu, n0, a0, ph])
+    # the same F and dF/dr as one CasADi Function (laws.kernel_function: MX transforms around
+    # the SX march) evaluated by CasADi's VM: a plain call, and into buffers
+    kern = kernel_function(law, lay, res_v.periods)
     Fk, dFk = (np.asarray(v) for v in kern(rc, qv))
     ek = max(np.max(np.abs(Fk.ravel() - F_ref[0])) / np.max(np.abs(F_ref[0])),
              np.max(np.abs(dFk - dF_ref[0])) / np.max(np.abs(dF_ref[0])))
-    print(f"  jenkins_kernel (one CasADi Function) vs engine: {ek:.1e}")
+    print(f"  kernel_function (one CasADi Function) vs contact_forces: {ek:.1e}")
     t_kplain = median_time(lambda: kern(rc, qv), repeats=args.rate_repeats)
     kb = BufferedCall(kern)
     t_kbuf = median_time(lambda: kb(rc, qv), repeats=args.rate_repeats)
     cands.append(("CasADi VM: kernel Function, plain call", t_kplain))
     cands.append(("CasADi VM: kernel Function, buffered", t_kbuf))
-    t_vm = median_time(lambda: res_v._engine.forces(X, p), repeats=args.rate_repeats)
-    cands.append(("engine.forces VM", t_vm))
-    # the march call alone (no Python pre/post-processing) and the numpy projections alone
-    margs = [a.copy() for a in eng.call.args]
-    t_vm_march = median_time(lambda: eng.call(*margs), repeats=args.rate_repeats)
+    t_vm = median_time(lambda: res_v.contact_forces(res_v.Bh @ X, p), repeats=args.rate_repeats)
+    cands.append(("contact_forces VM", t_vm))
+    # the march call alone (laws.march_function, the residual's march of this law; no Python
+    # pre/post-processing) and the numpy projections alone
+    march = march_function(law, lay, res_v.periods)
+    margs = [march.Dm @ rc, np.asarray(march.loads(qv)).ravel()[march.n], qv]
+    if march.uses_r:
+        margs.append(march.Em @ rc)
+    call_vm = BufferedCall(march.function)
+    t_vm_march = median_time(lambda: call_vm(*margs), repeats=args.rate_repeats)
     if res_c is not None:
-        t_c = median_time(lambda: res_c._engine.forces(X, p), repeats=args.rate_repeats)
-        cands.append(("engine.forces compiled", t_c))
-        t_c_march = median_time(lambda: res_c._engine.call(*margs), repeats=args.rate_repeats)
-    f_t, G_t = (a.copy() for a in eng.call.res)
+        t_c = median_time(lambda: res_c.contact_forces(res_c.Bh @ X, p), repeats=args.rate_repeats)
+        cands.append(("contact_forces compiled", t_c))
+        g, _ = compile_function(march.function, directory=cache_dir)   # cached by res_c
+        call_c = BufferedCall(g)
+        t_c_march = median_time(lambda: call_c(*margs), repeats=args.rate_repeats)
+    f_t, G_t = (a.copy() for a in call_vm(*margs))
     f2 = f_t.reshape(1, lay.nt)
     G2 = G_t.reshape(1, lay.ncoef, lay.nt)
-    Pp = eng.Pp
+    Pp = march.Pp
+    F_m, dF_m = f2 @ Pp.T, np.matmul(G2, Pp.T).transpose(0, 2, 1)
+    em = max(np.max(np.abs(F_m - F_ref[:1])) / np.max(np.abs(F_ref[0])),
+             np.max(np.abs(dF_m - dF_ref[:1])) / np.max(np.abs(dF_ref[0])))
+    print(f"  march_function + projection vs contact_forces: {em:.1e}")
     t_proj = median_time(lambda: (f2 @ Pp.T, np.matmul(G2, Pp.T).transpose(0, 2, 1)),
                          repeats=args.rate_repeats)
     print(f"  multiply-adds per contact evaluation: inverse DFT Nt(2Nh+1) = {macs['idft']}, march "
@@ -621,7 +651,7 @@ def section_rates(args, keep):
 # 3. scaling
 # ------------------------------------------------------------------------------------------
 def _rj_time(res, X, w, p, repeats):
-    return median_time(lambda: res._rj(X, w, p), repeats=repeats, min_time=0.15)
+    return median_time(lambda: res.evaluate(X, w, p), repeats=repeats, min_time=0.15)
 
 
 def section_scaling(args, keep, cache_dir, out):
@@ -680,17 +710,21 @@ def section_scaling(args, keep, cache_dir, out):
             res.compile(directory=cache_dir)
             row["compile_s"] = now() - t0
         fr = f_range_for(nb)
-        cnt = CountRJ(res)
+        tim = EvalTimer(res)
         try:
             t0 = now()
             br = ch.trace_frf(res, p, *fr, options=OPTS)
             row["trace_s"] = now() - t0
-            row["rj_trace"], t_rj, row["lin_trace"], t_lin = cnt.take()
+            _, t_rj = tim.take()
         finally:
-            cnt.close()
-        row["rj_share"], row["lin_share"] = t_rj / row["trace_s"], t_lin / row["trace_s"]
+            tim.close()
+        row["rj_trace"], row["lin_trace"] = (br.counters[c] for c in (
+            "residual_evaluations", "factorizations"))
         k = int(np.nanargmax(br.records["tip_amp_m"]))
         X, w = br.X[k], br.omega[k]
+        row["rj_share"] = t_rj / row["trace_s"]
+        row["lin_share"] = lin_share(res, X, w, p, row["trace_s"], row["lin_trace"], t_rj,
+                                     row["rj_trace"], args.rate_repeats)
         row.update(f_range=f"{fr[0]:g}-{fr[1]:g}", points=br.n_points,
                    newton=int(np.sum(br.newton_iterations)), status=br.status,
                    peak_hz=float(br.freq_hz[k]))
@@ -708,8 +742,9 @@ def section_scaling(args, keep, cache_dir, out):
              ("status", "status", "{}")]
     table(sec_rows, cols, title=f"\n  sectors (full model, Nh = {NH}, Nt = {NT}; each range is the "
                                 "545-556 Hz window moved with that disk's ND1 resonance):")
-    print("  shares of the trace's wall time spent in R+J evaluations and in the linear solves "
-          "(bordered sparse LU, natural ordering)")
+    print("  shares of the trace's wall time spent in R+J evaluations (timed) and in the linear "
+          "solves (bordered sparse LU, natural ordering: factorisations x one timed at the peak, "
+          "estimated)")
     # slopes (log-log least squares)
     slopes = {}
     for name, rows_, xk in (("Nh", nh_rows, "nh"), ("Nt", nt_rows, "nt")):
@@ -1087,7 +1122,7 @@ def main(argv=None):
                          "residual/Jacobian timing only); its full range takes > 20 min")
     ap.add_argument("--pyharm-timeout", type=float, default=400.0,
                     help="seconds allowed to the pyHarm child process")
-    ap.add_argument("--_child", choices=("memory", "pyharm"), help=argparse.SUPPRESS)
+    ap.add_argument("--_child", dest="child", choices=("memory", "pyharm"), help=argparse.SUPPRESS)
     ap.add_argument("--_child-tracemalloc", dest="child_tracemalloc", action="store_true",
                     help=argparse.SUPPRESS)
     ap.add_argument("--_child-compiled-dir", dest="child_compiled_dir", default=None,
@@ -1096,9 +1131,9 @@ def main(argv=None):
     ap.add_argument("--_child-pyharm-solutions", dest="child_pyharm_solutions", type=int, default=0,
                     help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
-    if args._child == "memory":
+    if args.child == "memory":
         return child_memory(args)
-    if args._child == "pyharm":
+    if args.child == "pyharm":
         return child_pyharm(args)
 
     if args.quick:
@@ -1118,7 +1153,7 @@ def main(argv=None):
           f"{'--quick' if args.quick else 'full run'}")
     print(f"python {platform.python_version()}, casadi {ca.__version__}, numpy {np.__version__}, "
           f"{os.cpu_count()} CPUs, load average {', '.join(f'{v:.1f}' for v in os.getloadavg())}; "
-          f"compiler: {(_compiler_version(cc) if cc else 'none')}, flags {' '.join(DEFAULT_FLAGS)}")
+          f"compiler: {(compiler_version(cc) if cc else 'none')}, flags {' '.join(DEFAULT_FLAGS)}")
     print("BLAS threads: " + ", ".join(f"{k}={os.environ.get(k, 'unset')}" for k in (
         "OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS")) + _blas_info())
     summary = {"args": {k: v for k, v in vars(args).items() if not k.startswith("_")}}
@@ -1127,7 +1162,7 @@ def main(argv=None):
         frf_rows, keep, r1 = section_frf(args, cache_dir)
         cond_rows, r1b = section_condense(args, keep, cache_dir)
         r1 = {**r1, **r1b}
-        rate_rows, crow, r2, chk = section_rates(args, keep)
+        rate_rows, crow, r2, chk = section_rates(args, keep, cache_dir)
         for r in rate_rows:
             _RATE[(r["model"], r["mode"])] = r["rj_s"]
         nh_rows, nt_rows, sec_rows, slopes = section_scaling(args, keep, cache_dir, out)

@@ -82,7 +82,7 @@ SOURCES = sorted([*ROOT.glob("casadi_hbm/*.py"), *ROOT.glob("benchmarks/*.py"),
                   *ROOT.glob("studies/*.py")])
 
 
-PENDING = {"benchmarks/bench.py"}
+PENDING: set = set()
 """Files that still reach private names (issue 13 in progress); strict: a fixed file must leave
 this set."""
 
