@@ -177,16 +177,19 @@ def bordered_args(res, X, w, p):
 def lin_share(res, X, w, p, trace_s, factorizations, rj_s, rj_n, repeats):
     """Estimated share of a trace's wall time ``trace_s`` in its ``factorizations`` linear
     solves: one bordered factorisation and solve (``continuation.bordered_factor``, the
-    continuation's own) is timed at (X, w) together with one R+J evaluation there; the
-    factorisation time is scaled by the trace's own time per R+J evaluation (``rj_s / rj_n``)
-    over that R+J time, so that a change of the machine's load between the two cancels."""
+    continuation's own) and one R+J evaluation are timed at (X, w) in alternation, and their
+    ratio (median over ``repeats`` rounds, so that the machine's load cancels) times the
+    trace's own time per R+J evaluation (``rj_s / rj_n``) is the time of one factorisation."""
     R, Jy, row = bordered_args(res, X, w, p)
     rhs = np.append(R, 0.0)
-    t_f = median_time(lambda: bordered_factor(Jy, row)(rhs), repeats=repeats, min_time=0.05,
-                      max_number=50)
-    t_e = median_time(lambda: res.evaluate(X, w, p), repeats=repeats, min_time=0.05,
-                      max_number=50)
-    return factorizations * t_f * (rj_s / max(rj_n, 1) / t_e) / trace_s
+    ratio = []
+    for _ in range(max(repeats, 3)):
+        t_f = median_time(lambda: bordered_factor(Jy, row)(rhs), repeats=1, min_time=0.03,
+                          max_number=50)
+        t_e = median_time(lambda: res.evaluate(X, w, p), repeats=1, min_time=0.03,
+                          max_number=50)
+        ratio.append(t_f / t_e)
+    return factorizations * float(np.median(ratio)) * rj_s / max(rj_n, 1) / trace_s
 
 
 def disk(nb=N_SECTORS):
