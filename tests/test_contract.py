@@ -82,15 +82,7 @@ SOURCES = sorted([*ROOT.glob("casadi_hbm/*.py"), *ROOT.glob("benchmarks/*.py"),
                   *ROOT.glob("studies/*.py")])
 
 
-PENDING: set = set()
-"""Files that still reach private names (issue 13 in progress); strict: a fixed file must leave
-this set."""
-
-
-@pytest.mark.parametrize("path", [
-    pytest.param(p, marks=pytest.mark.xfail(strict=True, reason="issue 13: being fixed"))
-    if str(p.relative_to(ROOT)) in PENDING else p for p in SOURCES],
-    ids=lambda p: str(p.relative_to(ROOT)))
+@pytest.mark.parametrize("path", SOURCES, ids=lambda p: str(p.relative_to(ROOT)))
 def test_no_module_reaches_private_names(path):
     bad = _private_reaches(path)
     assert not bad, "\n".join(f"{path.relative_to(ROOT)}:{ln}: {t}" for ln, t in bad)
