@@ -17,19 +17,19 @@ a non-smooth, semi-infinite objective.  It is turned into a smooth NLP in three 
        J_X(X_k, omega_k) V_k + J_omega(X_k, omega_k) = 0          (implicit function theorem)
        grad_X m(X_k) . V_k + dm/domega|_X = 0                       (stationarity along the curve)
 
-   ``R`` is the residual's differentiable graph ``residual.f_R`` and ``J_X V`` its forward
-   directional derivative (``casadi.jtimes``), ``J_omega`` its derivative in omega, so the NLP
-   never forms J_X and there is no second copy of the residual; Ipopt differentiates through it
-   (L-BFGS: second derivatives of the smoothed contact law; exact Hessian: third).  ``f_R``
-   and the resonance functions on it are called with ``max_num_dir = 4`` (their derivatives
-   are built in at most 4 directions at a time): the bladed disk's nominal NLP at Nh = 7,
-   Nt = 256 is built in ~1.8 s and solved in ~2.6 s (~6.5 s + ~0.8 s with CasADi's default of
-   64 directions; the former hand-built per-contact pair of R and its derivative: ~1.0 s +
-   ~0.9 s; all on a loaded 2-core machine).  The min-max problem of :func:`robust_design` has nearby local
-   solutions and Ipopt's L-BFGS path is sensitive to the rounding of these derivatives: the
-   directional derivative as ``f_R.forward(1)`` instead of ``jtimes`` (the same numbers to
-   rounding) ended the bladed disk's robust load (``casadi-hbm robust-load --n-a0 2``) 10 N
-   away, at a worse local solution.
+   ``R`` and ``G = J_X V + J_omega`` are the residual's own tangent graph ``residual.f_RG``
+   (residual.py: per contact law, the law's AFT function and its forward derivative as one small
+   SX function, mapped over the contacts, assembled with the linear part -- the structure of
+   ``f_R``), so the NLP never forms J_X and there is no second copy of the residual; Ipopt
+   differentiates through it (L-BFGS: second derivatives of the smoothed contact law; exact
+   Hessian: third).  The resonance functions on it are called with ``max_num_dir = 4`` (their
+   derivatives are built in at most 4 directions at a time).  Differentiating the whole
+   unrolled ``f_R`` instead (``jtimes(f_R) + jacobian(f_R, omega)``, the same numbers to
+   rounding) made the bladed disk's nominal NLP at Nh = 7, Nt = 256 ~2x slower to build and
+   solve.  The min-max problem of :func:`robust_design` has nearby local solutions and Ipopt's
+   L-BFGS path is sensitive to the rounding of these derivatives: a rounding-level change of
+   them can end the bladed disk's robust load (``casadi-hbm robust-load --n-a0 2``) at the
+   other of its two close local solutions (~1310 N and ~1320 N).
    A frequency grid epigraph also works but is slow and grid-limited (docs/design-notes.md).
 2. *Epigraph.*  ``minimise t  s.t.  t >= m_k`` for every candidate.  At an optimum two peaks
    can be nearly equal (docs/design-notes.md, Den Hartog-like): minimising one tracked peak
@@ -103,7 +103,8 @@ IPOPT_SUCCESS = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
 N_TIME = 4096
 """Phase samples of the period scan that checks the time maximum (as records.max_amplitude)."""
 R_OPTS = {"max_num_dir": 4}
-"""Options of the functions through which the NLP calls ``residual.f_R`` (module docstring)."""
+"""Options of the resonance functions through which the NLP calls ``residual.f_RG`` (module
+docstring)."""
 
 
 # -- results ----------------------------------------------------------------------------------
@@ -251,13 +252,14 @@ def _form(residual, m: Measure) -> _Form:
 
 
 def differentiable(residual) -> HBMResidual:
-    """``residual`` if the NLP can differentiate it: an :class:`HBMResidual` (its ``f_R`` is the
-    CasADi graph of R(X, omega, p)) built with the smoothed law (``eps > 0``); otherwise a
-    ValueError saying why (no silent fallback)."""
+    """``residual`` if the NLP can differentiate it: an :class:`HBMResidual` (its ``f_R`` and
+    ``f_RG`` are the CasADi graphs of R(X, omega, p) and of its tangent) built with the smoothed
+    law (``eps > 0``); otherwise a ValueError saying why (no silent fallback)."""
     if not isinstance(residual, HBMResidual) or not isinstance(
-            getattr(residual, "f_R", None), ca.Function):
+            getattr(residual, "f_RG", None), ca.Function):
         raise ValueError(f"the design optimisation needs a residual with a differentiable CasADi "
-                         f"graph f_R (a casadi_hbm.HBMResidual); {type(residual).__name__} has "
+                         f"graph f_R and its tangent f_RG (a casadi_hbm.HBMResidual); "
+                         f"{type(residual).__name__} has "
                          "none (a CondensedResidual: optimise the HBMResidual it condenses)")
     if residual.eps is None:
         raise ValueError("the design optimisation needs the smoothed (C2) contact law: build "
@@ -269,7 +271,7 @@ class _Resonance:
     """CasADi functions of the resonance conditions of one residual and one measure form.
 
     ``parts(j)(X, V, omega, theta, p) -> (R, G, g, s, m)`` for coordinate j of the form, with
-    ``G = J_X V + J_omega`` (forward derivative of ``residual.f_R``), ``g`` the resonance
+    ``G = J_X V + J_omega`` (the residual's tangent graph ``residual.f_RG``), ``g`` the resonance
     condition (proportional to dm/domega along the curve), ``s`` the time-maximum stationarity
     ``x'(theta)`` (zero for a quadratic measure) and ``m`` the squared amplitude measure.
     ``system(j)(z, p, scales) -> (F, dF/dz, dF/dp, m, dm/dz, dm/dp)``: the square system in
@@ -286,15 +288,9 @@ class _Resonance:
 
     @cached_property
     def _rg(self):
-        """``(R, G)`` as functions of (X, V, omega, p), from the residual's own graph."""
-        res = self.res
-        X, V = ca.MX.sym("X", self.nx), ca.MX.sym("V", self.nx)
-        w, p = ca.MX.sym("omega"), ca.MX.sym("p", len(res.system.params))
-        f = ca.Function("hbm_residual_nlp", [X, w, p], [res.f_R(X, w, p)], ["X", "omega", "p"],
-                        ["R"], R_OPTS)
-        R = f(X, w, p)
-        G = ca.jtimes(R, X, V) + ca.jacobian(R, w)                     # J_X V + J_omega
-        return ca.Function("resonance_rg", [X, V, w, p], [R, G], R_OPTS)
+        """``(R, G)`` as a function of (X, V, omega, p): the residual's own tangent graph
+        ``residual.f_RG`` (module docstring)."""
+        return self.res.f_RG
 
     def coord(self, Z, j):
         """Coefficients (2Nh+1) of coordinate j of the form from DOF-major coefficients Z
@@ -828,7 +824,7 @@ def optimal_design(model, param, bounds, f_range_hz, measure=None, *, p=None, nh
     """The value of the symbolic parameter ``param`` in ``bounds`` that minimises the resonance
     peak (max over ``f_range_hz``) of ``measure``, for any system.
 
-    ``model``: an :class:`HBMResidual` built with the smoothed law (``eps > 0``; its ``f_R`` is
+    ``model``: an :class:`HBMResidual` built with the smoothed law (``eps > 0``; its ``f_RG`` is
     the NLP's residual) or a :class:`MechanicalSystem` (then built here with ``nh``, ``nt``,
     ``eps``).  ``param``: a name of ``system.param_names``; the other parameters are ``p``
     (default ``system.p()``).  ``measure``: a ``casadi_hbm.measure(...)`` (default: the largest

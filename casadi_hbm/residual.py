@@ -38,9 +38,10 @@ def to_dm(A) -> ca.DM:
 class HBMResidual:
     """Built-once HBM residual of a :class:`MechanicalSystem` with Nh harmonics and Nt samples.
 
-    Attributes ``f_R``, ``f_RJ`` and ``f_Jp`` are the named ``casadi.Function`` objects:
+    Attributes ``f_R``, ``f_RG``, ``f_RJ`` and ``f_Jp`` are the named ``casadi.Function`` objects:
 
     - ``hbm_residual(X, omega, p) -> R``
+    - ``hbm_residual_tangent(X, V, omega, p) -> (R, G)`` with ``G = J_X V + J_omega``
     - ``hbm_residual_jac(X, omega, p) -> (R, J_X, J_omega)`` with sparse ``J_X = dR/dX``
     - ``hbm_residual_jac_p(X, omega, p) -> J_p = dR/dp``
 
@@ -139,6 +140,39 @@ class HBMResidual:
         R = self._graph()
         return ca.Function("hbm_residual", [self._X, self._omega, self._p], [R],
                            ["X", "omega", "p"], ["R"])
+
+    @cached_property
+    def f_RG(self) -> ca.Function:
+        """``hbm_residual_tangent(X, V, omega, p) -> (R, G)`` with ``G = J_X V + J_omega``: the
+        residual and its tangent in the direction (V, 1), as one graph differentiable to any
+        order (the damper optimisation's constraints, design.py).  Built on first use with the
+        structure of :attr:`f_R`: per law, one small SX function of one contact,
+        ``(F, dF/dr v) = (r, v, *params)``, from the law's own :func:`laws.aft_function` and its
+        forward derivative (``casadi.jtimes``), mapped over that law's contacts and assembled
+        with the linear part, ``G = A(w) V + (A1 + 2 w A2) X + Bh^T (dF/dr v)`` (+ the cubic
+        springs' directional derivative).  The same numbers as ``jtimes(f_R) + jacobian(f_R,
+        omega)`` and as :meth:`evaluate`'s ``J_X V + J_omega`` to rounding (tested), but its
+        derivatives are built on the per-contact function, not on the whole unrolled graph:
+        the optimisation's NLP builds and solves ~2x faster (docs/design-notes.md)."""
+        X, omega, p = self._X, self._omega, self._p
+        V = ca.MX.sym("V", self.nx)
+        A0, A1, A2 = (to_dm(a) for a in (self.A0, self.A1, self.A2))
+        R = self._linear_part()
+        G = (ca.mtimes(A0, V) + omega * ca.mtimes(A1, V) + omega ** 2 * ca.mtimes(A2, V)
+             + ca.mtimes(A1, X) + 2 * omega * ca.mtimes(A2, X))
+        lay = self.layout
+        for grp in self._groups:
+            pair = _aft_tangent(grp.law, lay, self.periods)
+            vc = ca.reshape(ca.mtimes(to_dm(grp.Bh), V), lay.ncoef, grp.idx.size)
+            F, Fv = pair.map(grp.idx.size)(self._rc(grp), vc,
+                                           *ca.vertsplit(self._contact_q(grp)))
+            BhT = to_dm(grp.Bh.T)
+            R = R + ca.mtimes(BhT, ca.vec(F))
+            G = G + ca.mtimes(BhT, ca.vec(Fv))
+        if self.system.cubic_springs:
+            G = G + ca.jtimes(self._cubic_forces(X, p), X, V)
+        return ca.Function("hbm_residual_tangent", [X, V, omega, p], [self._tail(R), G],
+                           ["X", "V", "omega", "p"], ["R", "G"])
 
     @cached_property
     def f_Jp(self) -> ca.Function:
@@ -325,6 +359,23 @@ class HBMResidual:
             B = self.system.contact_matrix()
             A = A + sp.kron(kx_bonded * (B.T @ B), sp.identity(self.layout.ncoef))
         return spla.spsolve(sp.csc_matrix(A), Fe)
+
+
+TANGENT_OPTS = {"max_num_dir": 4}
+"""Options of the per-contact tangent function of :attr:`HBMResidual.f_RG`: its derivatives are
+built in at most 4 directions at a time (CasADi's default of 64 made the optimisation's NLP
+build 6-11 s instead of ~0.6 s at Nh = 7, Nt = 256)."""
+
+
+def _aft_tangent(law, layout, periods):
+    """``(F, dF/dr v) = <aft>_tangent(r, v, *law.params)``: the law's AFT function of one contact
+    (laws.aft_function, inlined into one SX graph) and its forward derivative in direction v."""
+    f = aft_function(law, layout, periods)
+    r, v = ca.SX.sym("r", layout.ncoef), ca.SX.sym("v", layout.ncoef)
+    q = [ca.SX.sym(n) for n in law.params]
+    F = f(r, *q)
+    return ca.Function(f"{f.name()}_tangent", [r, v, *q], [F, ca.jtimes(F, r, v)],
+                       ["r", "v", *law.params], ["F", "F_v"], TANGENT_OPTS)
 
 
 class _LawGroup:

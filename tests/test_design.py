@@ -177,3 +177,22 @@ def test_a_residual_without_a_differentiable_graph_is_refused(system):
     cond = ch.condense(ch.HBMResidual(system, nh=NH, nt=NT, eps=EPS), True)
     with pytest.raises(ValueError, match="differentiable CasADi graph f_R"):
         ch.optimal_design(cond, "Nc", BOUNDS, F_RANGE, MEASURE)
+
+
+def test_the_nlp_constraints_are_the_residual_tangent_graph(system, smooth):
+    """One definition of the physics: the NLP's resonance functions give R and
+    G = J_X V + J_omega of the residual's own tangent graph f_RG (equal to the bit), which are
+    evaluate's R and J_X V + J_omega."""
+    reso = _resonance(smooth, _form(smooth, MEASURE))
+    rng = np.random.default_rng(3)
+    omega, p = 2 * np.pi * 12.0, system.p(Nc=2.0)
+    X = smooth.linear_solution(omega, p) * (0.5 + 0.3 * rng.standard_normal(smooth.nx))
+    V = np.linalg.norm(X) / omega * rng.standard_normal(smooth.nx)
+    R, G = (np.asarray(o).ravel() for o in reso.parts(0)(X, V, omega, 0.3, p)[:2])
+    R_g, G_g = (np.asarray(o).ravel() for o in smooth.f_RG(X, V, omega, p))
+    np.testing.assert_array_equal(R, R_g)
+    np.testing.assert_array_equal(G, G_g)
+    R_ev, J, Jw = smooth.evaluate(X, omega, p)
+    scale = np.linalg.norm(smooth.A(omega) @ X) + np.linalg.norm(R_ev)
+    assert np.linalg.norm(R - R_ev) <= 1e-13 * scale
+    assert np.linalg.norm(G - (J @ V + Jw)) <= 1e-10 * np.linalg.norm(J @ V + Jw)
