@@ -20,7 +20,7 @@ import scipy.sparse.linalg as spla
 
 from ._validate import check_array, check_real
 from .codegen import BufferedCall
-from .solve import DENSE_LIMIT
+from .solve import DENSE_UNKNOWNS
 from .harmonics import HarmonicLayout, linear_operator
 from .laws import aft_function, cubic_force, get_law, kernel_function, march_function
 from .system import MechanicalSystem
@@ -293,7 +293,7 @@ class HBMResidual:
         """``(R, J_X, J_omega)`` at one point: the residual contract every solver uses
         (docs/design-notes.md).  No argument checks (the solvers' inner loop): X (nx,) and p
         float arrays, omega a float.  ``J_X`` is a ``scipy.sparse.csc_matrix``, or a dense
-        array for small systems (``solve.DENSE_LIMIT``); the arrays are the caller's."""
+        array for small systems (``solve.DENSE_UNKNOWNS``); the arrays are the caller's."""
         if self._engine is not None:
             return self._engine.rj(X, omega, p)
         if self._call is None:
@@ -434,7 +434,7 @@ class _ContactEngine:
         self.Bh = res.Bh.tocsr()
         self.BhT = sp.csr_matrix(res.Bh.T)
         self.A = [sp.csr_matrix(a) for a in (res.A0, res.A1, res.A2)]
-        self.dense = res.nx + 1 <= DENSE_LIMIT    # tiny systems: dense arithmetic is cheaper
+        self.dense = res.nx + 1 <= DENSE_UNKNOWNS    # tiny systems: dense arithmetic is cheaper
         if self.dense:
             self.A = [a.toarray() for a in self.A]
             self.Bhd = self.Bh.toarray()

@@ -13,8 +13,6 @@ from ._validate import check_array, check_int, check_real
 
 DENSE_UNKNOWNS = 400
 """Systems of up to this many unknowns are factored densely (faster than sparse LU when tiny)."""
-DENSE_LIMIT = DENSE_UNKNOWNS
-"""Former name of :data:`DENSE_UNKNOWNS` (residual, condense and continuation import it)."""
 
 
 _GETRF, _GETRS = sla.get_lapack_funcs(("getrf", "getrs"), dtype=np.float64)
