@@ -20,6 +20,7 @@ import numpy as np
 from .bladed_disk import F_RANGE_HZ, BladedDisk
 from .continuation import (ContinuationOptions, TraceInterrupted, check_frequency_range,
                            trace_frf)
+from .harmonics import transfer
 from .records import default_records, max_amplitude
 from .residual import HBMResidual
 from .residual_cache import build_residual
@@ -63,10 +64,7 @@ def truncation_check(disk, model, res, branch, nh_check=None):
     nh_check = nh_check or max(33, 4 * nh + 5)
     amp, f_pk, X, w = branch.peak("tip_amp_m")
     hi = HBMResidual(disk.system(model), nh=nh_check, nt=max(256, 16 * nh_check))
-    nd = res.system.ndof
-    X0 = np.zeros((nd, hi.layout.ncoef))
-    X0[:, :res.layout.ncoef] = res.reshape(X)
-    sol = solve_at(hi, w, res.system.p(), x0=X0.ravel())
+    sol = solve_at(hi, w, res.system.p(), x0=transfer(X, res.layout, hi.layout))
     amp_hi = float(max_amplitude(hi, "tip")(sol.x, w, hi.system.p())) if sol.success else float("nan")
     return {"check_nh": nh_check, "check_peak_amp_m": amp_hi,
             "truncation_rel_err": amp / amp_hi - 1.0 if sol.success else float("nan"),

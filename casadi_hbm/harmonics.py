@@ -98,6 +98,21 @@ class HarmonicLayout:
         return np.array([g(int(h)) for h in self.harmonic_of_coef], dtype=float)
 
 
+def transfer(X, src: HarmonicLayout, dst: HarmonicLayout) -> np.ndarray:
+    """Coefficients ``X`` (DOF-major, layout ``src``) in the layout ``dst``: every harmonic kept
+    by both is copied, a harmonic only ``dst`` keeps starts at zero, one only ``src`` keeps is
+    dropped (the start of a harmonic continuation, or a truncated copy of a richer solution)."""
+    X = np.asarray(X, dtype=float)
+    if X.size % src.ncoef:
+        raise ValueError(f"X has {X.size} entries, not a multiple of the {src.ncoef} "
+                         "coefficients per DOF of the source layout")
+    A = X.reshape(-1, src.ncoef)
+    B = np.zeros((A.shape[0], dst.ncoef))
+    n = 2 * min(src.nh, dst.nh) + 1
+    B[:, :n] = A[:, :n]
+    return B.ravel()
+
+
 def basis(nh: int, theta) -> np.ndarray:
     """Fourier basis [1, cos th, sin th, ..., cos Nh th, sin Nh th] at the phases theta."""
     theta = np.atleast_1d(np.asarray(theta, dtype=float))

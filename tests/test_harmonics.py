@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from casadi_hbm.harmonics import HarmonicLayout, basis, linear_operator
+from casadi_hbm.harmonics import HarmonicLayout, basis, linear_operator, transfer
 
 
 def test_dft_round_trip():
@@ -52,3 +52,18 @@ def test_basis_shape():
 def test_bad_layout(nh, nt, word):
     with pytest.raises(ValueError, match=word):
         HarmonicLayout(nh, nt)
+
+
+def test_transfer_keeps_the_time_signal_of_the_common_harmonics():
+    lo, hi = HarmonicLayout(3, 16), HarmonicLayout(6, 32)
+    rng = np.random.default_rng(1)
+    X = rng.standard_normal(2 * lo.ncoef)            # two DOFs
+    Y = transfer(X, lo, hi)
+    # the padded coefficients give the same time signal on the richer grid
+    for i in range(2):
+        x_lo = basis(lo.nh, hi.theta) @ X.reshape(2, -1)[i]
+        np.testing.assert_allclose(hi.idft @ Y.reshape(2, -1)[i], x_lo, atol=1e-12)
+    # and back: the dropped harmonics were zero, so the round trip is exact
+    np.testing.assert_array_equal(transfer(Y, hi, lo), X)
+    with pytest.raises(ValueError, match="multiple"):
+        transfer(X[:-1], lo, hi)
