@@ -246,20 +246,27 @@ class BladedDisk:
                                 forcing=[Forcing(harmonic=1, cos_amp=fc, sin_amp=fs, scale="E0")],
                                 params=self.params, dof_groups=groups, name="bladed_disk_full")
 
-    def expand_cyclic(self, X_sector, nh: int) -> np.ndarray:
+    def expand_cyclic(self, X_sector, nh) -> np.ndarray:
         """Full-model coefficients (DOF-major, 4*Nb DOFs) from the one-sector solution:
-        sector j is sector 0 advanced by j*EO/Nb of a period (harmonic h rotated by h*psi_j)."""
-        ncoef = 2 * nh + 1
+        sector j is sector 0 advanced by j*EO/Nb of a period (harmonic h rotated by h*psi_j).
+        ``nh``: Nh (harmonics 0..Nh), or the harmonic set / :class:`HarmonicLayout` of
+        ``X_sector`` (the full-model coefficients are then in the same set)."""
+        from .harmonics import HarmonicLayout, harmonic_set
+        hs = harmonic_set(nh)
+        lay = HarmonicLayout(nt=2 * hs[-1] + 1, harmonics=hs)
+        ncoef = lay.ncoef
         Xs = np.asarray(X_sector, dtype=float).reshape(4, ncoef)
         out = np.empty((self.n_sectors, 4, ncoef))
         for j in range(self.n_sectors):
             psi = self.sector_phase(j)
-            out[j, :, 0] = Xs[:, 0]
-            for h in range(1, nh + 1):
-                c, s = Xs[:, 2 * h - 1], Xs[:, 2 * h]
+            for h, ic, is_ in zip(hs, lay.cos_index, lay.sin_index):
+                if h == 0:
+                    out[j, :, 0] = Xs[:, 0]
+                    continue
+                c, s = Xs[:, ic], Xs[:, is_]
                 ch, sh = np.cos(h * psi), np.sin(h * psi)
-                out[j, :, 2 * h - 1] = c * ch + s * sh
-                out[j, :, 2 * h] = s * ch - c * sh
+                out[j, :, ic] = c * ch + s * sh
+                out[j, :, is_] = s * ch - c * sh
         return out.reshape(-1)
 
     # -- linear modal analysis ----------------------------------------------------------------

@@ -141,7 +141,7 @@ class CondensedResidual:
         self.B = B
         # one receptance per distinct (K_h, C_h): the full model shares one across harmonics
         self._rec, cache = [], {}
-        for h in range(lay.nh + 1):
+        for h in lay.harmonics:
             key = tuple(float(t[2](h)) for t in sysm.harmonic_terms)
             if key not in cache:
                 cache[key] = self._receptance(*sysm.dynamic_matrices(h), method)
@@ -150,9 +150,9 @@ class CondensedResidual:
             else "direct"
         # (cos, sin) coefficient indices of each harmonic, harmonic-major: X is DOF-major, Z
         # contact-major; the sine of h = 0 points at a zero slot one past the end
-        H = lay.nh + 1
-        hs = np.arange(H)
-        cos_k, sin_k = np.maximum(2 * hs - 1, 0), np.where(hs > 0, 2 * hs, -1)
+        hs = self._hs = np.array(lay.harmonics)
+        H = hs.size
+        cos_k, sin_k = lay.cos_index, lay.sin_index
 
         def table(k):
             idx = np.arange(k) * m
@@ -169,7 +169,8 @@ class CondensedResidual:
         # scatter of a complex (H, nc, nc) stack into the real Z layout: the (c, s) block of
         # P + iQ is [[P, Q], [-Q, P]]
         zc, zs = self._zcs[:, 0], self._zcs[:, 1]
-        src = np.broadcast_to(hs[:, None, None] * nc * nc + np.arange(nc)[None, :, None] * nc
+        src = np.broadcast_to(np.arange(H)[:, None, None] * nc * nc
+                              + np.arange(nc)[None, :, None] * nc
                               + np.arange(nc)[None, None, :], (H, nc, nc))
         flat = lambda a, b: a[:, :, None] * self.nx + b[:, None, :]  # noqa: E731  (row, col)
         sin = hs > 0
@@ -207,7 +208,7 @@ class CondensedResidual:
     # -- the linear part per frequency --------------------------------------------------------
     def _to_real(self, vh, cs):
         """(H, k) complex harmonic amplitudes -> real coefficient vector (index table cs)."""
-        out = np.zeros(cs.max() + 1)
+        out = np.zeros(cs.shape[2] * self.layout.ncoef + 1)     # + the zero slot
         out[cs[:, 1]] = -vh.imag
         out[cs[:, 0]] = vh.real
         return out[:-1]
@@ -247,7 +248,7 @@ class CondensedResidual:
         """(G, G', z, z') of all harmonics at once on the stacked modal data, and the
         recovery ``r (H, n) -> H(ihw) r``."""
         lam, U, W, BU, WB = self._stack
-        hw = 1j * np.arange(lam.shape[0])[:, None]
+        hw = 1j * self._hs[:, None]
         d = 1.0 / (hw * omega - lam)                       # (H, 2n)
         dd = -hw * d * d
         Wf = np.einsum("hrn,hn->hr", W, fe)
@@ -258,7 +259,7 @@ class CondensedResidual:
 
     def _direct(self, omega, fe):
         """The same, harmonic by harmonic, by a sparse complex LU at this frequency."""
-        out = [rec.at(1j * h * omega, 1j * h) for h, rec in enumerate(self._rec)]
+        out = [rec.at(1j * h * omega, 1j * h) for h, rec in zip(self._hs, self._rec)]
         G, Gp, zh, zph = (np.stack(t) for t in zip(*[terms(f) for (terms, _), f in zip(out, fe)]))
         solves = [solve for _, solve in out]
         recover = lambda r: np.stack([solve(rh) for solve, rh in zip(solves, r)])  # noqa: E731

@@ -509,6 +509,9 @@ class _Points:
         recs = {k: np.array(v) for k, v in self.rec.items()}
         opt = run.options
         meta = {"solver": solver, "nh": res.layout.nh, "nt": res.layout.nt,
+                "harmonics": list(res.layout.harmonics),
+                "record_columns": {r.name: list(r.columns) for r in pb.records
+                                   if getattr(r, "columns", None)},
                 "system": res.system.name, "p": dict(zip(res.system.param_names,
                                                          map(float, pb.p))),
                 "x_scale": cor.xs, "omega_scale": cor.ws, "omega_offset": cor.w0,

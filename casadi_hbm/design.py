@@ -247,8 +247,7 @@ def _form(residual, m: Measure) -> _Form:
         h = lay.harmonic_of_coef
         terms = tuple((i, 1.0 if h[i] == 0 else 0.5) for i in range(lay.ncoef))
     else:
-        k = s["k"]
-        terms = ((0, 1.0),) if k == 0 else ((2 * k - 1, 1.0), (2 * k, 1.0))
+        terms = tuple((i, 1.0) for i in lay.columns(s["k"]))
     return _Form(m.name, "quad", rows, terms)
 
 
@@ -313,10 +312,12 @@ class _Resonance:
             R, G = self._rg(X, V, w, p)
             Xt, Vt = self.coord(X, j), self.coord(V, j)
             if self.has_theta:
-                nh = res.layout.nh
-                e = ca.vertcat(1, *[f(h * th) for h in range(1, nh + 1) for f in (ca.cos, ca.sin)])
-                de = ca.vertcat(0, *[v for h in range(1, nh + 1)
-                                     for v in (-h * ca.sin(h * th), h * ca.cos(h * th))])
+                hs = res.layout.harmonics          # the layout's order: [1 if h = 0], c, s, ...
+                e = ca.vertcat(*([1] if hs[0] == 0 else []),
+                               *[f(h * th) for h in hs if h > 0 for f in (ca.cos, ca.sin)])
+                de = ca.vertcat(*([0] if hs[0] == 0 else []),
+                                *[v for h in hs if h > 0
+                                  for v in (-h * ca.sin(h * th), h * ca.cos(h * th))])
                 x = ca.dot(e, Xt)
                 m, g, s = x ** 2, ca.dot(e, Vt), ca.dot(de, Xt)
             else:
@@ -360,7 +361,7 @@ class _Resonance:
     def time_max(self, X, j):
         """(max_t |x_j|, phase of the maximum) on N_TIME samples."""
         th = 2 * np.pi * np.arange(N_TIME) / N_TIME
-        x = basis(self.res.layout.nh, th) @ self.coord(np.asarray(X), j)
+        x = basis(self.res.layout.harmonics, th) @ self.coord(np.asarray(X), j)
         k = int(np.argmax(np.abs(x)))
         return float(abs(x[k])), float(th[k])
 
@@ -380,7 +381,7 @@ class _Resonance:
         """sqrt of the measure m at (X, theta) for coordinate j."""
         Xt = self.coord(np.asarray(X), j)
         if self.has_theta:
-            return float(abs(basis(self.res.layout.nh, [theta])[0] @ Xt))
+            return float(abs(basis(self.res.layout.harmonics, [theta])[0] @ Xt))
         return float(math.sqrt(sum(wi * Xt[i] ** 2 for i, wi in self.form.terms)))
 
     def scales(self, X, omega, p, j):
@@ -800,7 +801,7 @@ def _problem(model, param, bounds, f_range_hz, measure, p, nh, nt, eps, exact, v
     check = verify_measure or measure
     if exact is None:
         exact = HBMResidual(system, nh=res.layout.nh, nt=res.layout.nt, eps=None,
-                            periods=res.periods)
+                            periods=res.periods, harmonics=res.layout.harmonics)
     elif exact.system.param_names != system.param_names or exact.nx != res.nx:
         raise ValueError("verify_residual must be a residual of the same system (parameters "
                          "and unknowns) as the residual")
@@ -862,6 +863,7 @@ def optimal_design(model, param, bounds, f_range_hz, measure=None, *, p=None, nh
     res, reso, index, system = prob.res, prob.reso, prob.index, prob.res.system
     timings = {"build_s": time.perf_counter() - t0}
     settings = {"param": param, "bounds": [lo, hi], "nh": res.layout.nh, "nt": res.layout.nt,
+                "harmonics": list(res.layout.harmonics),
                 "eps": res.eps, "f_range_hz": list(prob.f_range_hz), "measure": reso.form.name,
                 "n_scan": n_scan, "hessian": hessian, "p": system.param_dict(prob.p)}
 
@@ -1000,7 +1002,8 @@ def robust_design(model, param, bounds, f_range_hz, scenarios, tolerance=0.0, me
                                  verify_residual=prob.exact, verify_measure=verify_measure,
                                  scale=prob.scale, ipopt=ipopt, progress=progress)
     settings = {"param": param, "bounds": [lo, hi], "scenarios": [dict(s) for s in scenarios],
-                "tolerance": tolerance, "nh": res.layout.nh, "nt": res.layout.nt, "eps": res.eps,
+                "tolerance": tolerance, "nh": res.layout.nh, "nt": res.layout.nt,
+                "harmonics": list(res.layout.harmonics), "eps": res.eps,
                 "f_range_hz": list(prob.f_range_hz), "measure": reso.form.name,
                 "hessian": hessian, "p": base}
 

@@ -2,16 +2,22 @@
 
 Layout (used everywhere in casadi_hbm)
 --------------------------------------
-Per DOF the 2*Nh+1 real coefficients are ``[X0, X1c, X1s, X2c, X2s, ..., XNhc, XNhs]`` with
-``x(t) = X0 + sum_h (Xhc cos(h w t) + Xhs sin(h w t))`` (Eq. 2).  The global vector is
-**DOF-major**: ``X[i*(2Nh+1) + k]`` is coefficient ``k`` of DOF ``i``, i.e.
-``X.reshape(ndof, 2*Nh+1)`` gives one row per DOF.  DOF-major ordering keeps the Jacobian
-banded for natural-ordering sparse solvers (see docs/design-notes.md).
+A layout keeps a *set* of harmonics, ``harmonics`` (sorted, distinct, >= 0; by default
+0, 1, ..., Nh; any other set such as the odd ones only, or 0..7 plus a band around a resonant
+harmonic, is allowed).  Per DOF the real coefficients are ordered by harmonic: ``X0`` if 0 is
+kept, then ``(Xhc, Xhs)`` for every kept h > 0, e.g. ``[X0, X1c, X1s, X2c, X2s, ..., XNhc,
+XNhs]`` for 0..Nh, with ``x(t) = X0 + sum_h (Xhc cos(h w t) + Xhs sin(h w t))`` (Eq. 2).  The
+global vector is **DOF-major**: ``X[i*ncoef + k]`` is coefficient ``k`` of DOF ``i``, i.e.
+``X.reshape(ndof, ncoef)`` gives one row per DOF.  DOF-major ordering keeps the Jacobian
+banded for natural-ordering sparse solvers (see docs/design-notes.md).  Everything else asks
+the layout (``ncoef``, ``harmonic_of_coef``, ``cos_index``/``sin_index``, ``idft``, ``dft``,
+``deriv``): no module assumes 0..Nh.
 
 Time samples are ``theta_n = 2*pi*n/Nt`` (``t_n = theta_n/omega``), n = 0..Nt-1.
 """
 from __future__ import annotations
 
+import numbers
 from dataclasses import dataclass
 from functools import cached_property
 
@@ -35,27 +41,181 @@ def check_nh_nt(nh, nt, nh_name="nh", nt_name="nt"):
     return nh, nt
 
 
+def check_harmonics(harmonics, name="harmonics") -> tuple:
+    """A harmonic set as a sorted tuple of distinct ints in [0, NH_MAX] with at least one
+    h >= 1 (0, the mean, is optional); errors name ``name``."""
+    if isinstance(harmonics, (str, bytes)) or not hasattr(harmonics, "__iter__"):
+        raise ValueError(f"{name} must be a sequence of harmonic numbers (e.g. (1, 3, 5)) or "
+                         f"parse_harmonics('0-7,25-31'), got {harmonics!r}")
+    hs = []
+    for h in harmonics:
+        if isinstance(h, bool) or not isinstance(h, numbers.Integral):
+            raise ValueError(f"{name} must hold integers, got {h!r}")
+        hs.append(check_int(f"{name} entry", int(h), lo=0, hi=NH_MAX))
+    dup = sorted({h for h in hs if hs.count(h) > 1})
+    if dup:
+        raise ValueError(f"{name} must hold distinct harmonics; repeated: {dup}")
+    hs = tuple(sorted(hs))
+    if not hs or hs[-1] < 1:
+        raise ValueError(f"{name} = {hs} must contain at least one harmonic >= 1")
+    return hs
+
+
+def harmonic_set(spec, name="harmonics") -> tuple:
+    """The harmonics of ``spec``: an int Nh means 0..Nh, a :class:`HarmonicLayout` its set, a
+    sequence the checked set (:func:`check_harmonics`)."""
+    if isinstance(spec, HarmonicLayout):
+        return spec.harmonics
+    if isinstance(spec, numbers.Integral) and not isinstance(spec, bool):
+        return tuple(range(check_int("nh", spec, lo=1, hi=NH_MAX) + 1))
+    return check_harmonics(spec, name)
+
+
+def parse_harmonics(text: str, name: str = "harmonics") -> tuple:
+    """A harmonic set from a user string: comma-separated items, each a harmonic ``5``, an
+    inclusive range ``0-7``, or ``odd:N`` / ``even:N`` (the odd harmonics 1, 3, ... <= N; the
+    even ones 0, 2, ... <= N; ``odd:A-B`` within [A, B]).  Items are merged (union):
+    ``"0-7,25-31"``, ``"odd:31"``, ``"odd:31,0"``.  Clear ``ValueError`` naming ``name`` (for
+    the CLI: the flag, e.g. "--harmonics") on anything else."""
+    if not isinstance(text, str) or not text.strip():
+        raise ValueError(f"{name} must be a non-empty list like '0-7,25-31' or 'odd:31', "
+                         f"got {text!r}")
+
+    def num(s, item):
+        s = s.strip()
+        if not s.isdigit():
+            raise ValueError(f"{name} = {text!r}: {item.strip()!r} is not a harmonic, a range "
+                             "A-B or odd:N / even:N (non-negative integers)")
+        v = int(s)
+        if v > NH_MAX:
+            raise ValueError(f"{name} = {text!r}: harmonic {v} is out of range; allowed "
+                             f"[0, {NH_MAX}]")
+        return v
+
+    def span(s, item):
+        if "-" in s:
+            a, b = s.split("-", 1)
+            a, b = num(a, item), num(b, item)
+            if b < a:
+                raise ValueError(f"{name} = {text!r}: the range {item.strip()!r} is reversed "
+                                 "(need A <= B)")
+            return a, b
+        return num(s, item), None
+
+    out = set()
+    for item in text.split(","):
+        s = item.strip().lower()
+        if s.startswith(("odd:", "even:")):
+            kind, rest = s.split(":", 1)
+            a, b = span(rest, item)
+            lo, hi = (0, a) if b is None else (a, b)
+            par = 1 if kind == "odd" else 0
+            out.update(h for h in range(lo, hi + 1) if h % 2 == par)
+        else:
+            a, b = span(s, item)
+            out.update(range(a, (a if b is None else b) + 1))
+    return check_harmonics(sorted(out), name)
+
+
 @dataclass(frozen=True)
 class HarmonicLayout:
-    """Number of retained harmonics and time samples of the AFT procedure."""
+    """The retained harmonics and the time samples of the AFT procedure.
 
-    nh: int
-    """Highest retained harmonic Nh (>= 1); harmonics 0..Nh are kept."""
-    nt: int
+    ``HarmonicLayout(7, 256)`` keeps 0..7; ``HarmonicLayout(nt=256, harmonics=(1, 3, 5, 7))``
+    keeps a set (``nh`` is then its largest harmonic; if given it must be that).  Layouts of the
+    same set and Nt are equal (``HarmonicLayout(3, 64) == HarmonicLayout(nt=64,
+    harmonics=(0, 1, 2, 3))``)."""
+
+    nh: int | None = None
+    """Highest retained harmonic Nh (>= 1); with ``harmonics`` None, harmonics 0..Nh are kept."""
+    nt: int | None = None
     """Time samples per period for the AFT (>= 2*Nh+1; generously more for friction)."""
+    harmonics: tuple | None = None
+    """The retained harmonics, sorted and distinct (None: 0..Nh)."""
 
     def __post_init__(self):
-        check_nh_nt(self.nh, self.nt)
+        if self.harmonics is None:
+            if self.nh is None:
+                raise ValueError("give nh (harmonics 0..Nh) or harmonics (a set)")
+            nh, nt = check_nh_nt(self.nh, self.nt)
+            hs = tuple(range(nh + 1))
+        else:
+            hs = check_harmonics(self.harmonics)
+            nh = hs[-1]
+            if self.nh is not None and (check_int("nh", self.nh) != nh):
+                raise ValueError(f"nh = {self.nh} must be the largest harmonic of harmonics "
+                                 f"({nh}), or None")
+            nt = check_int("nt", self.nt, lo=2 * nh + 1, hi=NT_MAX,
+                           hint=f"Nt must be >= 2*max(harmonics)+1 = {2 * nh + 1} to avoid "
+                                "aliasing")
+        object.__setattr__(self, "nh", nh)
+        object.__setattr__(self, "nt", nt)
+        object.__setattr__(self, "harmonics", hs)
+
+    @property
+    def is_full(self) -> bool:
+        """True for the harmonics 0..Nh (no gap)."""
+        return len(self.harmonics) == self.nh + 1
+
+    @property
+    def has_mean(self) -> bool:
+        """True if harmonic 0 (the mean X0) is kept."""
+        return self.harmonics[0] == 0
 
     @property
     def ncoef(self) -> int:
-        """Real coefficients per DOF, 2*Nh+1."""
-        return 2 * self.nh + 1
+        """Real coefficients per DOF: 2 per kept harmonic h > 0, 1 for h = 0 (2*Nh+1 for
+        0..Nh)."""
+        return 2 * len(self.harmonics) - int(self.has_mean)
 
     @cached_property
     def harmonic_of_coef(self) -> np.ndarray:
-        """Harmonic number of each coefficient: [0, 1, 1, 2, 2, ...]."""
-        return np.concatenate([[0], np.repeat(np.arange(1, self.nh + 1), 2)])
+        """Harmonic number of each coefficient: [0, 1, 1, 2, 2, ...] for 0..Nh."""
+        pos = [h for h in self.harmonics if h > 0]
+        return np.concatenate([[0] if self.has_mean else [], np.repeat(pos, 2)]).astype(int)
+
+    @cached_property
+    def cos_index(self) -> np.ndarray:
+        """Per kept harmonic (in ``harmonics`` order) the index of its cosine coefficient (of
+        X0 for h = 0)."""
+        m = int(self.has_mean)
+        return np.array([0 if h == 0 else m + 2 * (j - m) for j, h in enumerate(self.harmonics)],
+                        dtype=int)
+
+    @cached_property
+    def sin_index(self) -> np.ndarray:
+        """Per kept harmonic the index of its sine coefficient (-1 for h = 0, which has none)."""
+        return np.where(np.array(self.harmonics) > 0, self.cos_index + 1, -1)
+
+    def columns(self, h: int) -> list:
+        """The coefficient indices of harmonic ``h`` (``[0]`` for the mean, ``[c, s]``
+        otherwise); a ValueError if h is not kept."""
+        if h not in self.harmonics:
+            raise ValueError(f"harmonic {h} is not in this layout's harmonics {self.label}")
+        j = self.harmonics.index(h)
+        return [0] if h == 0 else [int(self.cos_index[j]), int(self.sin_index[j])]
+
+    @property
+    def label(self) -> str:
+        """The set as a short string, ranges compressed: '0-7', '1,3,5,7', '0-7,25-31'."""
+        runs, hs = [], self.harmonics
+        start = prev = hs[0]
+        for h in hs[1:] + (None,):
+            if h is not None and h == prev + 1:
+                prev = h
+                continue
+            runs.append(str(start) if start == prev else f"{start}-{prev}")
+            if h is not None:
+                start = prev = h
+        return ",".join(runs)
+
+    @cached_property
+    def mean_row(self) -> np.ndarray:
+        """(ncoef,) vector m with mean of the series = m @ X_dof (zeros without harmonic 0)."""
+        m = np.zeros(self.ncoef)
+        if self.has_mean:
+            m[0] = 1.0
+        return m
 
     @cached_property
     def theta(self) -> np.ndarray:
@@ -64,33 +224,35 @@ class HarmonicLayout:
 
     @cached_property
     def idft(self) -> np.ndarray:
-        """(Nt, 2Nh+1) matrix E with x(theta_n) = E @ X_dof (frequency -> time)."""
-        return basis(self.nh, self.theta)
+        """(Nt, ncoef) matrix E with x(theta_n) = E @ X_dof (frequency -> time)."""
+        return basis(self.harmonics, self.theta)
 
     @cached_property
     def dft(self) -> np.ndarray:
-        """(2Nh+1, Nt) matrix P with X_dof = P @ x(theta_n) (time -> frequency); P @ E = I."""
+        """(ncoef, Nt) matrix P with X_dof = P @ x(theta_n) (time -> frequency); P @ E = I (the
+        Galerkin projection onto the kept harmonics)."""
         E = self.idft
-        w = np.full(self.ncoef, 2.0 / self.nt)
-        w[0] = 1.0 / self.nt
+        w = np.where(self.harmonic_of_coef == 0, 1.0 / self.nt, 2.0 / self.nt)
         return w[:, None] * E.T
 
     @cached_property
     def deriv(self) -> np.ndarray:
-        """(2Nh+1, 2Nh+1) matrix D with d/d(theta) coefficients = D @ X_dof (so xdot = w*D@X)."""
+        """(ncoef, ncoef) matrix D with d/d(theta) coefficients = D @ X_dof (so xdot = w*D@X)."""
         D = np.zeros((self.ncoef, self.ncoef))
-        for h in range(1, self.nh + 1):
-            c, s = 2 * h - 1, 2 * h
-            D[c, s] = h     # d/dt (Xs sin) -> h Xs cos
-            D[s, c] = -h    # d/dt (Xc cos) -> -h Xc sin
+        for h, c, s in zip(self.harmonics, self.cos_index, self.sin_index):
+            if h > 0:
+                D[c, s] = h     # d/dt (Xs sin) -> h Xs cos
+                D[s, c] = -h    # d/dt (Xc cos) -> -h Xc sin
         return D
 
     def amplitudes(self, X_dof: np.ndarray) -> np.ndarray:
-        """Amplitude per harmonic, |X0| and sqrt(Xhc^2 + Xhs^2) (last axis = coefficients)."""
+        """Amplitude per kept harmonic (column j is harmonic ``harmonics[j]``), |X0| and
+        sqrt(Xhc^2 + Xhs^2) (last axis = coefficients)."""
         X_dof = np.asarray(X_dof)
-        out = np.empty(X_dof.shape[:-1] + (self.nh + 1,))
-        out[..., 0] = np.abs(X_dof[..., 0])
-        out[..., 1:] = np.hypot(X_dof[..., 1::2], X_dof[..., 2::2])
+        out = np.empty(X_dof.shape[:-1] + (len(self.harmonics),))
+        for j, (h, c, s) in enumerate(zip(self.harmonics, self.cos_index, self.sin_index)):
+            out[..., j] = np.abs(X_dof[..., 0]) if h == 0 else np.hypot(X_dof[..., c],
+                                                                        X_dof[..., s])
         return out
 
     def harmonic_factors(self, g) -> np.ndarray:
@@ -99,29 +261,37 @@ class HarmonicLayout:
 
 
 def transfer(X, src: HarmonicLayout, dst: HarmonicLayout) -> np.ndarray:
-    """Coefficients ``X`` (DOF-major, layout ``src``) in the layout ``dst``: every harmonic kept
-    by both is copied, a harmonic only ``dst`` keeps starts at zero, one only ``src`` keeps is
-    dropped (the start of a harmonic continuation, or a truncated copy of a richer solution)."""
+    """Coefficients ``X`` (DOF-major, layout ``src``) in the layout ``dst``, mapped by harmonic
+    number: every harmonic kept by both is copied, a harmonic only ``dst`` keeps starts at zero,
+    one only ``src`` keeps is dropped (the start of a harmonic continuation, a truncated copy
+    of a richer solution, or a move between two harmonic sets)."""
     X = np.asarray(X, dtype=float)
     if X.size % src.ncoef:
         raise ValueError(f"X has {X.size} entries, not a multiple of the {src.ncoef} "
                          "coefficients per DOF of the source layout")
     A = X.reshape(-1, src.ncoef)
     B = np.zeros((A.shape[0], dst.ncoef))
-    n = 2 * min(src.nh, dst.nh) + 1
-    B[:, :n] = A[:, :n]
+    common = sorted(set(src.harmonics) & set(dst.harmonics))
+    if common:
+        i = np.concatenate([src.columns(h) for h in common])
+        j = np.concatenate([dst.columns(h) for h in common])
+        B[:, j] = A[:, i]
     return B.ravel()
 
 
-def basis(nh: int, theta) -> np.ndarray:
-    """Fourier basis [1, cos th, sin th, ..., cos Nh th, sin Nh th] at the phases theta."""
+def basis(nh, theta) -> np.ndarray:
+    """Fourier basis at the phases theta in the layout's coefficient order: ``nh`` an int
+    (harmonics 0..Nh: [1, cos th, sin th, ..., cos Nh th, sin Nh th]), a harmonic set or a
+    :class:`HarmonicLayout`."""
+    hs = harmonic_set(nh) if not isinstance(nh, numbers.Integral) else range(int(nh) + 1)
     theta = np.atleast_1d(np.asarray(theta, dtype=float))
-    E = np.empty((theta.size, 2 * nh + 1))
-    E[:, 0] = 1.0
-    for h in range(1, nh + 1):
-        E[:, 2 * h - 1] = np.cos(h * theta)
-        E[:, 2 * h] = np.sin(h * theta)
-    return E
+    cols = []
+    for h in hs:
+        if h == 0:
+            cols.append(np.ones_like(theta))
+        else:
+            cols += [np.cos(h * theta), np.sin(h * theta)]
+    return np.column_stack(cols) if cols else np.empty((theta.size, 0))
 
 
 def linear_operator(layout: HarmonicLayout, K, C, M, harmonic_terms=()):

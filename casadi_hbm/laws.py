@@ -275,7 +275,8 @@ def aft_function(law: ContactLaw, layout: HarmonicLayout, periods: int = 2) -> c
     rt = ca.mtimes(ca.DM(layout.idft), r)                 # r(theta_n)
     th = layout.theta
     w = [law.load(q, th[n]) for n in range(nt)]
-    f = law.step(0, rt[0], rt[0] - r[0], w[0], q)        # from the mean R_0
+    r_mean = r[0] if layout.has_mean else 0               # R_0 (0 if the set has no h = 0)
+    f = law.step(0, rt[0], rt[0] - r_mean, w[0], q)      # from the mean R_0
     out = [None] * nt
     for k in range(1, periods * nt + 1):
         n = k % nt
@@ -321,8 +322,7 @@ def march_function(law: ContactLaw, layout: HarmonicLayout, periods: int = 2) ->
     n = np.arange(nsteps) % nt
     Em = E[n]
     Dm = np.empty((nsteps, nc))
-    Dm[0] = E[0]
-    Dm[0, 0] -= 1.0                      # step 0 starts from the mean R_0
+    Dm[0] = E[0] - layout.mean_row       # step 0 starts from the mean R_0
     Dm[1:] = E[n[1:]] - E[(n[1:] - 1) % nt]
     Pp = layout.dft[:, n[-nt:]]
     # the step and its partial derivatives, as one SX function of scalars

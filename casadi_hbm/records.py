@@ -11,9 +11,12 @@ from .harmonics import basis
 class Record:
     """A named quantity ``fn(X, omega, p) -> float or array`` evaluated at every branch point."""
 
-    def __init__(self, name, fn):
+    def __init__(self, name, fn, columns=None):
         self.name = name
         self.fn = fn
+        self.columns = columns
+        """Names of the entries of an array-valued record (None: unnamed), e.g. ``1, 3, 5``
+        for the harmonics of :func:`harmonic_amplitudes` on the odd harmonics."""
 
     def __call__(self, X, omega, p):
         return self.fn(X, omega, p)
@@ -40,10 +43,13 @@ def max_amplitude(residual, group="tip", n_time=None, name="tip_amp_m", per_dof=
 def _max_record(residual, sel, n_time, name, per_dof):
     """max_t |x_j(t)| of the coordinates ``sel`` (DOF indices, or an (m, ndof) matrix whose
     rows are relative coordinates b)."""
-    nh = residual.layout.nh
-    n_time = n_time or max(128, 16 * nh)
-    E = basis(nh, 2 * np.pi * np.arange(n_time) / n_time)
-    h = residual.layout.harmonic_of_coef
+    lay = residual.layout
+    hs = lay.harmonics
+    n_time = n_time or max(128, 16 * lay.nh)
+    E = basis(hs, 2 * np.pi * np.arange(n_time) / n_time)
+    pos = np.array(hs) > 0
+    ic, is_ = lay.cos_index[pos], lay.sin_index[pos]      # (cos, sin) columns of each h > 0
+    hh = np.array(hs)[pos]
 
     def fn(X, omega, p):
         Xd = _coords(residual, X, sel)
@@ -51,17 +57,16 @@ def _max_record(residual, sel, n_time, name, per_dof):
         k = np.abs(x).argmax(axis=1)
         th = 2 * np.pi * k / n_time
         for _ in range(2):                       # Newton on x'(theta) = 0 per DOF
-            B = basis(nh, th)                    # (ndofs, ncoef) rows at each DOF's phase
-            c, s_ = B[:, 1::2], B[:, 2::2]
+            B = basis(hs, th)                    # (ndofs, ncoef) rows at each DOF's phase
+            c, s_ = B[:, ic], B[:, is_]
             d1 = np.zeros_like(B)
             d2 = np.zeros_like(B)
-            hh = h[1::2]
-            d1[:, 1::2], d1[:, 2::2] = -hh * s_, hh * c
-            d2[:, 1::2], d2[:, 2::2] = -hh ** 2 * c, -hh ** 2 * s_
+            d1[:, ic], d1[:, is_] = -hh * s_, hh * c
+            d2[:, ic], d2[:, is_] = -hh ** 2 * c, -hh ** 2 * s_
             g1 = np.einsum("ij,ij->i", Xd, d1)
             g2 = np.einsum("ij,ij->i", Xd, d2)
             th = th - np.where(g2 != 0, g1 / np.where(g2 != 0, g2, 1.0), 0.0)
-        refined = np.maximum(np.abs(np.einsum("ij,ij->i", Xd, basis(nh, th))),
+        refined = np.maximum(np.abs(np.einsum("ij,ij->i", Xd, basis(hs, th))),
                              np.abs(x).max(axis=1))
         return refined if per_dof else float(refined.max())
 
@@ -182,7 +187,9 @@ class Measure(Record):
 
             return Record(self.name, fn)
         k = check_int("k", sp_["k"], lo=0, hi=lay.nh, hint="k is a harmonic of the residual")
-        cols = [0] if k == 0 else [2 * k - 1, 2 * k]
+        if k not in lay.harmonics:
+            raise ValueError(f"k = {k} is not one of the residual's harmonics {lay.label}")
+        cols = lay.columns(k)
 
         def fn_h(X, omega, p):
             Xd = _coords(residual, X, sel)[:, cols]
@@ -201,14 +208,19 @@ def _coords(residual, X, sel):
 
 
 def harmonic_amplitudes(residual, dof: int, name=None) -> Record:
-    """Amplitude per harmonic 0..Nh of one DOF, m (an (Nh+1,) array per point; default name
-    ``dof<dof>_harmonics_m``)."""
+    """Amplitude per kept harmonic of one DOF, m (an array per point, entry j the harmonic
+    ``residual.layout.harmonics[j]``, e.g. 0..Nh; default name ``dof<dof>_harmonics_m``).  The
+    record's ``columns`` are the harmonic numbers (``"0"``, ``"1"``, ``"3"``, ...): the branch
+    keeps them in ``meta["record_columns"]`` and its CSV columns are ``<name>_<h>``, h the
+    harmonic (``dof0_harmonics_m_1``, ``_3``, ... for the odd harmonics; for 0..Nh the entry
+    index and the harmonic coincide)."""
     dof = check_int("dof", dof, lo=0, hi=residual.system.ndof - 1)
 
     def fn(X, omega, p):
         return residual.layout.amplitudes(residual.reshape(X)[dof])
 
-    return Record(name or f"dof{dof}_harmonics_m", fn)
+    return Record(name or f"dof{dof}_harmonics_m", fn,
+                  columns=tuple(str(h) for h in residual.layout.harmonics))
 
 
 def hysteresis(residual, contact: int = 0, name="hysteresis") -> Record:
@@ -229,7 +241,8 @@ def hysteresis(residual, contact: int = 0, name="hysteresis") -> Record:
         q = sysm.contact_law_values(p, contact)
         rc = b @ residual.reshape(X)
         r_t = lay.idft @ rc
-        f_t = reference_march(law, r_t, q, sample_loads(law, q, lay.theta), r_mean=rc[0])
+        f_t = reference_march(law, r_t, q, sample_loads(law, q, lay.theta),
+                              r_mean=lay.mean_row @ rc)
         return np.column_stack([r_t, f_t])
 
     return Record(name, fn)

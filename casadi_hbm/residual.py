@@ -38,6 +38,12 @@ def to_dm(A) -> ca.DM:
 class HBMResidual:
     """Built-once HBM residual of a :class:`MechanicalSystem` with Nh harmonics and Nt samples.
 
+    ``nh`` keeps the harmonics 0..Nh (default 7); ``harmonics`` any other set instead (e.g.
+    ``(1, 3, ..., 31)``, odd only, or ``parse_harmonics("0-7,25-31")``; ``nh`` is then the
+    set's largest harmonic and may be omitted), see :class:`~casadi_hbm.HarmonicLayout`.  A
+    forced harmonic (``system.forcing``) must be in the set: the residual refuses to drop an
+    excitation silently.
+
     Attributes ``f_R``, ``f_RG``, ``f_RJ`` and ``f_Jp`` are the named ``casadi.Function`` objects:
 
     - ``hbm_residual(X, omega, p) -> R``
@@ -55,13 +61,15 @@ class HBMResidual:
     """The unknowns are the full coefficients X (the residual contract, protocol.py)."""
     tol_scale = 1.0
 
-    def __init__(self, system: MechanicalSystem, nh: int = 7, nt: int = 256,
-                 eps: float | None = None, periods: int = 2, jacobian: str = "kernel"):
+    def __init__(self, system: MechanicalSystem, nh: int | None = None, nt: int = 256,
+                 eps: float | None = None, periods: int = 2, jacobian: str = "kernel",
+                 harmonics=None):
         if not isinstance(system, MechanicalSystem):
             raise ValueError("system must be a casadi_hbm.MechanicalSystem")
         t0 = time.perf_counter()
         self.system = system
-        self.layout = lay = HarmonicLayout(nh, nt)
+        self.layout = lay = HarmonicLayout(7 if nh is None and harmonics is None else nh, nt,
+                                           harmonics)
         self.eps = eps
         n, nc, npar = system.ndof, len(system.contacts), len(system.params)
         self.nx = n * lay.ncoef
@@ -250,20 +258,19 @@ class HBMResidual:
         names = sysm.param_names
         G = sp.lil_matrix((self.nx, 1 + len(names)))
         for i, f in enumerate(sysm.forcing):
-            if f.harmonic > lay.nh:
+            if f.harmonic not in lay.harmonics:
+                allowed = f"[0, {lay.nh}] (Nh of this residual)" if lay.is_full else \
+                    f"the residual's harmonics {lay.label}"
                 raise ValueError(f"forcing[{i}].harmonic = {f.harmonic} is out of range; allowed "
-                                 f"[0, {lay.nh}] (Nh of this residual)")
+                                 f"{allowed}")
             col = 1 + names.index(f.scale) if isinstance(f.scale, str) else 0
             s = 1.0 if isinstance(f.scale, str) else float(f.scale)
-            h = f.harmonic
+            cols = lay.columns(f.harmonic)
             for dof in range(sysm.ndof):
                 base = dof * lay.ncoef
-                if h == 0:
-                    G[base, col] += s * f.cos_amp[dof]
-                else:
-                    G[base + 2 * h - 1, col] += s * f.cos_amp[dof]
-                    if f.sin_amp is not None:
-                        G[base + 2 * h, col] += s * f.sin_amp[dof]
+                G[base + cols[0], col] += s * f.cos_amp[dof]
+                if len(cols) == 2 and f.sin_amp is not None:
+                    G[base + cols[1], col] += s * f.sin_amp[dof]
         G = G.tocsc()
         G.eliminate_zeros()
         return G

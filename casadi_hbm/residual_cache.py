@@ -5,7 +5,7 @@ Building a residual (the CasADi graphs, the contact engine) and compiling it tak
 N0, A0, E0, mu and kx are symbolic inputs ``p``: every study that traces many responses of one
 model structure builds it once.  :func:`cached_residual` keys a residual by what it is built
 from -- the disk (a frozen, hashable :class:`~casadi_hbm.bladed_disk.BladedDisk`, mistuning
-included), the model, Nh, Nt, the smoothing width eps and whether it is compiled -- and keeps the
+included), the model, the harmonic set (0..Nh or any other), Nt, the smoothing width eps and whether it is compiled -- and keeps the
 :data:`CACHE_SIZE` most recently used ones.  The cache is per thread: a residual evaluates into
 its own buffers, so two threads must not share one.  Users: the paper's studies
 (:mod:`casadi_hbm.paper`) and the parameter studies' workers (:mod:`casadi_hbm.study`).
@@ -17,6 +17,7 @@ import time
 from collections import OrderedDict
 
 from .bladed_disk import BladedDisk
+from .harmonics import check_harmonics, harmonic_set
 from .residual import HBMResidual
 
 CACHE_SIZE = 8
@@ -39,9 +40,11 @@ def compiles(system, compile) -> bool:
     return compile is True or (compile == "auto" and len(system.contacts) > 1)
 
 
-def build_residual(system, nh: int, nt: int, eps=None, compile=False) -> HBMResidual:
-    """A new residual of ``system``, compiled by the :func:`compiles` rule."""
-    res = HBMResidual(system, nh=nh, nt=nt, eps=eps)
+def build_residual(system, nh: int | None, nt: int, eps=None, compile=False,
+                   harmonics=None) -> HBMResidual:
+    """A new residual of ``system`` (harmonics 0..Nh, or the set ``harmonics``), compiled by
+    the :func:`compiles` rule."""
+    res = HBMResidual(system, nh=nh, nt=nt, eps=eps, harmonics=harmonics)
     if compiles(system, compile):
         res.compile()
     return res
@@ -55,19 +58,25 @@ def _store() -> OrderedDict:
 
 
 def cached_residual(disk: BladedDisk | None = None, model: str = "cyclic", nh: int = 7,
-                    nt: int = 256, eps=None, compile=False) -> tuple[HBMResidual, float]:
+                    nt: int = 256, eps=None, compile=False,
+                    harmonics=None) -> tuple[HBMResidual, float]:
     """This thread's residual of ``disk`` (default: Table 1) for the ``model`` ("cyclic" or
-    "full"), Nh, Nt, eps (None: the exact Jenkins law) and ``compile`` (:func:`compiles`):
-    ``(residual, build seconds)``, the seconds 0.0 when it was cached."""
+    "full"), Nh (harmonics 0..Nh) or the harmonic set ``harmonics`` (``nh`` then ignored), Nt,
+    eps (None: the exact Jenkins law) and ``compile`` (:func:`compiles`): ``(residual, build
+    seconds)``, the seconds 0.0 when it was cached.  The key holds the set, so 0..7 given
+    either way is one residual."""
     disk = BladedDisk() if disk is None else disk
     system = disk.system(model)
-    key = (disk, model, nh, nt, eps, compiles(system, compile))
+    if harmonics is not None:
+        harmonics = check_harmonics(harmonics)
+        nh = harmonics[-1]
+    key = (disk, model, harmonics or harmonic_set(nh), nt, eps, compiles(system, compile))
     cache = _store()
     if key in cache:
         cache.move_to_end(key)
         return cache[key], 0.0
     t0 = time.perf_counter()
-    res = build_residual(system, nh, nt, eps, compile)
+    res = build_residual(system, nh, nt, eps, compile, harmonics)
     cache[key] = res
     while len(cache) > CACHE_SIZE:
         cache.popitem(last=False)

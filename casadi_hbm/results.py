@@ -258,6 +258,7 @@ class Branch:
                "message": self.message,
                "f_range_hz": [float(v) for v in self.f_range_hz], "n_points": self.n_points,
                "parameters": m.get("p", {}), "nh": m.get("nh"), "nt": m.get("nt"),
+               "harmonics": m.get("harmonics"),
                "solver": m.get("solver"), "system": m.get("system"),
                "default_measure": self.default_measure, "condensed": m.get("condensed"),
                "tol": m.get("tol"), "wall_s": self.wall_s,
@@ -317,8 +318,11 @@ class Branch:
             if v.ndim == 1:
                 cols[k] = v
             elif v.ndim == 2 and v.shape[1] <= 64:
-                for i in range(v.shape[1]):
-                    cols[f"{k}_{i}"] = v[:, i]
+                names = self.meta.get("record_columns", {}).get(k)    # e.g. harmonics 1, 3
+                if names is None or len(names) != v.shape[1]:
+                    names = range(v.shape[1])
+                for i, c in enumerate(names):
+                    cols[f"{k}_{c}"] = v[:, i]
         return cols
 
     def to_csv(self, path):
@@ -330,12 +334,15 @@ class Branch:
         ``f_hz``, ``omega_rad_s``, ``arc_length``, ``step``, ``newton_iterations``,
         ``residual_rel`` (see ``CSV_COLUMNS``), then every scalar record under its name (e.g.
         ``tip_amp_m``) and every per-point vector record of at most 64 entries as
-        ``<name>_0``, ``<name>_1``, ... (e.g. ``blade_amp_m_0``); larger records (the
+        ``<name>_0``, ``<name>_1``, ... (e.g. ``blade_amp_m_0``), or by the names the record
+        gives its entries (``meta["record_columns"]``: ``dof0_harmonics_m_1``, ``_3``, ... for
+        :func:`~casadi_hbm.records.harmonic_amplitudes` on the odd harmonics, the harmonic
+        numbers); larger records (the
         hysteresis loop) are left out and listed in the sidecar.
 
         ``<path>.json`` (e.g. ``b.csv.json``; the full name plus ``.json``, so it never
         collides with another file of the same stem): :meth:`metadata` (status, message,
-        ``f_range_hz``, parameters by name, nh, nt, solver, versions, timestamp), the column
+        ``f_range_hz``, parameters by name, nh, nt, harmonics, solver, versions, timestamp), the column
         descriptions and the omitted records.  Returns the sidecar's path."""
         cols = self.csv_columns()
         names = list(cols)

@@ -71,7 +71,7 @@ from scipy.optimize import lsq_linear
 from ._threads import limit_blas
 from ._validate import check_array, check_int, check_real
 from .friction import jenkins_time
-from .harmonics import HarmonicLayout, basis
+from .harmonics import HarmonicLayout, basis, harmonic_set
 from .laws import Jenkins, cubic_force, cubic_stiffness, normal_load, slip_limit
 from .system import MechanicalSystem
 
@@ -176,9 +176,10 @@ class TimeResult:
         rho = min(abs(d1 / d0), 0.999) if d0 != 0 else 0.999
         return float(abs(d1) * rho / (1 - rho) / max(abs(h[-1]), 1e-300))
 
-    def coefficients(self, nh: int, dofs=None) -> np.ndarray:
-        """Fourier coefficients (rows per DOF, layout [X0, X1c, X1s, ...]) of the last period."""
-        lay = HarmonicLayout(nh, self.steps_per_period)
+    def coefficients(self, nh, dofs=None) -> np.ndarray:
+        """Fourier coefficients (rows per DOF, layout [X0, X1c, X1s, ...]) of the last period;
+        ``nh`` is Nh (harmonics 0..Nh) or a harmonic set (the layout of that set)."""
+        lay = HarmonicLayout(nt=self.steps_per_period, harmonics=harmonic_set(nh))
         x = self.x if dofs is None else self.x[:, np.atleast_1d(dofs)]
         return (lay.dft @ x).T
 
@@ -441,19 +442,30 @@ class _Model:
         return self.Mlu.solve(rhs)
 
 
-def hbm_state(system: MechanicalSystem, X, omega, p, ns: int = 1024) -> TimeState:
-    """Phase-0 state from HBM coefficients X (DOF-major, 2Nh+1 per DOF): x(0), x'(0) from the
-    Fourier series and the contact forces at theta = 0 from the steady Jenkins loop of r(theta)
-    sampled at ``ns`` points (:func:`jenkins_march`)."""
+def hbm_state(system: MechanicalSystem, X, omega, p, ns: int = 1024,
+              harmonics=None) -> TimeState:
+    """Phase-0 state from HBM coefficients X (DOF-major, 2Nh+1 per DOF, or the coefficients
+    of the harmonic set ``harmonics``): x(0), x'(0) from the Fourier series and the contact
+    forces at theta = 0 from the steady Jenkins loop of r(theta) sampled at ``ns`` points
+    (:func:`jenkins_march`)."""
     X = np.asarray(X, dtype=float).ravel()
     n = system.ndof
-    if X.size % n or (X.size // n) % 2 == 0:
+    if harmonics is not None:
+        hs = harmonic_set(harmonics)
+        lay = HarmonicLayout(nt=2 * hs[-1] + 1, harmonics=hs)
+        if X.size != n * lay.ncoef:
+            raise ValueError(f"X must hold {lay.ncoef} coefficients (harmonics {lay.label}) "
+                             f"for each of the {n} DOFs, got {X.size} values")
+    elif X.size % n or (X.size // n) % 2 == 0:
         raise ValueError(f"X must hold 2Nh+1 coefficients for each of the {n} DOFs, "
                          f"got {X.size} values")
-    nh = (X.size // n - 1) // 2
-    Xr = X.reshape(n, 2 * nh + 1)
+    else:
+        nh = (X.size // n - 1) // 2
+        lay = HarmonicLayout(nh, 2 * nh + 1)
+    nh = lay.harmonics
+    Xr = X.reshape(n, lay.ncoef)
     E0 = basis(nh, 0.0)[0]
-    D = HarmonicLayout(nh, 2 * nh + 1).deriv
+    D = lay.deriv
     x0 = Xr @ E0
     v0 = omega * (Xr @ D.T) @ E0
     nc = len(system.contacts)
@@ -473,8 +485,8 @@ def integrate(system: MechanicalSystem, p, omega, seed=None, options: TimeOption
     """Integrate ``system`` at parameters ``p`` under its excitation at ``omega`` (rad/s) until
     the periodic steady state (module docstring).
 
-    ``seed``: None (rest), HBM coefficients X (DOF-major, any Nh; :func:`hbm_state`) or a
-    :class:`TimeState` at phase 0 (e.g. ``final_state`` of a coarser run).  ``amp_dofs``: a DOF
+    ``seed``: None (rest), HBM coefficients X (DOF-major, any Nh; :func:`hbm_state`; for
+    another harmonic set, its ``hbm_state(..., harmonics=)``) or a :class:`TimeState` at phase 0 (e.g. ``final_state`` of a coarser run).  ``amp_dofs``: a DOF
     group name or DOF indices for the amplitude measure (default the "tip" group if the system
     has one, else all DOFs).  A contact with kx = 0 carries no force (it cannot load from
     rest) and is left out.  Returns a :class:`TimeResult`."""
