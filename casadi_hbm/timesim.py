@@ -71,7 +71,7 @@ from scipy.optimize import lsq_linear
 from ._threads import limit_blas
 from ._validate import check_array, check_int, check_real
 from .friction import jenkins_time
-from .harmonics import HarmonicLayout, basis, harmonic_set
+from .harmonics import HarmonicLayout, basis, harmonic_set, transfer
 from .laws import Jenkins, cubic_force, cubic_stiffness, normal_load, slip_limit
 from .system import MechanicalSystem
 
@@ -801,6 +801,9 @@ def compare(system: MechanicalSystem, residual, p, freqs_hz, *, group="tip",
             sd = None
             if seed == "hbm":
                 sd = expand(sol.x) if expand is not None else sol.x
+                lay = residual.layout
+                if not lay.is_full:          # a harmonic set: the seed as 0..Nh coefficients
+                    sd = transfer(sd, lay, HarmonicLayout(lay.nh, 2 * lay.nh + 1))
             elif seed is not None:
                 raise ValueError("seed must be 'hbm' or None")
             tr = integrate(system, p_sys, w, seed=sd, options=options, amp_dofs=group)

@@ -76,3 +76,18 @@ def test_no_compiler_falls_back_with_one_warning(disk, monkeypatch, tmp_path):
     assert not r.compiled
     R = r.jacobian(np.zeros(r.nx), 3000.0, r.system.p())[0]
     assert np.all(np.isfinite(R))
+
+
+def test_cache_key_holds_the_harmonic_set():
+    """The compiled library of a harmonic set is its own: the key hashes the serialized march,
+    whose transforms are the set's (odd-only and 0..Nh never share an entry)."""
+    from casadi_hbm.codegen import DEFAULT_FLAGS, cache_key
+    from casadi_hbm.harmonics import HarmonicLayout
+    from casadi_hbm.laws import get_law, march_function
+    law = get_law("jenkins")
+    keys = {hs: cache_key(march_function(law, HarmonicLayout(nt=64, harmonics=hs)).function,
+                          "cc", DEFAULT_FLAGS)
+            for hs in ((0, 1, 2, 3), (1, 3), (0, 1, 3))}
+    assert len(set(keys.values())) == 3
+    assert keys[(0, 1, 2, 3)] == cache_key(march_function(law, HarmonicLayout(3, 64)).function,
+                                           "cc", DEFAULT_FLAGS)

@@ -204,3 +204,19 @@ def test_time_state_of_a_set_equals_the_full_list():
     np.testing.assert_allclose(a.f, b.f, atol=1e-12)
     with pytest.raises(ValueError, match="4 coefficients"):
         hbm_state(system, X[:3], 100.0, system.p(), harmonics=(1, 3))
+
+
+def test_odd_set_against_the_time_integration():
+    """The odd set's HBM answer seeds and matches the time integration as the full list's does
+    (the Jenkins oscillator at A0 = 0 below and at its stick-slip resonance)."""
+    system = jenkins_oscillator()
+    full = ch.HBMResidual(system, nh=7, nt=128)
+    odd = ch.HBMResidual(system, nt=128, harmonics=ODD7)
+    p = system.p()
+    rf = ch.compare(system, full, p, [14.0, 16.0], group=[0])
+    ro = ch.compare(system, odd, p, [14.0, 16.0], group=[0])
+    for a, b in zip(rf, ro):
+        assert b["time_status"] == "steady"
+        assert b["hbm_amp_m"] == pytest.approx(a["hbm_amp_m"], rel=1e-10)
+        assert b["time_amp_m"] == pytest.approx(a["time_amp_m"], rel=1e-8)
+        assert abs(b["rel_err"]) < 5e-3               # Nh = 7 against the time integration
