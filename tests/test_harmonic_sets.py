@@ -220,3 +220,23 @@ def test_odd_set_against_the_time_integration():
         assert b["hbm_amp_m"] == pytest.approx(a["hbm_amp_m"], rel=1e-10)
         assert b["time_amp_m"] == pytest.approx(a["time_amp_m"], rel=1e-8)
         assert abs(b["rel_err"]) < 5e-3               # Nh = 7 against the time integration
+
+
+def test_stability_of_an_odd_set_equals_the_full_list():
+    """Duffing's cubic spring is odd: the odd set is exact, and Hill's exponents (stable below
+    the first fold, unstable between the folds) are those of the full list."""
+    from conftest import duffing
+    full = duffing(7)
+    odd = ch.HBMResidual(full.system, nt=full.layout.nt, harmonics=ODD7)
+    p = full.system.p()
+    bf, bo = (ch.trace_frf(r, p, 0.1, 0.35, options=QUIET, records=[ch.measure("max").bind(r)])
+              for r in (full, odd))
+    assert bo.peak().value == pytest.approx(bf.peak().value, rel=1e-9)
+    assert ch.folds(bo) == ch.folds(bf) and len(ch.folds(bo)) == 2
+    k1, k2 = ch.folds(bo)
+    for i, unstable in ((k1 - 3, False), ((k1 + k2) // 2, True), (k2 + 3, False)):
+        lo = ch.floquet_exponents(odd, bo.X[i], bo.omega[i], p)
+        lf = ch.floquet_exponents(full, transfer(bo.X[i], odd.layout, full.layout),
+                                  bo.omega[i], p)
+        np.testing.assert_allclose(np.sort(lo.real), np.sort(lf.real), rtol=1e-8, atol=1e-12)
+        assert (lo.real.max() > 1e-9 * bo.omega[i]) == unstable
