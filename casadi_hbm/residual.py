@@ -355,7 +355,7 @@ class HBMResidual:
 
     # -- convenience --------------------------------------------------------------------
     def reshape(self, X) -> np.ndarray:
-        """X as (ndof, 2Nh+1), one row per DOF."""
+        """X as (ndof, layout.ncoef) (2Nh+1 for 0..Nh), one row per DOF."""
         return np.asarray(X).reshape(self.system.ndof, self.layout.ncoef)
 
     def linear_solution(self, omega, p, kx_bonded: float | None = None) -> np.ndarray:

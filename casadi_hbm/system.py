@@ -82,7 +82,9 @@ class CubicSpring:
 @dataclass(frozen=True)
 class Forcing:
     """Harmonic excitation ``scale * (cos_amp cos(h w t) + sin_amp sin(h w t))`` (or the mean,
-    h = 0).  ``scale`` is a number or the name of a system parameter (e.g. "E0")."""
+    h = 0).  ``scale`` is a number or the name of a system parameter (e.g. "E0").  A residual
+    whose harmonic set does not keep h refuses the system (a ValueError naming
+    ``forcing[i].harmonic``): an excitation is never dropped silently."""
 
     harmonic: int
     cos_amp: np.ndarray
