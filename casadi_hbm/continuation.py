@@ -38,7 +38,7 @@ from ._validate import check_array, check_int, check_real
 from .condense import condense
 from .records import Record, default_records
 from .results import Branch, utc_now, versions
-from .solve import DENSE_UNKNOWNS, dense_lu, newton, solve_at
+from .solve import AUTO_STARTS, DENSE_UNKNOWNS, dense_lu, newton, solve_at
 
 
 @dataclass(frozen=True)
@@ -447,9 +447,11 @@ class BorderedCorrector:
             return None
         return out.x, out.iterations, out.residual_norm, out.jac[0]
 
-    def solve_at(self, omega, x0=None, max_iter=50):
-        """Newton at the fixed angular frequency omega (unscaled unknowns), counted."""
-        sol = solve_at(self.res, omega, self.p, x0=x0, tol=self.tol, max_iter=max_iter)
+    def solve_at(self, omega, x0=None, max_iter=50, starts=None):
+        """Newton at the fixed angular frequency omega (unscaled unknowns), counted: from x0, or
+        from the automatic starts (:func:`~casadi_hbm.solve.solve_at`)."""
+        sol = solve_at(self.res, omega, self.p, x0=x0, tol=self.tol, max_iter=max_iter,
+                       starts=starts)
         self.counters.add(sol)
         return sol
 
@@ -516,7 +518,8 @@ class _Points:
                 "condensed": condensed, "unknowns": res.nx,
                 "measure": pb.measure or next((k for k, v in recs.items() if v.ndim == 1), None),
                 "versions": versions(), "timestamp_utc": utc_now(),
-                "max_newton": opt.max_newton, "counters": cor.counters.as_dict()}
+                "max_newton": opt.max_newton, "counters": cor.counters.as_dict(),
+                "start": None if run.first is None else run.first.start}
         return Branch(omega=omega, X=X, s=s, ds=np.array(self.ds), newton_iterations=np.array(
             self.it, dtype=int), residual_norm=np.array(self.nr), status=status, message=message,
             f_range_hz=pb.f_range_hz, records=recs, meta=meta,
@@ -536,6 +539,8 @@ class _Run:
                                      options.tol * res.tol_scale, options.max_newton)
         self.points = _Points(self)
         self.progress = None
+        self.first = None
+        """The NewtonResult of the first point (its ``start``: which start gave it)."""
 
     def start(self):
         """The first point at f_start (Hz) and the scales of the range f_start..f_end (Hz):
@@ -546,7 +551,10 @@ class _Run:
         x0 = pb.x0
         if cor.res.condensed and x0 is not None and np.size(x0) == pb.full.nx:
             x0 = cor.res.reduce(x0)             # full coefficients given: start from their Z
-        first = cor.solve_at(w0, x0=x0)
+        # a given guess first, then the automatic starts (solve.solve_at); the branch records
+        # which start gave its first point (meta["start"])
+        first = cor.solve_at(w0, x0=x0, starts=None if x0 is None else ("given",) + AUTO_STARTS)
+        self.first = first
         if not first.success:
             return None, first.message
         xs = float(np.linalg.norm(first.x))

@@ -1,13 +1,16 @@
 """Newton's method at a fixed frequency on the sparse HBM Jacobian."""
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
+
+import weakref
 
 import numpy as np
 import scipy.linalg as sla
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
+from . import harmonics
 from ._threads import limit_blas
 from ._validate import check_array, check_int, check_real
 
@@ -71,6 +74,12 @@ class NewtonResult:
     """Linear solves with a new Jacobian (factorisations)."""
     jac: object = field(default=None, repr=False, compare=False)
     """The Jacobian at x, as ``fun_jac`` returned it (reused by the continuation's tangent)."""
+    start: str = "given"
+    """Where the Newton iterate that gave x started (:data:`STARTS`): ``"given"`` (the caller's
+    x0), ``"linear"``, ``"bonded"`` or ``"harmonics"`` (:func:`solve_at`)."""
+    attempts: tuple = ()
+    """The starts :func:`solve_at` tried, in order: ``(start, status, iterations)`` each (empty
+    for a bare :func:`newton`)."""
 
 
 def newton(fun_jac, x0, r_scale=1.0, tol=1e-9, max_iter=50, max_backtracks=8, *,
@@ -133,23 +142,231 @@ def newton(fun_jac, x0, r_scale=1.0, tol=1e-9, max_iter=50, max_backtracks=8, *,
                   f"no convergence in {max_iter} iterations (||R||/scale = {nr:.3g})")
 
 
+# -- the start of a fixed-frequency solve ------------------------------------------------------
+STARTS = ("given", "linear", "bonded", "harmonics")
+"""The starts of :func:`solve_at`: the caller's ``x0``; the frictionless linear solution (every
+contact removed); the bonded linear solution (every contact replaced by its stick stiffness:
+exact while the contacts stick all period); the solution at fewer harmonics, padded with zeros
+(a continuation in the harmonic count, each coarser solve started the same way)."""
+
+AUTO_STARTS = ("linear", "bonded", "harmonics")
+"""The starts tried, in order, when no ``x0`` is given."""
+
+START_MAX_ITER = 12
+"""Newton iterations a linear start gets while another start is left to try.  Measured on the
+Table 1 disk (cyclic, Nt = 8 (Nh + 1), N0 = 600-3000 N, A0 = 0-1000 N, 545/550/556 Hz): from the
+frictionless start Newton converges in 1-10 iterations up to Nh = 7 and in up to 24 at Nh = 15,
+wanders 17-38 iterations at Nh = 31 near 550 Hz and fails from Nh = 27 on at 545 Hz and 600 or
+1100 N, where the contact sticks all period and the bonded start is exact (0 iterations).  The
+other starts get the caller's ``max_iter``; if every start fails, the frictionless one is run
+once more with ``max_iter`` (what solve_at did before it had other starts)."""
+
+START_PROBE_ITER = 4
+"""Iterations from the frictionless start before the bonded start is looked at (one residual
+evaluation): if the bonded start's residual is smaller than the iterate's, Newton goes on from
+the bonded start, else from the iterate (to :data:`START_MAX_ITER` in all)."""
+
+COARSE_NH_MAX = 7
+"""The harmonic start halves Nh down to this count and then on (:func:`coarse_nh`); from the
+frictionless start Newton converges in at most 10 iterations up to Nh = 7 on the disk."""
+
+
+def bonded_stiffness(system, p) -> float | None:
+    """The one stick stiffness of the bonded linear start: each contact's law gives it by a
+    method ``bonded_stiffness(values)`` (values: the contact's parameters by name), or else its
+    parameter ``kx``; None if a contact's law has neither (the bonded start is then skipped) or
+    the system has no contacts.  The residual contract bonds every contact with one stiffness,
+    so contacts of different stiffness are bonded with their mean."""
+    from .laws import get_law
+    if not system.contacts:
+        return None
+    ks = []
+    for i, c in enumerate(system.contacts):
+        law = get_law(c.law)
+        vals = dict(zip(law.params, system.contact_law_values(p, i)))
+        hook = getattr(law, "bonded_stiffness", None)
+        if callable(hook):
+            k = hook(vals)
+        elif "kx" in vals:
+            k = vals["kx"]
+        else:
+            return None
+        if k is None or not np.isfinite(k):
+            return None
+        ks.append(float(k))
+    return float(np.mean(ks))
+
+
+_COARSE = weakref.WeakKeyDictionary()
+"""residual -> {nh: the same residual with nh harmonics} (built once for the harmonic start)."""
+
+
+def coarse_residual(residual, nh: int):
+    """``residual`` with ``nh`` harmonics (same system, Nt, law smoothing, Jacobian mode and,
+    for a condensed residual, receptance method), built once and kept while ``residual`` lives;
+    None for a residual type this cannot rebuild (the harmonic start is then skipped)."""
+    from .condense import CondensedResidual
+    from .residual import HBMResidual
+    cache = _COARSE.setdefault(residual, {})
+    if nh in cache:
+        return cache[nh]
+    full = residual.full if isinstance(residual, CondensedResidual) else residual
+    if type(full) is not HBMResidual:
+        return None
+    res = HBMResidual(full.system, nh=nh, nt=full.layout.nt, eps=full.eps,
+                      periods=full.periods, jacobian=full.jacobian_mode)
+    if isinstance(residual, CondensedResidual):
+        res = CondensedResidual(res, method=residual.method)
+    cache[nh] = res
+    return res
+
+
+def coarse_nh(nh: int) -> int | None:
+    """The harmonic count the harmonic start solves first: half of Nh, but not below
+    :data:`COARSE_NH_MAX` while Nh is above it (63 -> 31 -> 15 -> 7 -> 3 -> 1, 29 -> 14 -> 7);
+    None for Nh = 1."""
+    if nh <= 1:
+        return None
+    return nh // 2 if nh <= COARSE_NH_MAX else max(nh // 2, COARSE_NH_MAX)
+
+
+_LABELS = {"given": "the given x0", "linear": "the frictionless linear start",
+           "bonded": "the bonded linear start"}
+
+
 @limit_blas
-def solve_at(residual, omega, p, x0=None, tol=1e-9, max_iter=50) -> NewtonResult:
+def solve_at(residual, omega, p, x0=None, tol=1e-9, max_iter=50, starts=None) -> NewtonResult:
     """Periodic solution at a fixed angular frequency ``omega`` (rad/s, i.e. 2 pi f_hz; unlike
-    ``trace_frf``, which takes Hz) by Newton from ``x0`` (default: the frictionless linear
-    solution).  Tolerance relative to ||Fe||_2.
+    ``trace_frf``, which takes Hz) by Newton.  Tolerance relative to ||Fe||_2.
+
+    ``starts``: the starts tried in order until one converges (:data:`STARTS`); default
+    ``("given",)`` when ``x0`` is given (one Newton from x0, as a continuation step needs) and
+    :data:`AUTO_STARTS` otherwise: the frictionless linear solution; the bonded linear solution
+    (skipped for a law without a stick stiffness, :func:`bonded_stiffness`); the solution at
+    fewer harmonics (:func:`coarse_nh`, :func:`coarse_residual`; itself solved by these starts)
+    padded with zeros.  While another start is left, a linear start gets
+    :data:`START_MAX_ITER` iterations (the frictionless one looks at the bonded start after
+    :data:`START_PROBE_ITER`); if every start fails, the frictionless one is run again with
+    ``max_iter``.  A frictionless start that converges within :data:`START_PROBE_ITER`
+    iterations costs what it did alone (two residual evaluations more if it takes longer).
+
+    The result says which start gave it (``start``), every start tried (``attempts``, those of
+    the coarser solves prefixed ``Nh=<n>:``) and, in ``message``, the starts that failed before
+    ("converged from the bonded linear start (the frictionless linear start: ...)");
+    ``iterations``, ``nfev`` and ``nfact`` count the work of all starts (the coarser residuals'
+    too).  If none converges, it is the failed last attempt, ``success`` False, its message
+    naming every start's failure.
 
     No unit check here: a single frequency cannot tell rad/s from Hz (a quasi-static or
     off-resonance solve is legitimate anywhere)."""
     omega = check_real("omega", omega, lo=0, lo_open=True)
     p = check_array("p", p, shape=(len(residual.system.params),))
-    if x0 is None:
-        x0 = residual.linear_solution(omega, p)
-    x0 = check_array("x0", x0, shape=(residual.nx,))
+    max_iter = check_int("max_iter", max_iter, lo=1)
+    if starts is None:
+        starts = ("given",) if x0 is not None else AUTO_STARTS
+    starts = tuple(starts)
+    bad = [s for s in starts if s not in STARTS]
+    if bad or not starts:
+        raise ValueError(f"starts = {starts!r} is not allowed; allowed a non-empty sequence of "
+                         f"{STARTS}")
+    if "given" in starts:
+        if x0 is None:
+            raise ValueError("starts has 'given' but no x0 is given")
+        x0 = check_array("x0", x0, shape=(residual.nx,))
     scale = max(np.linalg.norm(residual.excitation(p)), 1e-300)
 
     def fj(x):
         R, J, _ = residual.evaluate(x, omega, p)
         return R, J
 
-    return newton(fj, x0, r_scale=scale, tol=tol, max_iter=max_iter)
+    # the starts that apply here, each a function giving (x0, label) or None (skipped)
+    def given():
+        return x0, _LABELS["given"]
+
+    def linear():
+        return residual.linear_solution(omega, p), _LABELS["linear"]
+
+    def bonded():
+        k = bonded_stiffness(residual.system, p)
+        if k is None:
+            return None
+        return residual.linear_solution(omega, p, kx_bonded=k), _LABELS["bonded"]
+
+    work = [0, 0, 0]                              # iterations, nfev, nfact of all starts
+
+    def harmonic():
+        nh = residual.layout.nh
+        nc = coarse_nh(nh)
+        if nc is None:
+            return None
+        lo = coarse_residual(residual, nc)
+        if lo is None:
+            return None
+        sol = solve_at(lo, omega, p, tol=tol, max_iter=max_iter)
+        tried.extend((f"Nh={nc}:{a}", st, it) for a, st, it in sol.attempts)
+        work[0] += sol.iterations
+        work[1] += sol.nfev
+        work[2] += sol.nfact
+        label = f"the Nh = {nc} solution ({sol.start} start there)"
+        if not sol.success:
+            failed.append(f"{label}: {sol.message}")
+            return None
+        return harmonics.transfer(sol.x, lo.layout, residual.layout), label
+
+    make = {"given": given, "linear": linear, "bonded": bonded, "harmonics": harmonic}
+    tried, failed, made = [], [], {}
+
+    def run(name, xs, iters):
+        sol = newton(fj, xs, r_scale=scale, tol=tol, max_iter=iters)
+        work[0] += sol.iterations
+        work[1] += sol.nfev
+        work[2] += sol.nfact
+        tried.append((name, sol.status, sol.iterations))
+        return sol
+
+    def done(sol, name, label):
+        msg = f"converged from {label} ({'; '.join(failed)})" if failed else sol.message
+        return replace(sol, start=name, attempts=tuple(tried), message=msg,
+                       iterations=work[0], nfev=work[1], nfact=work[2])
+
+    plan = list(starts)
+    retry = len(plan) > 1 and "linear" in plan and plan[-1] != "linear"
+    out = None
+    while plan:
+        name = plan.pop(0)
+        start = made.pop(name) if name in made else make[name]()
+        if start is None:
+            continue
+        xs, label = start
+        more = bool(plan) or retry
+        if not (more and name in ("linear", "bonded")):
+            out = run(name, xs, max_iter)
+        elif name == "linear" and "bonded" in plan and START_PROBE_ITER < START_MAX_ITER:
+            # a few iterations, then on with whichever is nearer: this iterate or the bonded start
+            out = run(name, xs, min(max_iter, START_PROBE_ITER))
+            if not out.success and out.status == "max_iter" and max_iter > START_PROBE_ITER:
+                made["bonded"] = b = bonded()
+                nb = np.inf
+                if b is not None:
+                    nb = np.linalg.norm(fj(b[0])[0]) / scale
+                    work[1] += 1
+                if nb < out.residual_norm:
+                    plan.remove("bonded")
+                    plan.insert(0, "bonded")
+                else:
+                    out = run(name, out.x, min(max_iter, START_MAX_ITER) - START_PROBE_ITER)
+        else:
+            out = run(name, xs, min(max_iter, START_MAX_ITER))
+        if out.success:
+            return done(out, name, label)
+        failed.append(f"{label}: {out.message}")
+    if retry:                                     # the frictionless start again, at max_iter
+        xs, label = linear()
+        out = run("linear", xs, max_iter)
+        if out.success:
+            return done(out, "linear", label + f" with {max_iter} iterations")
+        failed.append(f"{label} with {max_iter} iterations: {out.message}")
+    msg = failed[0].split(": ", 1)[1] if len(failed) == 1 else \
+        "no start converged: " + "; ".join(failed)
+    return replace(out, start=tried[-1][0], attempts=tuple(tried), message=msg,
+                   iterations=work[0], nfev=work[1], nfact=work[2])
