@@ -240,3 +240,16 @@ def test_stability_of_an_odd_set_equals_the_full_list():
                                   bo.omega[i], p)
         np.testing.assert_allclose(np.sort(lo.real), np.sort(lf.real), rtol=1e-8, atol=1e-12)
         assert (lo.real.max() > 1e-9 * bo.omega[i]) == unstable
+
+
+@pytest.mark.slow
+def test_odd_only_peak_of_the_full_model(disk, full7):
+    """The full 120-DOF disk traced with the odd harmonics: the peak of the full list."""
+    full_odd = ch.HBMResidual(disk.system("full"), nt=240, harmonics=ODD7)
+    p = full7.system.p(A0=0.0)
+    bf = ch.trace_frf(full7, p, 545, 556, options=QUIET)
+    bo = ch.trace_frf(full_odd, p, 545, 556, options=QUIET)
+    assert bf.converged and bo.converged
+    pf, po = bf.peak(), bo.peak()
+    assert po.value == pytest.approx(pf.value, rel=1e-9)
+    assert po.f_hz == pytest.approx(pf.f_hz, rel=1e-9)
