@@ -23,6 +23,7 @@ normal distribution.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import asdict, dataclass, fields, replace
 
 import numpy as np
@@ -147,6 +148,14 @@ class BladedDisk:
         """Nodal diameter seen by harmonic h: h*EO mod Nb, folded to 0..Nb/2."""
         k = (h * self.engine_order) % self.n_sectors
         return min(k, self.n_sectors - k)
+
+    def nt_multiple(self) -> int:
+        """The AFT sample counts Nt for which the full and the cyclic model agree exactly are the
+        multiples of this, Nb / gcd(EO, Nb) (30 for Table 1, 1 for EO = 0): sector j's contact
+        signal is sector 0's shifted by j T EO / Nb, a whole number of samples only then (the
+        full model samples each sector's contact on the same grid;
+        ``casadi_hbm.harmonics.auto_nt(nh, disk.nt_multiple())``)."""
+        return self.n_sectors // math.gcd(self.engine_order, self.n_sectors)
 
     # -- matrices ---------------------------------------------------------------------------
     def _sector_kc(self, j: int | None = None):

@@ -20,7 +20,7 @@ import numpy as np
 from .bladed_disk import F_RANGE_HZ, BladedDisk
 from .continuation import (ContinuationOptions, TraceInterrupted, check_frequency_range,
                            trace_frf)
-from .harmonics import transfer
+from .harmonics import auto_nt, transfer
 from .records import default_records, max_amplitude
 from .residual import HBMResidual
 from .residual_cache import build_residual
@@ -29,7 +29,7 @@ from .stability import stability_record
 from .timesim import TimeOptions, compare
 
 
-def run_frf(disk: BladedDisk, model="cyclic", nh=7, nt=256, fmin=F_RANGE_HZ[0],
+def run_frf(disk: BladedDisk, model="cyclic", nh=7, nt=None, fmin=F_RANGE_HZ[0],
             fmax=F_RANGE_HZ[1], solver="pseudo", options=None, stability=False, compile=False,
             check_units=True, names=("fmin", "fmax")):
     """Build the residual and trace one frequency response of the bladed disk from ``fmin`` to
@@ -37,7 +37,10 @@ def run_frf(disk: BladedDisk, model="cyclic", nh=7, nt=256, fmin=F_RANGE_HZ[0],
     (status "interrupted").  ``compile``: True, False, or "auto" (the rule of
     :func:`casadi_hbm.residual_cache.compiles`: generated C when the model has more than one
     contact, if a compiler works).  ``check_units``: refuse a range that is plainly rad/s
-    (``check_frequency_range``, its error naming the range by ``names``)."""
+    (``check_frequency_range``, its error naming the range by ``names``).  ``nt`` None: the
+    rule of :func:`casadi_hbm.harmonics.auto_nt` with the disk's ``nt_multiple()``."""
+    if nt is None:
+        nt = auto_nt(nh, disk.nt_multiple())
     t0 = time.perf_counter()
     res = build_residual(disk.system(model), nh, nt, compile=compile)
     build = time.perf_counter() - t0

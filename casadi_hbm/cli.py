@@ -152,6 +152,10 @@ def _check_frf_args(args):
     check_contact_param("n0", args.n0, "--n0")
     check_contact_param("a0", args.a0, "--a0")
     check_real("--e0", args.e0, lo=0, lo_open=True)
+    if args.nt is None:                       # --nt auto (the default): harmonics.auto_nt
+        from .harmonics import auto_nt
+        args.nt = auto_nt(check_int("--nh", args.nh, lo=1, hi=NH_MAX),
+                          BladedDisk().nt_multiple())
     check_nh_nt(args.nh, args.nt, "--nh", "--nt")
     check_int("--max-points", args.max_points, lo=2)
     _output_file("--csv", args.csv)
@@ -510,8 +514,23 @@ def build_parser() -> argparse.ArgumentParser:
                         "separates for part of the period)")
     f.add_argument("--e0", type=float, default=BladedDisk.e0, help="excitation amplitude E0, N, > 0")
     f.add_argument("--nh", type=int, default=7, help=f"retained harmonics Nh, 1 to {NH_MAX}")
-    f.add_argument("--nt", type=int, default=256,
-                   help=f"AFT time samples per period Nt, 2 Nh + 1 to {NT_MAX}")
+
+    from .harmonics import NT_MIN, NT_PER_HARMONIC
+
+    def nt_value(text):                  # --nt N, or auto (None: harmonics.auto_nt's rule)
+        if text == "auto":
+            return None
+        try:
+            return int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"must be an integer or 'auto', got {text!r}") \
+                from None
+
+    f.add_argument("--nt", type=nt_value, default="auto",
+                   help=f"AFT time samples per period Nt, 2 Nh + 1 to {NT_MAX}; auto: "
+                        f"max({NT_MIN}, {NT_PER_HARMONIC} (Nh + 1)) rounded up to a multiple of "
+                        f"Nb / gcd(EO, Nb) = {BladedDisk().nt_multiple()}, for which the full "
+                        "and cyclic models agree (casadi_hbm.harmonics.auto_nt)")
     f.add_argument("--fmin", type=float, default=F_RANGE_HZ[0], help="start frequency, Hz")
     f.add_argument("--fmax", type=float, default=F_RANGE_HZ[1], help="end frequency, Hz, > --fmin")
     f.add_argument("--model", choices=("cyclic", "full"), default="cyclic",

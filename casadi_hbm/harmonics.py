@@ -113,6 +113,38 @@ def transfer(X, src: HarmonicLayout, dst: HarmonicLayout) -> np.ndarray:
     return B.ravel()
 
 
+NT_MIN = 256
+"""The fewest AFT samples :func:`auto_nt` gives (the stick-slip transitions' resolution)."""
+NT_PER_HARMONIC = 16
+"""AFT samples per retained harmonic and the mean, :func:`auto_nt`."""
+
+
+def auto_nt(nh: int, multiple: int = 1) -> int:
+    """The default number of AFT time samples for ``nh`` harmonics: ``max(NT_MIN,
+    NT_PER_HARMONIC * (Nh + 1))`` rounded up to a multiple of ``multiple`` (e.g.
+    ``BladedDisk.nt_multiple()``, for which the full and the cyclic bladed-disk models sample
+    their contacts alike), at most :data:`NT_MAX` (rounded down to the multiple there).
+
+    Why: a stick-slip march locates each transition to within a sample, an error in the peak
+    that falls with Nt and grows with Nh.  Measured on the Table 1 disk (cyclic, N0 = 1100 N,
+    the refined ND1 peak, against Nt = 3840 at Nh = 7 and 4080 at Nh = 31; docs/design-notes.md):
+    at Nh = 7, +2.5 % at Nt = 4 (Nh + 1) = 32, +0.54 % at 64, +0.084 % at 128, +0.031 % at 256;
+    at Nh = 31, Nt = 4 (Nh + 1) = 128 fails to trace, +0.096 % at 256, +0.015 % at 510, +0.003 %
+    at 1024.  The rule keeps this error below 0.03 % (Nh = 7: 270 with the disk's multiple of
+    30; Nh = 31: 540), a sixteenth of the 0.5 % truncation tolerance, at half the samples (and
+    build time) of 32 (Nh + 1).  Always at least 4 (Nh + 1) and 2 Nh + 1 (no aliasing)."""
+    nh = check_int("nh", nh, lo=1, hi=NH_MAX)
+    multiple = check_int("multiple", multiple, lo=1, hi=NT_MAX)
+    nt = max(NT_MIN, NT_PER_HARMONIC * (nh + 1))
+    nt = -(-nt // multiple) * multiple
+    if nt > NT_MAX:
+        nt = NT_MAX // multiple * multiple
+        if nt < 2 * nh + 1:
+            raise ValueError(f"no multiple of {multiple} between 2*Nh+1 = {2 * nh + 1} and "
+                             f"NT_MAX = {NT_MAX}")
+    return nt
+
+
 def basis(nh: int, theta) -> np.ndarray:
     """Fourier basis [1, cos th, sin th, ..., cos Nh th, sin Nh th] at the phases theta."""
     theta = np.atleast_1d(np.asarray(theta, dtype=float))
