@@ -129,10 +129,11 @@ def auto_nt(nh: int, multiple: int = 1) -> int:
     that falls with Nt and grows with Nh.  Measured on the Table 1 disk (cyclic, N0 = 1100 N,
     the refined ND1 peak, against Nt = 3840 at Nh = 7 and 4080 at Nh = 31; docs/design-notes.md):
     at Nh = 7, +2.5 % at Nt = 4 (Nh + 1) = 32, +0.54 % at 64, +0.084 % at 128, +0.031 % at 256;
-    at Nh = 31, Nt = 4 (Nh + 1) = 128 fails to trace, +0.096 % at 256, +0.015 % at 510, +0.003 %
-    at 1024.  The rule keeps this error below 0.03 % (Nh = 7: 270 with the disk's multiple of
-    30; Nh = 31: 540), a sixteenth of the 0.5 % truncation tolerance, at half the samples (and
-    build time) of 32 (Nh + 1).  Always at least 4 (Nh + 1) and 2 Nh + 1 (no aliasing)."""
+    at Nh = 31, Nt = 4 (Nh + 1) = 128 fails to trace, +0.097 % at 256, +0.015 % at 510, +0.003 %
+    at 1024.  The rule keeps this error below 0.03 % (with the disk's multiple of 30: Nh = 7,
+    Nt = 270, +0.026 %; Nh = 31, Nt = 540, +0.022 %), a sixteenth of the 0.5 % truncation
+    tolerance, at half the samples (and build time) of 32 (Nh + 1).  Always at least 4 (Nh + 1)
+    and 2 Nh + 1 (no aliasing)."""
     nh = check_int("nh", nh, lo=1, hi=NH_MAX)
     multiple = check_int("multiple", multiple, lo=1, hi=NT_MAX)
     nt = max(NT_MIN, NT_PER_HARMONIC * (nh + 1))
