@@ -213,7 +213,12 @@ def coarse_residual(residual, nh: int):
     full = residual.full if isinstance(residual, CondensedResidual) else residual
     if type(full) is not HBMResidual:
         return None
-    res = HBMResidual(full.system, nh=nh, nt=full.layout.nt, eps=full.eps,
+    # the coarse set: the residual's own harmonics up to nh (a forced harmonic above nh
+    # would be refused: no harmonic start then)
+    hs = [h for h in full.layout.harmonics if h <= nh]
+    if not any(h >= 1 for h in hs) or any(f.harmonic > nh for f in full.system.forcing):
+        return None
+    res = HBMResidual(full.system, nt=full.layout.nt, eps=full.eps, harmonics=hs,
                       periods=full.periods, jacobian=full.jacobian_mode)
     if isinstance(residual, CondensedResidual):
         res = CondensedResidual(res, method=residual.method)

@@ -211,3 +211,16 @@ def test_full_model_starts_at_high_nh(disk):
     sc = solve_at(cyc, W545, cyc.system.p(N0=1100.0))
     Xc = disk.expand_cyclic(sc.x, nh)
     assert np.linalg.norm(sol.x - Xc) <= 1e-6 * np.linalg.norm(Xc)
+
+
+def test_harmonic_start_keeps_the_residuals_harmonic_set(disk):
+    """A set residual's coarse start solves the set's own harmonics up to the coarse count (odd
+    only stays odd), and the padded start converges at the set."""
+    from casadi_hbm.harmonics import parse_harmonics
+    from casadi_hbm.solve import coarse_residual
+    res = ch.HBMResidual(disk.system("cyclic"), nt=modest_nt(31),
+                         harmonics=parse_harmonics("odd:31"))
+    lo = coarse_residual(res, coarse_nh(31))
+    assert lo.layout.harmonics == tuple(range(1, coarse_nh(31) + 1, 2))
+    p = res.system.p(N0=1100.0)
+    check_solution(res, solve_at(res, W545, p), W545, p)
