@@ -21,7 +21,8 @@ from .mistuning import blade_amplitudes, magnification_factor, worst_blade
 from .study import (Case, StudyResult, case_grid, case_id, load_grid, read_table, run_case,
                     run_study, summarize)
 from .timesim import TimeOptions, TimeResult, compare, integrate
-from .stability import floquet_exponents, folds, is_stable, stability_record
+from .stability import (HillSpectrum, StabilityEvent, floquet_exponents, folds, hill_exponents,
+                        is_stable, stability_events, stability_record)
 from .design import DesignResult, RobustDesignResult, optimal_design, robust_design
 from .optimize import (OptimalLoadResult, PeakSensitivity, RobustLoadResult, optimal_load,
                        peak_sensitivity, robust_load)
@@ -38,6 +39,7 @@ __all__ = ["HarmonicLayout", "Contact", "CubicSpring", "Forcing", "MechanicalSys
            "optimal_load", "robust_load", "peak_sensitivity", "OptimalLoadResult",
            "RobustLoadResult", "PeakSensitivity", "TimeOptions", "TimeResult", "compare",
            "integrate", "floquet_exponents", "folds", "is_stable", "stability_record",
+           "hill_exponents", "HillSpectrum", "stability_events", "StabilityEvent",
            "blade_amplitudes", "magnification_factor", "worst_blade", "Case", "StudyResult",
            "case_grid", "case_id", "load_grid", "read_table", "run_case", "run_study",
            "summarize", "blas_threads", "set_blas_threads"]

@@ -4,7 +4,7 @@ import numpy as np
 import casadi_hbm as ch
 from casadi_hbm.stability import floquet_exponents, folds, is_stable, stability_record
 
-from conftest import QUIET, duffing
+from conftest import C_, F_, K3, K_, M_, QUIET, duffing
 
 
 def test_duffing_stability_changes_exactly_at_the_folds():
@@ -67,3 +67,175 @@ def test_unstable_point_does_not_persist_in_time_integration():
                    options=opts, x0=np.array([b.X[k], b.X[stable[-1]]]))
     assert abs(rows[0]["rel_err"]) > 0.05          # left the unstable solution
     assert abs(rows[1]["rel_err"]) < 1e-3          # the stable one persists
+
+
+# -- the sparse shift-invert method against the dense one ---------------------------------------
+from casadi_hbm.bladed_disk import BladedDisk  # noqa: E402
+from casadi_hbm.stability import (EVENT_KINDS, hill_exponents, stability_events)  # noqa: E402
+
+
+def _duffing_branch():
+    res = duffing(7, nt=64)
+    rec = ch.harmonic_amplitudes(res, 0, name="amp")
+    b = ch.trace_frf(res, res.system.p(), 0.1, 0.35, records=[rec, stability_record(res)],
+                     options=QUIET)
+    assert b.converged and len(folds(b)) == 2
+    return res, b
+
+
+def _agree(res, X, w, p, k=8):
+    d = hill_exponents(res, X, w, p, method="dense")
+    s = hill_exponents(res, X, w, p, method="sparse", k=k)
+    assert s.converged and s.method == "sparse" and s.n_shifts >= 1, s.message
+    # the dense selection (2 ndof smallest |Im|) and the covered band give the same largest
+    # real part, and the same critical exponent
+    assert abs(s.max_real - d.max_real) <= 1e-7 * w, (s.max_real, d.max_real)
+    assert abs(s.critical - d.critical) <= 1e-6 * w
+    # every exponent the sparse method returns in its band is one of the dense ones
+    band = s.exponents[s.exponents.real >= s.max_real - 1e-9 * w]
+    for z in band:
+        assert np.min(np.abs(d.exponents - z)) <= 1e-6 * w
+    return d, s
+
+
+def test_sparse_equals_dense_along_the_duffing_branch_stable_and_unstable():
+    """Every point of the branch through both folds: the stable outer parts and the unstable
+    middle (a real exponent > 0) give the same largest real part both ways."""
+    res, b = _duffing_branch()
+    p = res.system.p()
+    fo = folds(b)
+    signs = set()
+    for i in range(0, b.n_points, 3):
+        d, s = _agree(res, b.X[i], b.omega[i], p, k=4)
+        signs.add(bool(s.max_real > 0))
+    assert signs == {True, False}                  # both stable and unstable points compared
+    k = (fo[0] + fo[1]) // 2
+    _, s = _agree(res, b.X[k], b.omega[k], p, k=4)
+    assert s.max_real > 0 and abs(s.critical.imag) < 1e-8 * b.omega[k]
+
+
+def test_sparse_equals_dense_on_the_cyclic_sector_in_stick_slip(cyclic7):
+    """The one-sector model through its friction-damped resonance: stuck (very stiff root-disk
+    modes) and stick-slip points."""
+    res = cyclic7
+    p = res.system.p()
+    b = ch.trace_frf(res, p, 548, 553, options=QUIET)
+    assert b.converged
+    idx = sorted({0, b.n_points // 3, int(np.argmax(b.records["tip_amp_m"])), b.n_points - 1})
+    for i in idx:
+        _agree(res, b.X[i], b.omega[i], p)
+
+
+def test_sparse_equals_dense_on_a_few_sector_full_model():
+    """A 4-sector full disk (16 DOF, 240 unknowns at Nh = 7): the double modes of the cyclic
+    symmetry, stuck and slipping points."""
+    disk = BladedDisk(n_sectors=4)
+    res = ch.HBMResidual(disk.system("full"), nh=7, nt=240)
+    p = res.system.p()
+    lo, hi = 540.0, 560.0
+    b = ch.trace_frf(res, p, lo, hi, options=QUIET)
+    assert b.converged
+    for i in sorted({0, int(np.argmax(b.records["tip_amp_m"])), b.n_points - 1}):
+        _agree(res, b.X[i], b.omega[i], p)
+
+
+def test_sparse_reports_when_it_did_not_cover_the_band(cyclic7):
+    """Too few shifts: converged False and NaN, never a number that may be wrong; the record
+    is NaN there and is_stable says "not known to be stable"."""
+    res = cyclic7
+    p = res.system.p()
+    X = np.zeros(res.nx)
+    w = 2 * np.pi * 550.0
+    s = hill_exponents(res, X, w, p, method="sparse", k=2, max_shifts=1)
+    assert not s.converged and np.isnan(s.max_real) and "did not cover" in s.message
+    full = hill_exponents(res, X, w, p, method="sparse", k=2)
+    assert full.converged and full.n_shifts > 1
+
+
+def test_stability_events_of_the_duffing_branch_are_its_two_folds():
+    """Two folds, no other event; each fold frequency is the turning point of the curve: it
+    lies beyond the frequencies of the three points around the turn, and it matches the fold
+    of the single-harmonic Duffing relation
+    [(K - M w^2) a + 3/4 K3 a^3]^2 + (C w a)^2 = F^2 (where d w / d a = 0) for Nh = 1."""
+    res, b = _duffing_branch()
+    ev = stability_events(b)
+    fo = folds(b)
+    assert [e.kind for e in ev] == ["fold", "fold"] and [e.index for e in ev] == fo
+    assert all(e.kind in EVENT_KINDS for e in ev)
+    for e in ev:
+        f3 = b.freq_hz[e.index - 1:e.index + 2]
+        turn_up = b.freq_hz[e.index] > b.freq_hz[e.index - 1]
+        assert (e.f_hz >= f3.max() - 1e-12) if turn_up else (e.f_hz <= f3.min() + 1e-12)
+    st = is_stable(b)                                # the stability changes at the folds
+    for i in fo:
+        assert st[i - 2] != st[i + 2]
+    # Nh = 1 against the analytic relation
+    from scipy.optimize import fsolve
+    r1 = duffing(1, nt=16)
+    b1 = ch.trace_frf(r1, r1.system.p(), 0.1, 0.35, records=[stability_record(r1)],
+                      options=QUIET)
+    ev1 = stability_events(b1)
+    assert [e.kind for e in ev1] == ["fold", "fold"]
+
+    def G(z):
+        a, w = z
+        g = ((K_ - M_ * w ** 2) * a + 0.75 * K3 * a ** 3) ** 2 + (C_ * w * a) ** 2 - F_ ** 2
+        da = 2 * ((K_ - M_ * w ** 2) * a + 0.75 * K3 * a ** 3) * (K_ - M_ * w ** 2
+                                                                 + 2.25 * K3 * a ** 2) \
+            + 2 * (C_ * w) ** 2 * a
+        return [g, da]
+
+    for e in ev1:
+        X = b1.X[e.index]
+        a0 = float(np.hypot(X[1], X[2]))
+        a, w = fsolve(G, [a0, 2 * np.pi * e.f_hz], xtol=1e-13)
+        assert abs(e.f_hz - w / (2 * np.pi)) < 2e-4 * e.f_hz
+
+
+def test_stability_events_of_a_stable_resonance_are_none(cyclic_small):
+    res = cyclic_small
+    b = ch.trace_frf(res, res.system.p(), 548, 552.5,
+                     records=[ch.max_amplitude(res, "tip"), stability_record(res)], options=QUIET)
+    assert stability_events(b) == []
+    with __import__("pytest").raises(ValueError, match="method"):
+        stability_events(b, method="qr")
+
+
+def test_interrupting_the_stability_record_keeps_the_points(full_small):
+    """A SIGINT that arrives while the sparse stability record of the 3rd point computes (the
+    full disk, 840 unknowns: sparse) ends the trace within a second with TraceInterrupted;
+    its branch keeps the two points before, their records complete."""
+    import os
+    import signal
+    import threading
+    import time
+    from casadi_hbm.continuation import TraceInterrupted
+    from casadi_hbm.records import Record
+
+    res = full_small
+    p = res.system.p()
+    sent = {}
+
+    def trigger(X, omega, q):
+        sent.setdefault("calls", 0)
+        sent["calls"] += 1
+        if sent["calls"] == 3:       # the 3rd point: signal while its stability record runs
+            def fire():
+                sent["t"] = time.perf_counter()
+                os.kill(os.getpid(), signal.SIGINT)
+            threading.Timer(0.05, fire).start()
+        return 0.0
+
+    stab = stability_record(res)
+    assert res.nx > ch.stability.DENSE_MAX                         # the sparse method
+    recs = [ch.max_amplitude(res, "tip"), Record("trigger", trigger), stab]
+    with __import__("pytest").raises(TraceInterrupted) as exc:
+        ch.trace_frf(res, p, 545, 556, records=recs, options=QUIET)
+        time.sleep(5)                 # (not reached: the signal comes during the trace)
+    t_caught = time.perf_counter()
+    br = exc.value.branch
+    assert br.status == "interrupted" and br.n_points == 2
+    assert t_caught - sent["t"] < 1.0
+    for name in ("tip_amp_m", "trigger", "max_real_floquet"):
+        assert len(br.records[name]) == br.n_points
+    assert np.all(np.isfinite(br.records["max_real_floquet"]))
