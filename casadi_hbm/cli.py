@@ -29,7 +29,7 @@ from .checks import run_frf, truncation_check, verify
 from .continuation import ContinuationOptions, caused_by_interrupt
 from .harmonics import NH_MAX, NT_MAX, check_nh_nt
 from .paper import reproduce
-from .stability import folds, is_stable
+from .stability import folds, is_stable, stability_events
 from .study import CASE_FIELDS, load_grid, run_study
 from .system import check_contact_param
 
@@ -220,6 +220,10 @@ def _cmd_frf(args):
     if args.stability:
         out["n_unstable"] = int((~is_stable(br)).sum())
         out["folds_hz"] = [float(br.freq_hz[i]) for i in folds(br)]
+        out["n_stability_unknown"] = int(np.isnan(br.records["max_real_floquet"]).sum()) \
+            if br.n_points else 0
+        out["stability_events"] = [e.as_dict() for e in stability_events(br)] \
+            if br.n_points else []
     if args.check and has_points:
         out.update(truncation_check(disk, args.model, res, br))
     if args.json:
@@ -237,6 +241,13 @@ def _cmd_frf(args):
                      if out["folds_hz"] else "none")
         print(f"stability (Hill's method): {out['n_unstable']} of {br.n_points} points "
               f"unstable; folds (turning points): {folds_txt}")
+        if out["n_stability_unknown"]:
+            print(f"stability: the exponents did not converge at {out['n_stability_unknown']} "
+                  "points (counted unstable)")
+        for e in out["stability_events"]:
+            where = (f"point {e['index']}" if e["kind"] == "fold"
+                     else f"between points {e['index']} and {e['index'] + 1}")
+            print(f"stability event: {e['kind']} at {e['f_hz']:.5f} Hz ({where})")
     if args.check and has_points:
         if out["check_converged"]:
             print(f"truncation check: Nh = {out['check_nh']} gives "

@@ -66,6 +66,14 @@ DENSE_MAX = 400
 """``method="auto"`` is dense up to this many unknowns ndof*(2Nh+1) (a 800 x 800 companion
 eigenproblem, ~0.3 s), sparse above."""
 
+K_MAX = 64
+"""Largest number of eigenvalues per shift (the cap of the doubling in a cluster)."""
+
+ARPACK_TOL = 1e-10
+"""Relative accuracy of the shift-invert Ritz values 1/(lambda - sigma): an exponent within the
+radius r of a disk is found to about 1e-10 r (1e-8 1/s on the disk; machine precision would
+cost twice the restarts)."""
+
 
 def hill_matrices(residual, omega):
     """(Delta2, Delta1) of the quadratic eigenvalue problem, dense."""
@@ -207,7 +215,7 @@ class _Shift:
         n = 2 * self.nx
         op = spla.LinearOperator((n, n), matvec=self.matvec, dtype=complex)
         try:
-            mu = spla.eigs(op, k=k, which="LM", return_eigenvectors=False, v0=v0,
+            mu = spla.eigs(op, k=k, which="LM", return_eigenvectors=False, v0=v0, tol=ARPACK_TOL,
                            ncv=min(n - 1, max(2 * k + 1, 20)), maxiter=max(300, 20 * k))
         except spla.ArpackNoConvergence:
             return None
@@ -272,7 +280,7 @@ def _sparse_spectrum(residual, J, omega, k, reach, max_shifts, hint):
         if stuck is not None and gap <= stuck:
             # the disk placed above the gap did not reach it: a cluster; centre on the gap
             # itself (the disk always covers it then) with more eigenvalues per shift
-            kk = min(2 * kk, 64)
+            kk = min(2 * kk, K_MAX)
             c = complex(0.5 * (rho + right), gap)
         elif guesses and guesses[0][0].imag <= gap + 2 * span:
             c, kk = guesses.pop(0)
@@ -281,7 +289,7 @@ def _sparse_spectrum(residual, J, omega, k, reach, max_shifts, hint):
         res = _Shift(J, D1, D2, c).nearest(min(kk, 2 * J.shape[0] - 2))
         n_shifts += 1
         if res is None:
-            kk = min(2 * kk, 64)
+            kk = min(2 * kk, K_MAX)
             stuck = gap
             continue
         found.extend(complex(z.real, abs(z.imag)) for z in res)

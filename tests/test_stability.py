@@ -239,3 +239,31 @@ def test_interrupting_the_stability_record_keeps_the_points(full_small):
     for name in ("tip_amp_m", "trigger", "max_real_floquet"):
         assert len(br.records[name]) == br.n_points
     assert np.all(np.isfinite(br.records["max_real_floquet"]))
+
+
+def test_frf_stability_json_reports_events(tmp_path):
+    """The installed command: ``frf --stability --json`` has the events (here none: the
+    friction-damped resonance is stable) and the count of points without converged
+    exponents."""
+    import json
+    from conftest import run_cli
+    args = ["frf", "--nh", "3", "--nt", "64", "--fmin", "548", "--fmax", "553", "--stability"]
+    j = run_cli(args + ["--json"], tmp_path)
+    assert j.returncode == 0, j.stderr
+    out = json.loads(j.stdout)
+    assert out["stability_events"] == [] and out["n_stability_unknown"] == 0
+    assert out["n_unstable"] == 0 and out["folds_hz"] == []
+
+
+@__import__("pytest").mark.slow
+def test_frf_full_model_stability_finishes(tmp_path):
+    """The issue's case on a shorter range: the full 120-DOF disk with --stability (sparse
+    exponents at every point) finishes, every point's exponents converged and stable."""
+    import json
+    from conftest import run_cli
+    j = run_cli(["frf", "--model", "full", "--nh", "3", "--nt", "60", "--fmin", "549",
+                 "--fmax", "551", "--stability", "--json"], tmp_path, timeout=1200)
+    assert j.returncode == 0, j.stderr
+    out = json.loads(j.stdout)
+    assert out["converged"] and out["n_stability_unknown"] == 0 and out["n_unstable"] == 0
+    assert out["stability_events"] == []
