@@ -210,17 +210,20 @@ class _Shift:
         return np.concatenate([a, c + self.sigma * a])
 
     def nearest(self, k, v0=None):
-        """(the k eigenvalues nearest to sigma, sorted by distance) or None if ARPACK did
+        """(the k eigenvalues nearest to sigma, sorted by distance, and the sum of their unit
+        eigenvectors: a start vector for a neighbouring point) or (None, None) if ARPACK did
         not converge."""
         n = 2 * self.nx
         op = spla.LinearOperator((n, n), matvec=self.matvec, dtype=complex)
         try:
-            mu = spla.eigs(op, k=k, which="LM", return_eigenvectors=False, v0=v0, tol=ARPACK_TOL,
-                           ncv=min(n - 1, max(2 * k + 1, 20)), maxiter=max(300, 20 * k))
+            mu, V = spla.eigs(op, k=k, which="LM", v0=v0, tol=ARPACK_TOL,
+                              ncv=min(n - 1, max(2 * k + 1, 20)), maxiter=max(300, 20 * k))
         except spla.ArpackNoConvergence:
-            return None
+            return None, None
         lam = self.sigma + 1.0 / mu
-        return lam[np.argsort(np.abs(lam - self.sigma))]
+        o = np.argsort(np.abs(lam - self.sigma))
+        v = (V / np.linalg.norm(V, axis=0)).sum(axis=1)
+        return lam[o], v / np.linalg.norm(v)
 
 
 def _covered(disks, lo, hi):
@@ -232,6 +235,29 @@ def _covered(disks, lo, hi):
             h = np.sqrt(r * r - dx * dx)
             out.append((c.imag - h, c.imag + h))
     return sorted(out)
+
+
+def _cover(disks, lo, hi, top):
+    """(centre, k, start vector) of a smallest subset of the disks that still covers the band
+    (greedy interval cover): the next point's first guesses, without the probing shifts."""
+    iv = []
+    for d in disks:
+        (a, b), = _covered([d], lo, hi) or [(None, None)]
+        if a is not None:
+            iv.append((a, b, d))
+    iv.sort(key=lambda t: t[0])
+    out, y, i = [], 0.0, 0
+    while y < top and i < len(iv):
+        best = None
+        while i < len(iv) and iv[i][0] <= y:
+            if best is None or iv[i][1] > best[1]:
+                best = iv[i]
+            i += 1
+        if best is None:
+            break
+        out.append((best[2][0], best[2][2], best[2][3]))
+        y = best[1]
+    return out
 
 
 def _first_gap(intervals, top):
@@ -265,6 +291,7 @@ def _sparse_spectrum(residual, J, omega, k, reach, max_shifts, hint):
         return rho, max(right, rho + 1e-12 * omega)
 
     stuck = None               # the gap the last disk failed to cover
+    v0 = None
     while True:
         rho, right = band()
         gap = _first_gap(_covered(disks, rho, right), top) if found else 0.0
@@ -275,7 +302,7 @@ def _sparse_spectrum(residual, J, omega, k, reach, max_shifts, hint):
                                 False, right, "sparse", n_shifts,
                                 f"the shifts did not cover the band within {max_shifts} "
                                 f"shift-invert runs (covered up to Im = {gap:.6g} of "
-                                f"{top:.6g} 1/s)", [(d[0], d[2]) for d in disks])
+                                f"{top:.6g} 1/s)", [(d[0], d[2], d[3]) for d in disks])
         guesses = [g for g in guesses if g[0].imag >= gap]
         if stuck is not None and gap <= stuck:
             # the disk placed above the gap did not reach it: a cluster; centre on the gap
@@ -283,10 +310,12 @@ def _sparse_spectrum(residual, J, omega, k, reach, max_shifts, hint):
             kk = min(2 * kk, K_MAX)
             c = complex(0.5 * (rho + right), gap)
         elif guesses and guesses[0][0].imag <= gap + 2 * span:
-            c, kk = guesses.pop(0)
+            c, kk, v0 = guesses.pop(0)
         else:
             c = complex(0.5 * (rho + right), min(gap + span, top))
-        res = _Shift(J, D1, D2, c).nearest(min(kk, 2 * J.shape[0] - 2))
+        if v0 is not None and v0.size != 2 * J.shape[0]:
+            v0 = None
+        res, v0 = _Shift(J, D1, D2, c).nearest(min(kk, 2 * J.shape[0] - 2), v0)
         n_shifts += 1
         if res is None:
             kk = min(2 * kk, K_MAX)
@@ -294,7 +323,8 @@ def _sparse_spectrum(residual, J, omega, k, reach, max_shifts, hint):
             continue
         found.extend(complex(z.real, abs(z.imag)) for z in res)
         r = float(np.abs(res[-1] - c)) * (1 - 1e-9)
-        disks.append((c, r, kk))
+        disks.append((c, r, kk, v0))
+        v0 = None
         rho, right = band()
         dx = max(abs(rho - c.real), abs(right - c.real))
         h = np.sqrt(max(r * r - dx * dx, 0.0))
@@ -304,9 +334,10 @@ def _sparse_spectrum(residual, J, omega, k, reach, max_shifts, hint):
     c = strip[0] if strip.size else complex("nan")
     if not strip.size:
         return HillSpectrum(float("nan"), c, strip, False, right, "sparse", n_shifts,
-                            "no exponent in the strip", [(d[0], d[2]) for d in disks])
+                            "no exponent in the strip", [(d[0], d[2], d[3]) for d in disks])
     return HillSpectrum(float(c.real), complex(c.real, abs(c.imag)), strip, True, right,
-                        "sparse", n_shifts, "band covered", [(d[0], d[2]) for d in disks])
+                        "sparse", n_shifts, "band covered",
+                        _cover(disks, rho, right, top))
 
 
 def _sorted(found, top, strip_tol):
