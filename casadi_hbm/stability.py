@@ -62,9 +62,11 @@ from .records import Record
 METHODS = ("auto", "dense", "sparse")
 """Methods of :func:`hill_exponents` and :func:`stability_record`."""
 
-DENSE_MAX = 400
-"""``method="auto"`` is dense up to this many unknowns ndof*(2Nh+1) (a 800 x 800 companion
-eigenproblem, ~0.3 s), sparse above."""
+DENSE_MAX = 200
+"""``method="auto"`` is dense up to this many unknowns ndof*(2Nh+1) (a 400 x 400 companion
+eigenproblem, ~0.05 s), sparse above (measured: the one-sector disk at Nh = 31, 252 unknowns,
+0.5 s dense, 0.1 s sparse; the full disk at Nh = 7, 1800 unknowns, 78 s dense, 2-3 s
+sparse)."""
 
 K_MAX = 64
 """Largest number of eigenvalues per shift (the cap of the doubling in a cluster)."""
@@ -200,7 +202,15 @@ class _Shift:
     def __init__(self, J, D1, D2, sigma):
         self.sigma, self.D1, self.D2 = sigma, D1, D2
         self.nx = J.shape[0]
-        self.lu = spla.splu(sp.csc_matrix(J + sigma * D1 + sigma ** 2 * D2, dtype=complex))
+        for nudge in (0.0, 1e-9, 1e-6):
+            s = sigma + nudge * (1 + abs(sigma)) * 1j
+            try:            # sigma on an eigenvalue: Q(sigma) singular; a nudge moves it off
+                self.lu = spla.splu(sp.csc_matrix(J + s * D1 + s ** 2 * D2, dtype=complex))
+                break
+            except RuntimeError:
+                if nudge == 1e-6:
+                    raise
+        self.sigma = s
 
     def matvec(self, z):
         _interrupts.check()                 # ARPACK calls back here: a Ctrl-C stops it
@@ -315,7 +325,9 @@ def _sparse_spectrum(residual, J, omega, k, reach, max_shifts, hint):
             c = complex(0.5 * (rho + right), min(gap + span, top))
         if v0 is not None and v0.size != 2 * J.shape[0]:
             v0 = None
-        res, v0 = _Shift(J, D1, D2, c).nearest(min(kk, 2 * J.shape[0] - 2), v0)
+        shift = _Shift(J, D1, D2, c)
+        c = shift.sigma                 # (nudged if it fell on an eigenvalue)
+        res, v0 = shift.nearest(min(kk, 2 * J.shape[0] - 2), v0)
         n_shifts += 1
         if res is None:
             kk = min(2 * kk, K_MAX)

@@ -267,3 +267,17 @@ def test_frf_full_model_stability_finishes(tmp_path):
     out = json.loads(j.stdout)
     assert out["converged"] and out["n_stability_unknown"] == 0 and out["n_unstable"] == 0
     assert out["stability_events"] == []
+
+
+@__import__("pytest").mark.slow
+def test_sparse_equals_dense_at_nh31_where_the_stuck_modes_have_strip_copies():
+    """At Nh = 31 the stuck root-disk modes (8.5-15 kHz, harmonics up to ~28) have copies in
+    the strip, interleaved with the soft modes': the same largest real part both ways, from
+    the stuck ends of the range through the stick-slip resonance."""
+    disk = BladedDisk()
+    res = ch.HBMResidual(disk.system("cyclic"), nh=31, nt=1024)
+    p = res.system.p()
+    b = ch.trace_frf(res, p, 548, 556, options=QUIET)
+    assert b.converged
+    for i in sorted({0, int(np.argmax(b.records["tip_amp_m"])), b.n_points - 1}):
+        _agree(res, b.X[i], b.omega[i], p)
