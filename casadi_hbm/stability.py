@@ -28,6 +28,10 @@ Two ways to the exponents:
   an eigenvalue of the strip with a larger real part than the one returned would lie in a
   covered disk and would have been found.  If the shifts run out first the result says so
   (``converged`` False, ``max_real`` NaN) rather than returning a number that may be wrong.
+  Along a trace each point starts from the previous point's covering shifts and start
+  vectors.  Cost on the full disk at Nh = 7 (2-core machine under load, one BLAS thread):
+  about 5 shifts and 450 operator applications, 2-3 s per point against 78 s dense; a
+  63-point trace with the stability record took 125 s against 3.6-5.1 s without it.
 
 What is selected.  The dense selection (the 2*ndof smallest |Im|) and the strip agree on the
 largest real part whenever each exponent has a copy in the strip: the strip holds one copy of
