@@ -10,10 +10,10 @@ refined as well as one straight from a trace once its problem is given again.
 from __future__ import annotations
 
 import numpy as np
-from scipy.optimize import minimize_scalar
+from scipy.optimize import brentq, minimize_scalar
 
 from ._threads import limit_blas
-from .continuation import BorderedCorrector, FRFProblem, lagrange
+from .continuation import BorderedCorrector, FRFProblem, bordered_factor, lagrange
 from .results import Peak, gap_bounds
 
 WINDOW_FRACTION = 5e-3
@@ -43,18 +43,27 @@ def as_problem(branch, problem=None) -> FRFProblem:
 @limit_blas
 def refine_peak(branch, problem=None, measure=None) -> Peak:
     """The largest value of a scalar measure along the whole branch, located between points,
-    as a :class:`~casadi_hbm.results.Peak` ``(value, f_hz, X, omega)``.
+    as a :class:`~casadi_hbm.results.Peak` ``(value, f_hz, X, omega)`` with its ``counters``
+    (the refinement's residual evaluations, factorisations, Newton iterations and corrected
+    trials) and ``kind`` (``stationary``, ``corner`` or ``point``).
 
     ``problem``: see :func:`as_problem` (default: ``branch.problem``).  ``measure``: a record
-    name (default ``branch.default_measure``) or a ``casadi_hbm.measure(...)``.  Each trial is
-    a corrected solution on the branch (:func:`refine_near`): first around the best point, then
-    in every gap between points where the measure could exceed the best so far
+    name (default ``branch.default_measure``) or a ``casadi_hbm.measure(...)``.
+
+    The peak is solved, not scanned: from the best point, the extended system R = 0, dm/ds = 0
+    (the stationarity of the measure along the branch; :class:`_Stationary`) by Brent's method
+    on the arc of a chart centred on the point -- a few corrected trials.  Then the global
+    check: every gap between points where the measure could exceed that peak
     (:func:`~casadi_hbm.results.gap_bounds`, a slope bound of twice the steepest neighbouring
-    slope), outside the bands searched already, highest bound first; such a gap is first
-    screened by a few bisections and searched in full only if it still could; the largest wins
-    (a best point at an end of the range is not searched around, its gap is).  A hump that
-    lies wholly inside one gap is found only if the gap's arc or slopes betray it: the bound
-    uses the points alone."""
+    slope), highest bound first, is screened by a few bisections, and where a trial beats the
+    peak (or the screen could not rule the gap out) the extended system is solved from its
+    best trial; the largest wins (a best point at an end of the range is not solved around,
+    its gap is).  Where the solution closes on a corner of the branch instead (an AFT sample
+    switching between stick and slip: the slope jumps, the measure is a sawtooth of teeth with
+    no stationary point, e.g. the bladed disk at Nt = 256) the teeth are searched one by one
+    in a fixed band around it (:func:`refine_near`), as no equation locates the highest tooth.
+    A hump that lies wholly inside one gap is found only if the gap's arc or slopes betray it:
+    the bound uses the points alone."""
     problem = as_problem(branch, problem)
     name, vals, rec = branch.resolve_measure(measure, problem)
     if vals.size == 0:
@@ -65,19 +74,32 @@ def refine_peak(branch, problem=None, measure=None) -> Peak:
     if rec is None or n < 3:
         return best
     cor = BorderedCorrector.for_branch(problem, branch)
+    st = _Stationary(cor, rec)
     band = peak_band(branch)
     covered = np.zeros(n - 1, bool)       # gaps searched already
+    Y = [cor.pack(x, w) for x, w in zip(branch.unknowns, branch.omega)]
 
-    def refine(i):
-        lo, hi = _peak_window(branch, i, band)
+    def solve(y, i, j, known, step=None):
+        """The extended system from y (on the branch, in the arc of points i..j); a corner:
+        the tooth-by-tooth search around the nearer of points i, j."""
+        out = st.solve(y, Y[j] - Y[i], known=known, step=step)
+        if out is not None and not out[1]:
+            return out[0]
+        d = [np.linalg.norm(y - Y[q]) for q in (i, j)]
+        m = int(np.clip((i, j)[int(np.argmin(d))], 1, n - 2))
+        lo, hi = _peak_window(branch, m, band)
         covered[lo:hi] = True
-        return _refine_near(cor, branch, rec, i)
+        st.corners += 1
+        pk = Peak(*_refine_near(cor, branch, rec, m), kind="corner")
+        return pk if out is None else max(out[0], pk, key=lambda q: q.value)
 
     if 0 < k < n - 1:
-        best = max(best, refine(k), key=lambda q: q.value)
+        covered[k - 1:k + 1] = True
+        best = max(best, solve(Y[k], k - 1, k + 1, [Y[k - 1], Y[k + 1]]),
+                   key=lambda q: q.value)
     # every other gap between points where the measure could exceed the best so far
     # (gap_bounds: arithmetic only), highest bound first: screened by a few bisections,
-    # searched in full around its higher end only if it still could
+    # solved from its best trial only if it still could
     v = np.where(np.isfinite(vals), vals, -np.inf)
     bound = gap_bounds(v, branch.omega, branch.s)
     for g in np.argsort(-bound, kind="stable"):
@@ -86,13 +108,156 @@ def refine_peak(branch, problem=None, measure=None) -> Peak:
         if covered[g]:
             continue
         covered[g] = True
-        pk, could = _screen(cor, branch, rec, g, best.value)
+        pk, y, step, could = _screen(cor, branch, rec, g, best.value)
         if could:
-            i = int(np.clip(g if v[g] >= v[g + 1] else g + 1, 1, n - 2))
-            pk = max([q for q in (pk, refine(i)) if q is not None], key=lambda q: q.value)
+            start = y if y is not None else Y[g if v[g] >= v[g + 1] else g + 1]
+            q = solve(start, g, g + 1, [Y[g], Y[g + 1]], step)
+            pk = q if pk is None else max(pk, q, key=lambda c: c.value)
         if pk is not None and pk.value > best.value:
             best = pk
-    return best
+    counts = dict(cor.counters.as_dict(), trials=st.trials, corners=st.corners)
+    return Peak(*best, counters=counts, kind=best.kind)
+
+
+class _Stationary:
+    """The extended system of a peak, ``R(y) = 0`` and ``g(y) = dm/ds = 0`` (m the measure, s
+    the arc length of the branch), solved with the R block eliminated: each trial is a point
+    corrected onto R = 0 (:meth:`BorderedCorrector.correct`, a few Newton iterations from a
+    Lagrange prediction of the trials before), on the hyperplane ``t_c . (y - y_c) = tau`` of a
+    chart centred on a corrected point ``y_c`` with unit tangent ``t_c`` (regular at folds,
+    like the tracer's corrector); at it ``g = grad m . t`` with the exact unit tangent t (the
+    null vector of the bordered Jacobian [J_X, J_omega; t_c], one factorisation) and grad m . t
+    by a central difference of the measure along the tangent line (the measure is any record;
+    m is smooth along the tangent line even where the branch has a stick/slip corner).  The
+    scalar equation g(tau) = 0 is solved by Brent's method (secant and inverse quadratic
+    steps: the second derivative of the extended system by differences of the exact g in the
+    tangent direction), inside a bracket g > 0 > g found from the start point by steps uphill.
+    Where the branch has a corner (a stick/slip switch at an AFT sample: J and so g jump) the
+    bracket closes on the corner, which is then the local maximum; ``kink`` says so."""
+
+    H = 1e-6
+    """Step of the central difference of the measure along the unit tangent (scaled units)."""
+
+    def __init__(self, cor, rec):
+        self.cor, self.rec = cor, rec
+        self.trials = 0
+        self.corners = 0
+
+    def measure(self, y):
+        X, w = self.cor.unpack(y)
+        X = self.cor.full_X(X, w)
+        return float(self.rec(X, w, self.cor.p)), X, w
+
+    def step(self, y):
+        return self.H * max(1.0, float(np.linalg.norm(y)))
+
+    def slope(self, y, Jy, orient):
+        """(g, v, X, omega, unit tangent) at a point y on the branch with Jacobian Jy."""
+        solve = bordered_factor(Jy, orient)
+        self.cor.counters.factorizations += 1
+        rhs = np.zeros(y.size)
+        rhs[-1] = 1.0
+        t = solve(rhs)
+        t /= np.linalg.norm(t)
+        v, X, w = self.measure(y)
+        h = self.step(y)
+        g = (self.measure(y + h * t)[0] - self.measure(y - h * t)[0]) / (2 * h)
+        return g, v, X, w, t
+
+    def point(self, y, orient):
+        """A point already on the branch (a branch point or a trial): its g, one evaluation."""
+        out = self.cor.correct(y, orient, y)
+        if out is None:
+            return None
+        return (out[0],) + self.slope(out[0], out[3], orient)
+
+    def solve(self, yc, orient, known=(), step=None, max_expand=16, max_iter=12):
+        """The local maximum nearest uphill of the point yc on the branch: a chart centred on
+        yc with its unit tangent ``t_c`` (oriented like ``orient``), a bracket g > 0 > g found
+        from tau = 0 by steps uphill (the first of length ``step``, default the distance to the
+        nearest of the ``known`` points on the branch, then doubling), Brent on g(tau) in it
+        (at most ``max_iter`` iterations: on a corner the bracket only halves).  Returns
+        (Peak, kink) or None; ``kink``: the bracket closed on a jump of g (a corner)."""
+        cor = self.cor
+        out = cor.correct(yc, orient, yc)
+        if out is None:
+            return None
+        yc = out[0]
+        g0, v0, X0, w0, tc = self.slope(yc, out[3], orient)
+        pts = {0.0: yc}
+        cache = {0.0: (g0, v0, X0, w0, yc)}
+        for y in known:
+            tau = float(tc @ (y - yc))
+            if abs(tau) > 1e-12:
+                pts[tau] = y
+
+        def predict(tau):
+            ks = sorted(sorted(pts, key=lambda q: abs(q - tau))[:3])
+            if len(ks) == 1:
+                return yc + tau * tc
+            return lagrange(np.array(ks), [pts[q] for q in ks], tau)
+
+        def trial(tau):
+            if tau in cache:
+                return cache[tau]
+            out = cor.correct(predict(tau), tc, yc + tau * tc)
+            self.trials += 1
+            if out is None:
+                cache[tau] = None
+                return None
+            y = out[0]
+            g, v, X, w, _ = self.slope(y, out[3], tc)
+            pts[tau] = y
+            cache[tau] = (g, v, X, w, y)
+            return cache[tau]
+
+        if g0 == 0:
+            return Peak(v0, w0 / (2 * np.pi), X0, w0, kind="stationary"), False
+        sgn = 1.0 if g0 > 0 else -1.0
+        side = [q for q in pts if q * sgn > 0]
+        h = step if step is not None else (min(abs(q) for q in side) if side else 1e-3)
+        # uphill: double the step while the slope keeps its sign and the measure rises;
+        # halve it after a failed trial or a lower one (the maximum was stepped over)
+        a, b, va = 0.0, None, v0
+        for _ in range(max_expand):
+            c = trial(a + sgn * h)
+            if c is not None and c[0] * sgn < 0:
+                b = a + sgn * h
+                break
+            if c is None or c[1] < va:
+                h *= 0.5
+                continue
+            a, va, h = a + sgn * h, c[1], 2 * h
+        if b is None:
+            return None
+        lo, hi = min(a, b), max(a, b)
+        scale = max(abs(cache[lo][0]), abs(cache[hi][0]))
+
+        def g(tau):
+            c = trial(tau)
+            if c is None:
+                return np.nan
+            # below the difference's rounding (or 1e-9 of the bracket's slopes): a root
+            noise = 64 * np.finfo(float).eps * abs(c[1]) / self.step(c[4])
+            return 0.0 if abs(c[0]) <= max(1e-9 * scale, noise) else c[0]
+
+        try:
+            brentq(g, lo, hi, xtol=1e-9 * (hi - lo) + 1e-15, rtol=4 * np.finfo(float).eps,
+                   maxiter=max_iter, disp=False)
+        except ValueError:                  # a failed trial inside the bracket
+            pass
+        good = {q: c for q, c in cache.items() if c is not None and lo <= q <= hi}
+        q, c = max(good.items(), key=lambda qc: qc[1][1])
+        # the final bracket: the nearest trials either side of the best with opposite slopes
+        left = [q2 for q2 in good if q2 < q and good[q2][0] > 0]
+        right = [q2 for q2 in good if q2 > q and good[q2][0] < 0]
+        ends = [good[max(left)][0]] if left else []
+        ends += [good[min(right)][0]] if right else []
+        # smooth: the best trial inside the bracket, its slope (or its bracket's) vanished
+        smooth = lo < q < hi and (abs(c[0]) <= 1e-4 * scale
+                                  or any(abs(e) <= 1e-4 * scale for e in ends))
+        return Peak(c[1], c[3] / (2 * np.pi), c[2], c[3],
+                    kind="stationary" if smooth else "corner"), not smooth
 
 
 def _point_peak(branch, vals, k) -> Peak:
@@ -193,7 +358,8 @@ def _between(cor, rec, cache):
 def _screen(cor, branch, rec, g, beat, budget=12):
     """Whether the measure could exceed ``beat`` in the gap between branch points g and
     g + 1: bisect it (as refine_near does, slopes from the neighbouring gaps too) while
-    a part could, at most ``budget`` trials.  Returns (the best trial as a Peak or None,
+    a part could, at most ``budget`` trials.  Returns (the best trial as a Peak or None, its
+    packed unknowns y, the arc distance to its nearest trial (or None, None),
     True if a trial exceeds ``beat`` or the budget ran out first)."""
     lo, hi = max(g - 1, 0), min(g + 2, branch.n_points - 1)
     Y, _ = _arc(cor, branch, lo, hi)
@@ -211,8 +377,12 @@ def _screen(cor, branch, rec, g, beat, budget=12):
                         1e-7 * (s[-1] - s[0]) + 1e-14, budget, target=beat, context=True)
     trials = [c for q, c in cache.items() if q not in points and c[1] is not None]
     top = max(trials, key=lambda c: c[0]) if trials else None
-    pk = None if top is None else Peak(top[0], top[2] / (2 * np.pi), top[1], top[2])
-    return pk, (not done) or (pk is not None and pk.value > beat)
+    if top is None:
+        return None, None, None, not done
+    q = next(q for q, c in cache.items() if c is top)
+    step = min(abs(q2 - q) for q2 in cache if q2 != q)
+    pk = Peak(top[0], top[2] / (2 * np.pi), top[1], top[2])
+    return pk, top[3], step, (not done) or pk.value > beat
 
 
 def _refine_on_arc(cor, branch, rec, lo, hi, band, dw, max_extra):

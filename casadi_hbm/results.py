@@ -25,9 +25,7 @@ STATUSES = ("completed", "max_points", "step_too_small", "left_range", "start_fa
 ``interrupted``: stopped by Ctrl-C (or SIGTERM under the CLI), the points traced so far."""
 
 
-class Peak(NamedTuple):
-    """The maximum of a response measure along a branch (unpacks as ``value, f_hz, X, omega``)."""
-
+class _PeakFields(NamedTuple):
     value: float
     """The measure at the peak (m for the amplitude measures)."""
     f_hz: float
@@ -36,6 +34,37 @@ class Peak(NamedTuple):
     """Harmonic coefficients at the peak (full, DOF-major)."""
     omega: float
     """Angular frequency of the peak, rad/s."""
+
+
+PEAK_KINDS = ("point", "stationary", "corner")
+"""How a :class:`Peak` was located: ``point`` a branch point (not refined, or the best point at
+an end of the range), ``stationary`` the solution of the extended system R = 0, dm/ds = 0 (a
+smooth maximum), ``corner`` the top of a stick/slip tooth, where the branch has a corner and
+dm/ds jumps (searched tooth by tooth, ``peaks.refine_near``)."""
+
+
+class Peak(_PeakFields):
+    """The maximum of a response measure along a branch (unpacks as ``value, f_hz, X, omega``).
+
+    Besides the four fields: ``counters``, the work of the refinement (``residual_evaluations``,
+    ``factorizations``, ``newton_iterations`` of its correctors, ``trials``: corrected points;
+    all 0 for an unrefined peak), and ``kind`` (one of :data:`PEAK_KINDS`)."""
+
+    def __new__(cls, value, f_hz, X, omega, counters=None, kind="point"):
+        self = super().__new__(cls, value, f_hz, X, omega)
+        self.__dict__["counters"] = dict(counters or {})
+        self.__dict__["kind"] = kind
+        return self
+
+    def __getattr__(self, name):         # a Peak made by _make / _replace: nothing counted
+        if name == "counters":
+            return {}
+        if name == "kind":
+            return "point"
+        raise AttributeError(name)
+
+    def __reduce__(self):
+        return (type(self), (*self, self.counters, self.kind))
 
 
 RENAMED_RECORDS = {"tip_amp": "tip_amp_m", "blade_amp": "blade_amp_m"}
