@@ -10,7 +10,7 @@ refined as well as one straight from a trace once its problem is given again.
 from __future__ import annotations
 
 import numpy as np
-from scipy.optimize import brentq, minimize_scalar
+from scipy.optimize import minimize_scalar
 
 from ._threads import limit_blas
 from .continuation import BorderedCorrector, FRFProblem, bordered_factor, lagrange
@@ -81,17 +81,17 @@ def refine_peak(branch, problem=None, measure=None) -> Peak:
 
     def solve(y, i, j, known, step=None):
         """The extended system from y (on the branch, in the arc of points i..j); a corner:
-        the tooth-by-tooth search around the nearer of points i, j."""
+        the teeth searched around the branch point of i..j nearest to y (:func:`_teeth`)."""
         out = st.solve(y, Y[j] - Y[i], known=known, step=step)
         if out is not None and not out[1]:
             return out[0]
-        d = [np.linalg.norm(y - Y[q]) for q in (i, j)]
-        m = int(np.clip((i, j)[int(np.argmin(d))], 1, n - 2))
+        m = min(range(i, j + 1), key=lambda q: np.linalg.norm(y - Y[q]))
         lo, hi = _peak_window(branch, m, band)
         covered[lo:hi] = True
         st.corners += 1
-        pk = Peak(*_refine_near(cor, branch, rec, m), kind="corner")
-        return pk if out is None else max(out[0], pk, key=lambda q: q.value)
+        pk = _teeth(st, branch, m, band)
+        cands = [q for q in (pk, None if out is None else out[0]) if q is not None]
+        return max(cands, key=lambda q: q.value) if cands else _point_peak(branch, vals, m)
 
     if 0 < k < n - 1:
         covered[k - 1:k + 1] = True
@@ -123,17 +123,18 @@ class _Stationary:
     """The extended system of a peak, ``R(y) = 0`` and ``g(y) = dm/ds = 0`` (m the measure, s
     the arc length of the branch), solved with the R block eliminated: each trial is a point
     corrected onto R = 0 (:meth:`BorderedCorrector.correct`, a few Newton iterations from a
-    Lagrange prediction of the trials before), on the hyperplane ``t_c . (y - y_c) = tau`` of a
-    chart centred on a corrected point ``y_c`` with unit tangent ``t_c`` (regular at folds,
-    like the tracer's corrector); at it ``g = grad m . t`` with the exact unit tangent t (the
-    null vector of the bordered Jacobian [J_X, J_omega; t_c], one factorisation) and grad m . t
-    by a central difference of the measure along the tangent line (the measure is any record;
-    m is smooth along the tangent line even where the branch has a stick/slip corner).  The
-    scalar equation g(tau) = 0 is solved by Brent's method (secant and inverse quadratic
-    steps: the second derivative of the extended system by differences of the exact g in the
-    tangent direction), inside a bracket g > 0 > g found from the start point by steps uphill.
-    Where the branch has a corner (a stick/slip switch at an AFT sample: J and so g jump) the
-    bracket closes on the corner, which is then the local maximum; ``kink`` says so."""
+    Lagrange prediction of the trials before) on a hyperplane of a chart of the branch; at it
+    ``g = grad m . t`` with the exact unit tangent t (the null vector of the bordered Jacobian
+    [J_X, J_omega; t_c], one factorisation) and grad m . t by a central difference of the
+    measure along the tangent line (the measure is any record; m is smooth along the tangent
+    line even where the branch has a stick/slip corner).  The scalar equation g = 0 is solved
+    in a bracket g > 0 > g by secant steps (the second derivative of the extended system by
+    differences of the exact g in the tangent direction), safeguarded by bisection; where the
+    branch has a corner instead (an AFT sample switching between stick and slip: J and so g
+    jump, and the maximum is the corner) the step is the intersection of the two sides' tangent
+    lines -- the corner is where the two smooth pieces of the branch meet, so this converges as
+    fast.  Either way the iteration stops when the intersection of the bracket's tangent lines
+    (an upper bound of a concave maximum) exceeds the better end by at most 1e-10 relative."""
 
     H = 1e-6
     """Step of the central difference of the measure along the unit tangent (scaled units)."""
@@ -164,20 +165,72 @@ class _Stationary:
         g = (self.measure(y + h * t)[0] - self.measure(y - h * t)[0]) / (2 * h)
         return g, v, X, w, t
 
-    def point(self, y, orient):
-        """A point already on the branch (a branch point or a trial): its g, one evaluation."""
-        out = self.cor.correct(y, orient, y)
+    def corrected(self, yp, normal, y_ref, dref):
+        """The trial corrected from yp on the hyperplane normal . (y - y_ref) = 0, with y_ref
+        moving by ``dref`` per unit of the chart's parameter: (dm/dparameter, v, X, omega, y)
+        or None."""
+        out = self.cor.correct(yp, normal, y_ref)
+        self.trials += 1
         if out is None:
             return None
-        return (out[0],) + self.slope(out[0], out[3], orient)
+        y = out[0]
+        g, v, X, w, t = self.slope(y, out[3], normal)
+        # ds/dparameter on the moving hyperplane: normal . dy = normal . dref, dy = t ds
+        return g * float(normal @ dref) / float(normal @ t), v, X, w, y
 
-    def solve(self, yc, orient, known=(), step=None, max_expand=16, max_iter=12):
+    def noise(self, c):
+        """The rounding of the difference quotient of trial c."""
+        return 64 * np.finfo(float).eps * abs(c[1]) / self.step(c[4])
+
+    def bracket_max(self, trial, cache, a, b, max_iter=40, rtol=1e-10):
+        """The maximum in [a, b] (``cache[a]``, ``cache[b]``: trials with slopes > 0 > 0):
+        secant steps on the slope through the last two trials while it shrinks, the
+        intersection of the bracket's two tangent lines once it has not shrunk twice (a
+        corner), bisection when a step leaves the bracket; until the slope vanishes (to its
+        rounding) or the tangent lines' intersection is within ``rtol`` of the better end.
+        Returns (the best trial, smooth)."""
+        ca, cb = cache[a], cache[b]
+        last = [(a, ca), (b, cb)]
+        scale = max(abs(ca[0]), abs(cb[0]))
+        stuck = 0
+        for _ in range(max_iter):
+            ga, va, gb, vb = ca[0], ca[1], cb[0], cb[1]
+            h = b - a
+            s_int = (vb - va + ga * a - gb * b) / (ga - gb)
+            top = max(va, vb)
+            if not va + ga * (s_int - a) - top > rtol * abs(top) \
+                    or h <= 1e-13 * max(abs(a), abs(b), 1.0):
+                break
+            if stuck >= 2:
+                s = s_int
+            else:
+                (s1, c1), (s2, c2) = last[-2:]
+                s = s2 - c2[0] * (s2 - s1) / (c2[0] - c1[0]) if c2[0] != c1[0] else np.nan
+            if not (a + 1e-3 * h < s < b - 1e-3 * h):
+                s = 0.5 * (a + b)
+            c = trial(s)
+            if c is None:
+                break
+            if abs(c[0]) <= max(1e-9 * scale, self.noise(c)):
+                return c, True
+            old = ca if c[0] > 0 else cb
+            stuck = stuck + 1 if abs(c[0]) > 0.5 * abs(old[0]) else 0
+            if c[0] > 0:
+                a, ca = s, c
+            else:
+                b, cb = s, c
+            last.append((s, c))
+        best = max((ca, cb), key=lambda c: c[1])
+        smooth = min(abs(ca[0]), abs(cb[0])) <= 1e-4 * scale
+        return best, smooth
+
+    def solve(self, yc, orient, known=(), step=None, max_expand=16):
         """The local maximum nearest uphill of the point yc on the branch: a chart centred on
-        yc with its unit tangent ``t_c`` (oriented like ``orient``), a bracket g > 0 > g found
-        from tau = 0 by steps uphill (the first of length ``step``, default the distance to the
-        nearest of the ``known`` points on the branch, then doubling), Brent on g(tau) in it
-        (at most ``max_iter`` iterations: on a corner the bracket only halves).  Returns
-        (Peak, kink) or None; ``kink``: the bracket closed on a jump of g (a corner)."""
+        yc with its unit tangent ``t_c`` (oriented like ``orient``; trials on the hyperplanes
+        t_c . (y - y_c) = tau), a bracket slope > 0 > slope found from tau = 0 by steps uphill
+        (the first of length ``step``, default the distance to the nearest of the ``known``
+        points on the branch, then doubling), then :meth:`bracket_max`.  Returns (Peak,
+        corner) or None."""
         cor = self.cor
         out = cor.correct(yc, orient, yc)
         if out is None:
@@ -198,20 +251,13 @@ class _Stationary:
             return lagrange(np.array(ks), [pts[q] for q in ks], tau)
 
         def trial(tau):
-            if tau in cache:
-                return cache[tau]
-            out = cor.correct(predict(tau), tc, yc + tau * tc)
-            self.trials += 1
-            if out is None:
-                cache[tau] = None
-                return None
-            y = out[0]
-            g, v, X, w, _ = self.slope(y, out[3], tc)
-            pts[tau] = y
-            cache[tau] = (g, v, X, w, y)
+            if tau not in cache:
+                cache[tau] = c = self.corrected(predict(tau), tc, yc + tau * tc, tc)
+                if c is not None:
+                    pts[tau] = c[4]
             return cache[tau]
 
-        if g0 == 0:
+        if abs(g0) <= self.noise(cache[0.0]):
             return Peak(v0, w0 / (2 * np.pi), X0, w0, kind="stationary"), False
         sgn = 1.0 if g0 > 0 else -1.0
         side = [q for q in pts if q * sgn > 0]
@@ -230,34 +276,96 @@ class _Stationary:
             a, va, h = a + sgn * h, c[1], 2 * h
         if b is None:
             return None
-        lo, hi = min(a, b), max(a, b)
-        scale = max(abs(cache[lo][0]), abs(cache[hi][0]))
-
-        def g(tau):
-            c = trial(tau)
-            if c is None:
-                return np.nan
-            # below the difference's rounding (or 1e-9 of the bracket's slopes): a root
-            noise = 64 * np.finfo(float).eps * abs(c[1]) / self.step(c[4])
-            return 0.0 if abs(c[0]) <= max(1e-9 * scale, noise) else c[0]
-
-        try:
-            brentq(g, lo, hi, xtol=1e-9 * (hi - lo) + 1e-15, rtol=4 * np.finfo(float).eps,
-                   maxiter=max_iter, disp=False)
-        except ValueError:                  # a failed trial inside the bracket
-            pass
-        good = {q: c for q, c in cache.items() if c is not None and lo <= q <= hi}
-        q, c = max(good.items(), key=lambda qc: qc[1][1])
-        # the final bracket: the nearest trials either side of the best with opposite slopes
-        left = [q2 for q2 in good if q2 < q and good[q2][0] > 0]
-        right = [q2 for q2 in good if q2 > q and good[q2][0] < 0]
-        ends = [good[max(left)][0]] if left else []
-        ends += [good[min(right)][0]] if right else []
-        # smooth: the best trial inside the bracket, its slope (or its bracket's) vanished
-        smooth = lo < q < hi and (abs(c[0]) <= 1e-4 * scale
-                                  or any(abs(e) <= 1e-4 * scale for e in ends))
+        c, smooth = self.bracket_max(trial, cache, min(a, b), max(a, b))
         return Peak(c[1], c[3] / (2 * np.pi), c[2], c[3],
                     kind="stationary" if smooth else "corner"), not smooth
+
+
+def _teeth(st, branch, m, band, n_grid=17, budget=200, rtol=1e-10, rtol_lip=1e-7):
+    """The highest tooth of a stick/slip sawtooth around branch point m: trials with their
+    slopes (:meth:`_Stationary.corrected`) at the branch points within ``band`` (rad/s) of m
+    and its neighbours and on a grid of ``n_grid`` over their arc (each on the hyperplane
+    through the Lagrange interpolant of the points orthogonal to the local chord, corrected
+    from that point shifted by the last correction), then, highest bound first, every gap between trials whose bound exceeds the
+    best trial by more than ``rtol`` relative is split, at most ``budget`` trials.  The
+    bounds use the slopes: a gap whose slope changes from + to - holds a maximum, a corner
+    where the two sides' tangent lines meet (the split is there) or a smooth top below it, or
+    several pieces steeper than its ends (bounded by twice the steeper end's slope, split in
+    the middle while that bound exceeds the best by more than ``rtol_lip``);
+    a gap of one sign rises at most by twice its trapezoid defect |v_b - v_a - (g_a + g_b) h
+    / 2| (a tooth hidden inside shows as that defect) above its higher end; a gap from - to
+    + (a valley) by ``max(|g_a|, |g_b|) h / 2`` (to ``rtol_lip``).  Returns the best trial as a Peak (kind
+    ``corner``, or ``stationary`` if its slope vanished) or None."""
+    cor = st.cor
+    lo, hi = _peak_window(branch, m, band)
+    Y, s = _arc(cor, branch, lo, hi)
+    shift = [np.zeros_like(Y[0])]
+
+    def predict(sig):
+        i = int(np.clip(np.searchsorted(s, sig) - 1, 0, len(Y) - 2))
+        j = int(np.clip(i - 1 if sig - s[i] < s[i + 1] - sig else i, 0, len(Y) - 3))
+        return lagrange(s[j:j + 3], Y[j:j + 3], sig), i, j
+
+    cache = {}
+
+    def trial(sig):
+        if sig in cache:
+            return cache[sig]
+        yl, i, j = predict(sig)
+        e = 1e-7 * (s[-1] - s[0])
+        dref = (lagrange(s[j:j + 3], Y[j:j + 3], sig + e)
+                - lagrange(s[j:j + 3], Y[j:j + 3], sig - e)) / (2 * e)
+        chord = (Y[i + 1] - Y[i]) / np.linalg.norm(Y[i + 1] - Y[i])
+        # the hyperplane through the interpolant's point (a function of sig alone, so the
+        # slopes are consistent), started from it shifted by the last correction
+        c = st.corrected(yl + shift[0], chord, yl, dref)
+        if c is not None:
+            shift[0] = c[4] - yl
+        cache[sig] = c
+        return c
+
+    for g in np.union1d(s, np.linspace(s[0], s[-1], n_grid)):
+        trial(float(g))
+    xmin = 1e-12 * (s[-1] - s[0])
+    for _ in range(budget):
+        keys = sorted(q for q, c in cache.items() if c is not None)
+        if not keys:
+            return None
+        best = max(cache[q][1] for q in keys)
+        top, split = 0.0, None
+        for a, b in zip(keys, keys[1:]):
+            ca, cb = cache[a], cache[b]
+            h = b - a
+            if h <= xmin:
+                continue
+            ga, va, gb, vb = ca[0], ca[1], cb[0], cb[1]
+            mid, v_lip = 0.5 * (a + b), max(va, vb)
+            if ga > 0 > gb:
+                # a corner where the tangent lines meet (a smooth top below them), or
+                # several pieces steeper than the ends (twice the steeper end's slope)
+                si = (vb - va + ga * a - gb * b) / (ga - gb)
+                ex = va + ga * (si - a) - best - rtol * abs(best)
+                if ex > top and a + 1e-3 * h < si < b - 1e-3 * h:
+                    top, split = ex, si
+                v_lip = 0.5 * (va + vb + 2 * max(ga, -gb) * h)
+            elif ga < 0 < gb:           # a valley: a tooth inside rises at most so much
+                v_lip = max(va, vb) + max(-ga, gb) * h / 2
+            else:                       # one sign: a tooth inside shows as the defect
+                ex = max(va, vb) + 2 * abs(vb - va - 0.5 * (ga + gb) * h) - best \
+                    - rtol * abs(best)
+                if ex > top:
+                    top, split = ex, mid
+            ex = v_lip - best - rtol_lip * abs(best)
+            if ex > top:
+                top, split = ex, mid
+        if split is None:
+            break
+        trial(float(split))
+    good = [c for c in cache.values() if c is not None]
+    c = max(good, key=lambda c: c[1])
+    smooth = abs(c[0]) <= max(1e-6 * max(abs(q[0]) for q in good), st.noise(c))
+    return Peak(c[1], c[3] / (2 * np.pi), c[2], c[3],
+                kind="stationary" if smooth else "corner")
 
 
 def _point_peak(branch, vals, k) -> Peak:
