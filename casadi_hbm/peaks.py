@@ -55,13 +55,16 @@ def refine_peak(branch, problem=None, measure=None) -> Peak:
     on the arc of a chart centred on the point -- a few corrected trials.  Then the global
     check: every gap between points where the measure could exceed that peak
     (:func:`~casadi_hbm.results.gap_bounds`, a slope bound of twice the steepest neighbouring
-    slope), highest bound first, is screened by a few bisections, and where a trial beats the
-    peak (or the screen could not rule the gap out) the extended system is solved from its
-    best trial; the largest wins (a best point at an end of the range is not solved around,
+    slope), highest bound first, is bounded again with the exact slopes at its two points
+    (one evaluation each: a gap whose slope changes sign holds a maximum, one of a single sign
+    shows a hump inside as a trapezoid defect), then screened by a few bisections, and where
+    a trial beats the peak (or the screen could not rule the gap out) the extended system is
+    solved from its best trial; the largest wins (a best point at an end of the range is not solved around,
     its gap is).  Where the solution closes on a corner of the branch instead (an AFT sample
     switching between stick and slip: the slope jumps, the measure is a sawtooth of teeth with
     no stationary point, e.g. the bladed disk at Nt = 256) the teeth are searched one by one
-    in a fixed band around it (:func:`refine_near`), as no equation locates the highest tooth.
+    in a fixed band around it with their slopes (:func:`_teeth`): no equation tells the highest
+    tooth.
     A hump that lies wholly inside one gap is found only if the gap's arc or slopes betray it:
     the bound uses the points alone."""
     problem = as_problem(branch, problem)
@@ -93,6 +96,22 @@ def refine_peak(branch, problem=None, measure=None) -> Peak:
         cands = [q for q in (pk, None if out is None else out[0]) if q is not None]
         return max(cands, key=lambda q: q.value) if cands else _point_peak(branch, vals, m)
 
+    slopes = {}
+
+    def _slope_bound(g):
+        """How high the measure could rise in the gap between points g and g + 1, from the
+        exact slopes at both (one evaluation each, no correction): as in :func:`_teeth`."""
+        for i in (g, g + 1):
+            if i not in slopes:
+                orient = Y[min(i + 1, n - 1)] - Y[max(i - 1, 0)]
+                out = cor.correct(Y[i], orient, Y[i])
+                slopes[i] = None if out is None else st.slope(out[0], out[3], orient)[:2]
+        if slopes[g] is None or slopes[g + 1] is None:
+            return np.inf
+        (ga, va), (gb, vb) = slopes[g], slopes[g + 1]
+        h = max(float(np.linalg.norm(Y[g + 1] - Y[g])), abs(branch.s[g + 1] - branch.s[g]))
+        return _gap_bound(va, ga, vb, gb, h)
+
     if 0 < k < n - 1:
         covered[k - 1:k + 1] = True
         best = max(best, solve(Y[k], k - 1, k + 1, [Y[k - 1], Y[k + 1]]),
@@ -108,6 +127,8 @@ def refine_peak(branch, problem=None, measure=None) -> Peak:
         if covered[g]:
             continue
         covered[g] = True
+        if _slope_bound(g) <= best.value * (1 + 1e-10):
+            continue
         pk, y, step, could = _screen(cor, branch, rec, g, best.value)
         if could:
             start = y if y is not None else Y[g if v[g] >= v[g + 1] else g + 1]
@@ -153,12 +174,24 @@ class _Stationary:
         return self.H * max(1.0, float(np.linalg.norm(y)))
 
     def slope(self, y, Jy, orient):
-        """(g, v, X, omega, unit tangent) at a point y on the branch with Jacobian Jy."""
-        solve = bordered_factor(Jy, orient)
-        self.cor.counters.factorizations += 1
+        """(g, v, X, omega, unit tangent) at a point y on the branch with Jacobian Jy.  The
+        tangent comes from the corrector's last factorisation when it has the same border row
+        and its null vector is one of Jy to 1e-9 (its Jacobian is one converged Newton step
+        away; the exact Jenkins Jacobian is the same once the stick/slip pattern settled),
+        else from a new one."""
         rhs = np.zeros(y.size)
         rhs[-1] = 1.0
-        t = solve(rhs)
+        last = self.cor.last_factor
+        t = None
+        if last is not None and last[1] is orient:
+            t = last[0](rhs)
+            Jx, jw = Jy
+            r = Jx @ t[:-1] + jw * t[-1]
+            if not np.linalg.norm(r) <= 1e-9 * _norm1(Jx, jw) * np.linalg.norm(t):
+                t = None
+        if t is None:
+            t = bordered_factor(Jy, orient)(rhs)
+            self.cor.counters.factorizations += 1
         t /= np.linalg.norm(t)
         v, X, w = self.measure(y)
         h = self.step(y)
@@ -281,7 +314,7 @@ class _Stationary:
                     kind="stationary" if smooth else "corner"), not smooth
 
 
-def _teeth(st, branch, m, band, n_grid=17, budget=200, rtol=1e-10, rtol_lip=1e-7):
+def _teeth(st, branch, m, band, n_grid=9, budget=200, rtol=1e-10, rtol_lip=1e-7):
     """The highest tooth of a stick/slip sawtooth around branch point m: trials with their
     slopes (:meth:`_Stationary.corrected`) at the branch points within ``band`` (rad/s) of m
     and its neighbours and on a grid of ``n_grid`` over their arc (each on the hyperplane
@@ -366,6 +399,26 @@ def _teeth(st, branch, m, band, n_grid=17, budget=200, rtol=1e-10, rtol_lip=1e-7
     smooth = abs(c[0]) <= max(1e-6 * max(abs(q[0]) for q in good), st.noise(c))
     return Peak(c[1], c[3] / (2 * np.pi), c[2], c[3],
                 kind="stationary" if smooth else "corner")
+
+
+def _gap_bound(va, ga, vb, gb, h):
+    """How high a measure with values va, vb and slopes ga, gb at the ends of a gap of length
+    h could rise inside it (the rules of :func:`_teeth`, at their conservative ends): from +
+    to -, the higher of the tangent lines' meeting point and the slope bound of twice the
+    steeper end; from - to + (a valley), the higher end plus ``max(|ga|, |gb|) h / 2``; of one
+    sign, the higher end plus twice the trapezoid defect."""
+    if ga > 0 > gb:
+        si = (vb - va + ga * 0.0 - gb * h) / (ga - gb)
+        return max(va + ga * si, 0.5 * (va + vb + 2 * max(ga, -gb) * h), va, vb)
+    if ga < 0 < gb:
+        return max(va, vb) + max(-ga, gb) * h / 2
+    return max(va, vb) + 2 * abs(vb - va - 0.5 * (ga + gb) * h)
+
+
+def _norm1(Jx, jw) -> float:
+    """The largest absolute column sum of [Jx, jw] (dense or sparse Jx)."""
+    col = np.asarray(abs(Jx).sum(axis=0)).ravel()
+    return max(float(col.max(initial=0.0)), float(np.abs(jw).sum()))
 
 
 def _point_peak(branch, vals, k) -> Peak:

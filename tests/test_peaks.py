@@ -7,7 +7,7 @@ import pytest
 import casadi_hbm as ch
 from casadi_hbm.continuation import ContinuationOptions
 
-from conftest import QUIET
+from conftest import QUIET, duffing
 
 
 def test_peak_on_a_system_without_tip_group(chain_res):
@@ -104,6 +104,8 @@ def test_peak_takes_the_higher_of_two_separated_humps():
         pk = b.peak()
         assert pk.value == pytest.approx(exact[1], rel=1e-8)
         assert pk.f_hz == pytest.approx(f_exact[1], abs=1e-7)
+        # a smooth maximum: the extended system's solution, not a corner of the search
+        assert pk.kind == "stationary" and pk.counters["trials"] > 0
     v, f, X, w = pk                                          # unpacks as before
     assert (v, f) == (pk.value, pk.f_hz) and w == pytest.approx(2 * np.pi * f)
 
@@ -130,3 +132,65 @@ def test_peak_finds_a_higher_hump_inside_a_gap_of_a_monotone_stretch():
     pk = br.peak()
     assert pk.value == pytest.approx(exact[1], rel=1e-7)
     assert pk.f_hz == pytest.approx(f_exact, abs=1e-6)
+
+
+def _scan_max(res, p, rec, f_lo, f_hi, x0, n):
+    """Largest measure of Newton solutions on a uniform frequency grid (each from its
+    neighbour), with the solution: (value, f_hz, X)."""
+    best, x = (-np.inf, np.nan, None), x0
+    for f in np.linspace(f_lo, f_hi, n):
+        sol = ch.solve_at(res, 2 * np.pi * f, p, x0=x, tol=1e-12)
+        assert sol.success, sol.message
+        x = sol.x
+        v = rec(x, 2 * np.pi * f, p)
+        if v > best[0]:
+            best = (v, f, x)
+    return best
+
+
+def test_duffing_peak_is_the_extended_system_solution():
+    """The Duffing oscillator's peak is a smooth maximum: the extended system R = 0, dm/ds = 0
+    solved in a few corrected trials, equal to the maximum of a dense scan (Newton solutions
+    1e-8 Hz apart around it) and cheaper than a tenth of the trace."""
+    res = duffing(5)
+    p = res.system.p()
+    br = ch.trace_frf(res, p, 0.1, 0.3, options=QUIET)
+    assert br.converged, br.message
+    pk = br.peak()
+    assert pk.kind == "stationary"
+    c = pk.counters
+    assert 0 < c["trials"] <= 12 and c["corners"] == 0
+    assert 0 < c["residual_evaluations"] < 0.1 * br.counters["residual_evaluations"]
+    assert c["factorizations"] <= c["residual_evaluations"] and c["newton_iterations"] >= 0
+    rec = ch.measure("max").bind(res)
+    k = int(np.argmax(br.records["amp_m"]))
+    assert pk.value > br.records["amp_m"][k]                  # between points
+    v, f, _ = _scan_max(res, p, rec, pk.f_hz - 1e-6, pk.f_hz + 1e-6, pk.X, 201)
+    assert pk.value == pytest.approx(v, rel=1e-11)
+    assert pk.value >= v * (1 - 1e-13)
+    assert abs(pk.f_hz - f) <= 2e-8
+    assert pk.value == pytest.approx(rec(pk.X, pk.omega, p), rel=1e-14)
+    # the trace's own counters are those of the branch, the peak's its own
+    assert br.peak(refine=False).counters == {} and br.peak(refine=False).kind == "point"
+
+
+def test_disk_peak_equals_a_dense_scan(cyclic_small):
+    """The bladed disk's peak sits on a stick/slip corner (the AFT sawtooth): no stationary
+    point, so the teeth are searched with their slopes and the corner solved where its two
+    sides meet.  A dense scan (Newton solutions 2e-4 Hz apart over the band, then 2e-7 Hz
+    apart around its best) finds the same tooth and value, at a fraction of the residual
+    evaluations of the value-only search."""
+    res = cyclic_small
+    p = res.system.p()
+    br = ch.trace_frf(res, p, 545.0, 556.0, options=QUIET)
+    assert br.converged, br.message
+    pk = br.peak()
+    assert pk.kind in ("corner", "stationary") and pk.counters["trials"] > 0
+    rec = ch.max_amplitude(res, "tip")
+    band_hz = 5e-3 * (556.0 - 545.0)
+    v1, f1, x1 = _scan_max(res, p, rec, pk.f_hz - band_hz, pk.f_hz + band_hz,
+                           pk.X, 551)
+    v, f, _ = _scan_max(res, p, rec, f1 - 2e-4, f1 + 2e-4, x1, 2001)
+    assert pk.value >= v * (1 - 1e-9)
+    assert pk.value == pytest.approx(v, rel=1e-8)
+    assert abs(pk.f_hz - f) < 1e-6
