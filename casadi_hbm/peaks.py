@@ -51,22 +51,23 @@ def refine_peak(branch, problem=None, measure=None) -> Peak:
     name (default ``branch.default_measure``) or a ``casadi_hbm.measure(...)``.
 
     The peak is solved, not scanned: from the best point, the extended system R = 0, dm/ds = 0
-    (the stationarity of the measure along the branch; :class:`_Stationary`) by Brent's method
-    on the arc of a chart centred on the point -- a few corrected trials.  Then the global
-    check: every gap between points where the measure could exceed that peak
+    (the stationarity of the measure along the branch; :class:`_Stationary`) by secant steps
+    on the slope along a tangent chart centred on the point -- a few corrected trials.  Then
+    the global check: every gap between points where the measure could exceed that peak
     (:func:`~casadi_hbm.results.gap_bounds`, a slope bound of twice the steepest neighbouring
     slope), highest bound first, is bounded again with the exact slopes at its two points
-    (one evaluation each: a gap whose slope changes sign holds a maximum, one of a single sign
-    shows a hump inside as a trapezoid defect), then screened by a few bisections, and where
-    a trial beats the peak (or the screen could not rule the gap out) the extended system is
-    solved from its best trial; the largest wins (a best point at an end of the range is not solved around,
-    its gap is).  Where the solution closes on a corner of the branch instead (an AFT sample
-    switching between stick and slip: the slope jumps, the measure is a sawtooth of teeth with
-    no stationary point, e.g. the bladed disk at Nt = 256) the teeth are searched one by one
-    in a fixed band around it with their slopes (:func:`_teeth`): no equation tells the highest
-    tooth.
-    A hump that lies wholly inside one gap is found only if the gap's arc or slopes betray it:
-    the bound uses the points alone."""
+    (one evaluation each: a gap whose slope changes sign holds a maximum, one of a single
+    sign shows a hump inside as a trapezoid defect), then screened by a few bisections, and
+    where a trial beats the peak (or the screen could not rule the gap out) the extended
+    system is solved from its best trial; the largest wins (a best point at an end of the
+    range is not solved around, its gap is).  Where the solution closes on a corner of the
+    branch instead (an AFT sample switching between stick and slip, or the measure's
+    maximising blade or instant changing: the slope jumps, and the measure is a sawtooth of
+    teeth with no stationary point, e.g. the bladed disk at Nt = 256) the teeth in a fixed
+    band around it are searched with their slopes (:func:`_teeth`; each tooth's top solved
+    where its two sides' tangent lines meet): no equation tells which tooth is the highest.
+    ``Peak.kind`` says which case the peak is.  A hump that lies wholly inside one gap is
+    found only if the gap's arc or slopes betray it: the bound uses the points alone."""
     problem = as_problem(branch, problem)
     name, vals, rec = branch.resolve_measure(measure, problem)
     if vals.size == 0:
@@ -319,16 +320,17 @@ def _teeth(st, branch, m, band, n_grid=9, budget=200, rtol=1e-10, rtol_lip=1e-7)
     slopes (:meth:`_Stationary.corrected`) at the branch points within ``band`` (rad/s) of m
     and its neighbours and on a grid of ``n_grid`` over their arc (each on the hyperplane
     through the Lagrange interpolant of the points orthogonal to the local chord, corrected
-    from that point shifted by the last correction), then, highest bound first, every gap between trials whose bound exceeds the
-    best trial by more than ``rtol`` relative is split, at most ``budget`` trials.  The
-    bounds use the slopes: a gap whose slope changes from + to - holds a maximum, a corner
-    where the two sides' tangent lines meet (the split is there) or a smooth top below it, or
-    several pieces steeper than its ends (bounded by twice the steeper end's slope, split in
-    the middle while that bound exceeds the best by more than ``rtol_lip``);
-    a gap of one sign rises at most by twice its trapezoid defect |v_b - v_a - (g_a + g_b) h
-    / 2| (a tooth hidden inside shows as that defect) above its higher end; a gap from - to
-    + (a valley) by ``max(|g_a|, |g_b|) h / 2`` (to ``rtol_lip``).  Returns the best trial as a Peak (kind
-    ``corner``, or ``stationary`` if its slope vanished) or None."""
+    from that point shifted by the last correction), then, highest bound first, every gap
+    between trials whose bound exceeds the best trial by more than ``rtol`` relative is
+    split, at most ``budget`` trials.  The bounds use the slopes (:func:`_gap_bound`): a gap
+    whose slope changes from + to - holds a maximum, a corner where the two sides' tangent
+    lines meet (the split is there) or a smooth top below it, or several pieces steeper than
+    its ends (bounded by twice the steeper end's slope, split in the middle while that bound
+    exceeds the best by more than ``rtol_lip``); a gap of one sign rises at most by twice its
+    trapezoid defect ``|v_b - v_a - (g_a + g_b) h / 2|`` (a tooth hidden inside shows as that
+    defect) above its higher end; a gap from - to + (a valley) by ``max(|g_a|, |g_b|) h / 2``
+    (to ``rtol_lip``).  Returns the best trial as a Peak (kind ``corner``, or ``stationary``
+    if its slope vanished) or None."""
     cor = st.cor
     lo, hi = _peak_window(branch, m, band)
     Y, s = _arc(cor, branch, lo, hi)
