@@ -210,7 +210,8 @@ class _Stationary:
         y = out[0]
         g, v, X, w, t = self.slope(y, out[3], normal)
         # ds/dparameter on the moving hyperplane: normal . dy = normal . dref, dy = t ds
-        return g * float(normal @ dref) / float(normal @ t), v, X, w, y
+        ds = float(normal @ dref) / float(normal @ t)
+        return g * ds, v, X, w, y, t * ds
 
     def noise(self, c):
         """The rounding of the difference quotient of trial c."""
@@ -352,8 +353,19 @@ def _teeth(st, branch, m, band, n_grid=9, budget=200, rtol=1e-10, rtol_lip=1e-7)
                 - lagrange(s[j:j + 3], Y[j:j + 3], sig - e)) / (2 * e)
         chord = (Y[i + 1] - Y[i]) / np.linalg.norm(Y[i + 1] - Y[i])
         # the hyperplane through the interpolant's point (a function of sig alone, so the
-        # slopes are consistent), started from it shifted by the last correction
-        c = st.corrected(yl + shift[0], chord, yl, dref)
+        # slopes are consistent), started from the cubic Hermite interpolant of the two
+        # trials around sig (their points and tangents) if there are such, else from the
+        # interpolant's point shifted by the last correction
+        keys = sorted(q for q, c in cache.items() if c is not None)
+        r = int(np.searchsorted(keys, sig))
+        y0 = yl + shift[0]
+        if 0 < r < len(keys):
+            a, b = keys[r - 1], keys[r]
+            ca, cb = cache[a], cache[b]
+            h, u = b - a, (sig - a) / (b - a)
+            y0 = ((2 * u ** 3 - 3 * u ** 2 + 1) * ca[4] + (u ** 3 - 2 * u ** 2 + u) * h * ca[5]
+                  + (-2 * u ** 3 + 3 * u ** 2) * cb[4] + (u ** 3 - u ** 2) * h * cb[5])
+        c = st.corrected(y0, chord, yl, dref)
         if c is not None:
             shift[0] = c[4] - yl
         cache[sig] = c
