@@ -4,8 +4,12 @@ a-posteriori checks of a harmonic-balance result:
 - :func:`run_frf`: build the residual of the Table 1 disk (compiled by the one "auto" rule,
   :func:`casadi_hbm.residual_cache.compiles`) and trace one response with the default records
   (and, on request, Floquet stability);
-- :func:`truncation_check`: the harmonic-truncation error at the traced peak (the peak re-solved
-  with many more harmonics);
+- :func:`frf_truncation`: the a-posteriori truncation estimate at the traced peak
+  (:mod:`casadi_hbm.truncation`: the peak re-solved with the reference set of harmonics chosen
+  from the bonded system's highest natural frequency), reported by ``frf`` with every
+  response; :func:`truncation_check` is its older dict form (``frf --check``);
+- ``run_frf(..., nh="auto")``: the harmonic set chosen adaptively until that estimate is below a
+  tolerance (``frf --nh auto``);
 - :func:`verify`: the harmonic balance (cyclic model) against a time integration of the full
   30-sector disk (``casadi-hbm verify``).
 
@@ -14,6 +18,7 @@ The command line only parses its flags, calls these and prints their results.
 from __future__ import annotations
 
 import time
+from dataclasses import replace
 
 import numpy as np
 
@@ -21,23 +26,38 @@ from .bladed_disk import F_RANGE_HZ, BladedDisk
 from .continuation import (ContinuationOptions, TraceInterrupted, check_frequency_range,
                            trace_frf)
 from .harmonics import transfer
-from .records import default_records, max_amplitude
+from .records import default_records
 from .residual import HBMResidual
-from .residual_cache import build_residual
+from .residual_cache import build_residual, cached_residual
 from .solve import solve_at
 from .stability import stability_record
 from .timesim import TimeOptions, compare
+from .truncation import (DEFAULT_TOL, NH_REFERENCE_CAP, auto_nt, estimate_truncation,
+                         reference_harmonics, reference_nt, select_harmonics)
+from .results import Peak
 
 
 def run_frf(disk: BladedDisk, model="cyclic", nh=7, nt=256, fmin=F_RANGE_HZ[0],
             fmax=F_RANGE_HZ[1], solver="pseudo", options=None, stability=False, compile=False,
-            check_units=True, names=("fmin", "fmax")):
+            check_units=True, names=("fmin", "fmax"), tol=DEFAULT_TOL, progress=None):
     """Build the residual and trace one frequency response of the bladed disk from ``fmin`` to
     ``fmax`` (Hz); returns (branch, residual, build_s), the branch of an interrupted trace too
     (status "interrupted").  ``compile``: True, False, or "auto" (the rule of
     :func:`casadi_hbm.residual_cache.compiles`: generated C when the model has more than one
     contact, if a compiler works).  ``check_units``: refuse a range that is plainly rad/s
-    (``check_frequency_range``, its error naming the range by ``names``)."""
+    (``check_frequency_range``, its error naming the range by ``names``).
+
+    ``nh="auto"``: the harmonic set is chosen adaptively
+    (:func:`casadi_hbm.truncation.select_harmonics`, from Nh = 7, each set's Nt at least
+    ``nt`` and :func:`~casadi_hbm.truncation.auto_nt` / ``reference_nt``) until the truncation
+    estimate at the peak is below ``tol`` (relative); the branch's ``meta`` then holds
+    ``harmonic_selection`` (the tolerance, whether it was met, one row per set tried) and
+    ``truncation`` (the selected set's estimate, :meth:`TruncationEstimate.as_dict`); build_s
+    is the time spent building residuals.  ``progress``: None or a callable taking one line per
+    set."""
+    if nh == "auto":
+        return _run_frf_auto(disk, model, nt, fmin, fmax, solver, options, stability, compile,
+                             check_units, names, tol, progress)
     t0 = time.perf_counter()
     res = build_residual(disk.system(model), nh, nt, compile=compile)
     build = time.perf_counter() - t0
@@ -52,23 +72,114 @@ def run_frf(disk: BladedDisk, model="cyclic", nh=7, nt=256, fmin=F_RANGE_HZ[0],
     return br, res, build
 
 
-def truncation_check(disk, model, res, branch, nh_check=None):
-    """A-posteriori harmonic-truncation check of a traced response: the peak is re-solved with
-    ``nh_check`` harmonics (default max(33, 4 Nh + 5): for the Table 1 disk the stick-slip
-    transitions excite the root-disk modes at 8.5-15.4 kHz, harmonics up to ~28, and the time
-    integration agrees within 0.5 % from Nh = 31 on) by Newton from the padded solution, and
-    the relative change of the response measure is reported: a dict with ``check_nh``,
-    ``check_peak_amp_m``, ``truncation_rel_err`` (NaN if Newton failed) and
-    ``check_converged``."""
+class _Stop(Exception):
+    """An interrupted or empty trace inside the adaptive selection (carries the branch)."""
+
+    def __init__(self, branch):
+        super().__init__(branch.message)
+        self.branch = branch
+
+
+def _run_frf_auto(disk, model, nt, fmin, fmax, solver, options, stability, compile,
+                  check_units, names, tol, progress):
+    system = disk.system(model)
+    if check_units:
+        check_frequency_range(HBMResidual(system, nh=1, nt=8), system.p(), fmin, fmax,
+                              names=names)
+
+    def build(n, t):
+        return build_residual(system, n, max(t, nt), compile=compile)
+
+    def trace(res, x0):
+        recs = default_records(res) + ([stability_record(res)] if stability else [])
+        try:
+            br = trace_frf(res, res.system.p(), fmin, fmax, solver=solver, options=options,
+                           records=recs, check_units=False, x0=x0)
+        except TraceInterrupted as e:
+            raise _Stop(e.branch) from None
+        if not br.n_points:
+            raise _Stop(br)
+        return br
+
+    if model == "full" and not disk.is_mistuned:
+        estimate = _cyclic_proxy_estimator(disk, compile)
+    else:
+        estimate = None
+    try:
+        sel = select_harmonics(trace, build, system.p(), tol=tol, progress=progress,
+                               estimate=estimate)
+    except _Stop as e:
+        return e.branch, None, float("nan")
+    br = sel.branch
+    br.meta["harmonic_selection"] = {"tol": sel.tol, "met": sel.met, "steps": sel.steps,
+                                     "wall_s": sel.wall_s}
+    br.meta["truncation"] = sel.estimate.as_dict()
+    return br, sel.residual, sel.build_s
+
+
+def _sector0(X, nh):
+    """The one-sector coefficients of a tuned full-model solution (sector 0 is the cyclic
+    model's reference sector, :meth:`BladedDisk.expand_cyclic`)."""
+    return np.asarray(X, dtype=float)[:4 * (2 * nh + 1)]
+
+
+def _cyclic_proxy_estimator(disk, compile):
+    """The truncation estimate of a tuned full-model response computed on the cyclic model
+    (exactly equivalent for a tuned disk, Nt a multiple of 30; 30x fewer unknowns): a function
+    (residual, p, peak, cap) -> (TruncationEstimate, reference residual or None)."""
+    def estimate(res, p, pk, cap):
+        nh = res.layout.nh
+        cyc, _ = cached_residual(disk, "cyclic", nh, res.layout.nt)
+        pc = cyc.system.p(**res.system.param_dict(p))
+        nh_ref = reference_harmonics(cyc.system, pc, pk.f_hz, nh, cap)[0]
+        ref = (cached_residual(disk, "cyclic", nh_ref, reference_nt(nh_ref))[0]
+               if nh_ref > nh else None)
+        est = estimate_truncation(cyc, pc, Peak(pk.value, pk.f_hz, _sector0(pk.X, nh),
+                                                pk.omega), reference=ref, cap=cap)
+        return est, None
+    return estimate
+
+
+def frf_truncation(disk, model, res, branch, compile=False, cap=NH_REFERENCE_CAP):
+    """The truncation estimate (:class:`casadi_hbm.truncation.TruncationEstimate`) of a traced
+    bladed-disk response at its peak, as ``frf`` reports it: the reference residual comes from
+    this thread's cache (:func:`casadi_hbm.residual_cache.cached_residual`), and a tuned
+    full-model response is estimated on the cyclic model (exactly equivalent, 30x cheaper).
+    Its ``wall_s`` includes building the reference residual (if it was not cached)."""
+    t0 = time.perf_counter()
+    est = _frf_truncation(disk, model, res, branch, compile, cap)
+    return replace(est, wall_s=time.perf_counter() - t0)
+
+
+def _frf_truncation(disk, model, res, branch, compile, cap):
+    pk = branch.peak("tip_amp_m")
+    p = res.system.p() if branch.meta.get("p") is None else res.system.p(**branch.meta["p"])
+    if model == "full" and not disk.is_mistuned:
+        return _cyclic_proxy_estimator(disk, compile)(res, p, pk, cap)[0]
     nh = res.layout.nh
-    nh_check = nh_check or max(33, 4 * nh + 5)
-    amp, f_pk, X, w = branch.peak("tip_amp_m")
-    hi = HBMResidual(disk.system(model), nh=nh_check, nt=max(256, 16 * nh_check))
-    sol = solve_at(hi, w, res.system.p(), x0=transfer(X, res.layout, hi.layout))
-    amp_hi = float(max_amplitude(hi, "tip")(sol.x, w, hi.system.p())) if sol.success else float("nan")
-    return {"check_nh": nh_check, "check_peak_amp_m": amp_hi,
-            "truncation_rel_err": amp / amp_hi - 1.0 if sol.success else float("nan"),
-            "check_converged": bool(sol.success)}
+    nh_ref = reference_harmonics(res.system, p, pk.f_hz, nh, cap)[0]
+    ref = (cached_residual(disk, model, nh_ref, reference_nt(nh_ref), compile=compile)[0]
+           if nh_ref > nh else None)
+    return estimate_truncation(res, p, pk, reference=ref, cap=cap)
+
+
+def truncation_check(disk, model, res, branch, nh_check=None):
+    """A-posteriori harmonic-truncation check of a traced response (the dict form of
+    :func:`frf_truncation`, kept for ``frf --check``): the peak is re-solved with ``nh_check``
+    harmonics (default: the reference set of :mod:`casadi_hbm.truncation`, Nh = 33 for the Table
+    1 disk, whose stick-slip transitions excite the root-disk modes at 8.5-15.4 kHz) by Newton
+    from the padded solution, and the relative change of the response measure is reported: a
+    dict with ``check_nh``, ``check_peak_amp_m``, ``truncation_rel_err`` (NaN if Newton failed)
+    and ``check_converged``."""
+    if nh_check is None:
+        est = frf_truncation(disk, model, res, branch)
+    else:
+        pk = branch.peak("tip_amp_m")
+        ref = HBMResidual(disk.system(model), nh=nh_check, nt=reference_nt(nh_check))
+        est = estimate_truncation(res, res.system.p(), pk, reference=ref)
+    return {"check_nh": est.reference_nh if est.reference else None,
+            "check_peak_amp_m": est.ref_amp, "truncation_rel_err": est.rel_err,
+            "check_converged": est.converged}
 
 
 VERIFY_CASES = ((600.0, 0.0), (1100.0, 0.0), (3000.0, 0.0), (1100.0, 500.0))

@@ -25,12 +25,13 @@ from ._io import to_json
 from ._threads import limited
 from ._validate import check_int, check_real
 from .bladed_disk import F_RANGE_HZ, BladedDisk
-from .checks import run_frf, truncation_check, verify
+from .checks import frf_truncation, run_frf, verify
 from .continuation import ContinuationOptions, caused_by_interrupt
 from .harmonics import NH_MAX, NT_MAX, check_nh_nt
 from .paper import reproduce
 from .stability import folds, is_stable
 from .study import CASE_FIELDS, load_grid, run_study
+from .truncation import DEFAULT_TOL, TOL_RANGE, check_tol
 from .system import check_contact_param
 
 
@@ -152,7 +153,14 @@ def _check_frf_args(args):
     check_contact_param("n0", args.n0, "--n0")
     check_contact_param("a0", args.a0, "--a0")
     check_real("--e0", args.e0, lo=0, lo_open=True)
-    check_nh_nt(args.nh, args.nt, "--nh", "--nt")
+    if args.nh == "auto":
+        check_int("--nt", args.nt, lo=3, hi=NT_MAX)
+        if args.no_estimate:
+            raise UserError("--no-estimate cannot be used with --nh auto (the estimate chooses "
+                            "the harmonics)")
+    else:
+        check_nh_nt(args.nh, args.nt, "--nh", "--nt")
+    check_tol(args.trunc_tol, "--trunc-tol")
     check_int("--max-points", args.max_points, lo=2)
     _output_file("--csv", args.csv)
     _output_file("--save", args.save)
@@ -190,6 +198,70 @@ def _write_frf_files(args, br):
     return [p for _, p in wanted], ""
 
 
+def _truncation_out(args, disk, res, br, auto, has_points):
+    """The truncation keys of frf's output: the estimate at the peak (truncation.py), the
+    selection steps of --nh auto, and with --check the older check_* keys (same numbers)."""
+    out = {"truncation_error_est": float("nan"), "truncation_harmonic": None,
+           "truncation_reference_nh": None, "truncation_converged": False,
+           "truncation_capped": False, "truncation_tol": args.trunc_tol, "truncation_s": 0.0}
+    if auto:
+        sel = br.meta.get("harmonic_selection")
+        out["harmonic_selection"] = sel["steps"] if sel else []
+        out["truncation_met"] = bool(sel and sel["met"])
+        est = br.meta.get("truncation")
+    elif has_points and not args.no_estimate:
+        est = frf_truncation(disk, args.model, res, br, compile=_SWITCH[args.compile]).as_dict()
+    else:
+        est = None
+    if est:
+        out.update({"truncation_error_est": est["rel_err"], "truncation_harmonic": est["harmonic"],
+                    "truncation_reference_nh": max(est["reference"]) if est["reference"] else None,
+                    "truncation_converged": est["converged"], "truncation_capped": est["capped"],
+                    "truncation_s": est["wall_s"]})
+    if args.check and est:
+        out.update({"check_nh": out["truncation_reference_nh"], "check_peak_amp_m": est["ref_amp"],
+                    "truncation_rel_err": est["rel_err"], "check_converged": est["converged"]})
+    return out
+
+
+def _print_truncation(args, out):
+    """frf's text lines of the truncation estimate (one line; the steps of --nh auto; a warning
+    on stderr above --trunc-tol)."""
+    e, tol = out["truncation_error_est"], args.trunc_tol
+    for st in out.get("harmonic_selection", []):
+        print(f"--nh auto: Nh = {st['nh']} (Nt = {st['nt']}): peak "
+              f"{st['peak_amp_m'] * 1e3:.6f} mm at {st['peak_freq_hz']:.5f} Hz, truncation "
+              f"estimate {100 * st['truncation_error_est']:+.3f} %")
+    if out["truncation_reference_nh"] is None:
+        if not args.no_estimate and out["n_points"]:
+            print("truncation estimate: none (the reference set cannot be richer than "
+                  f"Nh = {args.nh})")
+        return
+    if not out["truncation_converged"]:
+        print(f"truncation estimate: Newton with the reference set Nh = "
+              f"{out['truncation_reference_nh']} did not converge at the peak; no estimate")
+        return
+    cap = " (reference capped)" if out["truncation_capped"] else ""
+    print(f"truncation estimate: {100 * e:+.3f} % at the peak against Nh = "
+          f"{out['truncation_reference_nh']}{cap} (dominant neglected harmonic "
+          f"{out['truncation_harmonic']}; {out['truncation_s']:.2f} s)")
+    if abs(e) > tol:
+        hint = ("" if out["nh_auto"] else "; --nh auto chooses a set that meets it")
+        sys.stderr.write(f"casadi-hbm: warning: the truncation estimate {100 * e:+.2f} % exceeds "
+                         f"--trunc-tol {100 * tol:g} %{hint}\n")
+
+
+def _nh_arg(text):
+    """--nh: an integer or "auto" (range checked with the other flags)."""
+    if text.strip().lower() == "auto":
+        return "auto"
+    try:
+        return int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is neither an integer 1 to {NH_MAX} nor "
+                                         "'auto'") from None
+
+
 def _cmd_frf(args):
     _check_frf_args(args)
     t0 = time.perf_counter()
@@ -200,8 +272,12 @@ def _cmd_frf(args):
     br, res, build = run_frf(disk, args.model, args.nh, args.nt, args.fmin, args.fmax,
                              args.solver, opts, stability=args.stability,
                              compile=_SWITCH[args.compile], check_units=args.unit_check,
-                             names=("--fmin", "--fmax"))
+                             names=("--fmin", "--fmax"), tol=args.trunc_tol,
+                             progress=_stage(args))
     has_points = br.n_points > 0
+    auto = args.nh == "auto"
+    if auto:                                # the chosen set, for the files and the output
+        args.nh, args.nt = int(br.meta.get("nh", 0) or 0), int(br.meta.get("nt", 0) or 0)
     written, not_written = _write_frf_files(args, br)      # first: a later Ctrl-C keeps them
     if br.status == "interrupted":
         where = f"; the points so far are in {', '.join(written)}" if written else ""
@@ -215,13 +291,13 @@ def _cmd_frf(args):
            "model": args.model, "solver": args.solver, "nh": args.nh, "nt": args.nt,
            "n0": args.n0, "a0": args.a0, "e0": args.e0,
            "condensed": bool(br.meta.get("condensed", False)),
-           "unknowns": int(br.meta.get("unknowns", res.nx)),
-           "newton_per_point": float(br.newton_iterations.mean()) if br.n_points else 0.0}
+           "unknowns": int(br.meta.get("unknowns", res.nx if res is not None else 0)),
+           "newton_per_point": float(br.newton_iterations.mean()) if br.n_points else 0.0,
+           "harmonics": list(range(args.nh + 1)), "nh_auto": auto}
+    out.update(_truncation_out(args, disk, res, br, auto, has_points))
     if args.stability:
         out["n_unstable"] = int((~is_stable(br)).sum())
         out["folds_hz"] = [float(br.freq_hz[i]) for i in folds(br)]
-    if args.check and has_points:
-        out.update(truncation_check(disk, args.model, res, br))
     if args.json:
         print(to_json(out))
         return 0 if br.converged else 1
@@ -237,14 +313,7 @@ def _cmd_frf(args):
                      if out["folds_hz"] else "none")
         print(f"stability (Hill's method): {out['n_unstable']} of {br.n_points} points "
               f"unstable; folds (turning points): {folds_txt}")
-    if args.check and has_points:
-        if out["check_converged"]:
-            print(f"truncation check: Nh = {out['check_nh']} gives "
-                  f"{out['check_peak_amp_m'] * 1e3:.6f} mm at the peak frequency; Nh = {args.nh} "
-                  f"is {100 * out['truncation_rel_err']:+.2f} % off")
-        else:
-            print(f"truncation check: Newton with Nh = {out['check_nh']} did not converge at the "
-                  "peak frequency; no estimate")
+    _print_truncation(args, out)
     for path in written:
         print(f"wrote {path}")
     return 0 if br.converged else 1
@@ -509,9 +578,19 @@ def build_parser() -> argparse.ArgumentParser:
                    help="normal-load fluctuation amplitude A0, N, >= 0 (A0 > N0: the contact "
                         "separates for part of the period)")
     f.add_argument("--e0", type=float, default=BladedDisk.e0, help="excitation amplitude E0, N, > 0")
-    f.add_argument("--nh", type=int, default=7, help=f"retained harmonics Nh, 1 to {NH_MAX}")
+    f.add_argument("--nh", type=_nh_arg, default=7,
+                   help=f"retained harmonics Nh, 1 to {NH_MAX}, or auto: from 7 harmonics, "
+                        "richer sets until the truncation estimate is below --trunc-tol")
     f.add_argument("--nt", type=int, default=256,
-                   help=f"AFT time samples per period Nt, 2 Nh + 1 to {NT_MAX}")
+                   help=f"AFT time samples per period Nt, 2 Nh + 1 to {NT_MAX} (with --nh auto "
+                        "the least Nt of every set)")
+    f.add_argument("--trunc-tol", type=float, default=DEFAULT_TOL,
+                   help="tolerance of the truncation estimate at the peak, relative, "
+                        f"{TOL_RANGE[0]:g} to {TOL_RANGE[1]:g}: the target of --nh auto, and "
+                        "a warning above it")
+    f.add_argument("--no-estimate", action="store_true",
+                   help="skip the truncation estimate (the peak re-solved with the reference "
+                        "set of harmonics)")
     f.add_argument("--fmin", type=float, default=F_RANGE_HZ[0], help="start frequency, Hz")
     f.add_argument("--fmax", type=float, default=F_RANGE_HZ[1], help="end frequency, Hz, > --fmin")
     f.add_argument("--model", choices=("cyclic", "full"), default="cyclic",
@@ -530,8 +609,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="write a figure of the response; format from the extension (png, pdf, "
                         "svg, ...; none: PNG) (default: not written)")
     f.add_argument("--check", action="store_true",
-                   help="re-solve the peak with many more harmonics and report the truncation "
-                        "error")
+                   help="also report the truncation estimate under its older keys "
+                        "(check_nh, check_peak_amp_m, truncation_rel_err, check_converged)")
     f.add_argument("--stability", action="store_true",
                    help="Floquet exponents by Hill's method at every point: unstable points "
                         "and folds (unstable parts dashed in --plot)")
