@@ -51,6 +51,8 @@ from .laws import normal_load
 from .records import harmonic_amplitudes, hysteresis
 from .residual import HBMResidual
 from .residual_cache import cached_residual
+from .results import Peak
+from .truncation import estimate_truncation, reference_harmonics, reference_nt
 
 PAPER = {
     "nd1_bonded_hz": 555.13,
@@ -97,7 +99,8 @@ def settings(quick: bool = False) -> dict:
                      "n0_show": [600.0, 800.0, 1000.0, 1100.0, 1200.0, 1500.0, 2000.0, 2500.0,
                                  3000.0],
                      "n0_grid": grid, "refine_xatol": 1.0, "refine_maxiter": 12},
-            "fig4": {"nh": 7, "nt": 256, "a0": [0.0, 250.0, 500.0, 750.0, 1000.0]}}
+            "fig4": {"nh": 7, "nt": 256, "a0": [0.0, 250.0, 500.0, 750.0, 1000.0],
+                     "converged": True}}
 
 
 # -- computing --------------------------------------------------------------------------------
@@ -309,6 +312,22 @@ def fig3_normal_load(out_dir, quick: bool = False) -> dict:
 
 
 @limit_blas
+def _converged_peak(r, wanted) -> dict:
+    """The converged peak beside the paper's Nh = 7 one: the response at its Nh = 7 peak
+    frequency re-solved with the reference set of harmonics (truncation.py: the set that
+    ``frf --nh auto`` traces, Nh = 33 for Table 1; its traced peak differs from this by < 0.1 %
+    at 600/1100/3000 N), and the truncation estimate of Nh = 7.  Empty if not ``wanted`` (quick
+    settings) or without a peak."""
+    if not wanted or r.X is None:
+        return {}
+    nh = r.res.layout.nh
+    nh_ref = reference_harmonics(r.res.system, r.p, r.freq, nh)[0]
+    est = estimate_truncation(r.res, r.p, Peak(r.amp, r.freq, r.X, r.omega),
+                              reference=_residual(nh_ref, reference_nt(nh_ref)))
+    return {"converged_peak_amp_m": est.ref_amp, "converged_nh": est.reference_nh,
+            "truncation_error_est": est.rel_err}
+
+
 def fig4_fluctuation(out_dir, quick: bool = False, n0_opt: float | None = None) -> dict:
     """Fig. 4: influence of the normal-load fluctuation A0 at the optimal N0.
 
@@ -341,7 +360,7 @@ def fig4_fluctuation(out_dir, quick: bool = False, n0_opt: float | None = None) 
         rows.append({"a0": a0, "peak_amp_m": r.amp, "peak_freq_hz": r.freq,
                      "min_normal_load_n": n_min,
                      "separation": bool(n_min <= 0.0), "status": r.status,
-                     "converged": r.converged})
+                     "converged": r.converged} | _converged_peak(r, s4.get("converged", False)))
     a_ref = rows[0]["peak_amp_m"]
     for row in rows:
         row["rel_amp_change_vs_a0_0"] = (row["peak_amp_m"] - a_ref) / a_ref
@@ -390,17 +409,23 @@ def reproduce(out_dir, quick: bool = False, progress=None) -> dict:
 
 
 # -- the comparison with the paper --------------------------------------------------------------
-def _row(quantity, paper, ours, unit, note=""):
+def _row(quantity, paper, ours, unit, note="", converged=None):
+    """One row of the comparison; ``converged``: ours with the converged harmonic set (None
+    where the harmonic count does not enter, or not computed)."""
     diff = None if paper is None else ours - paper
     rel = None if paper is None or paper == 0 else (ours - paper) / paper
     return {"quantity": quantity, "paper": paper, "ours": float(ours), "unit": unit,
-            "difference": diff, "relative_difference": rel, "note": note}
+            "difference": diff, "relative_difference": rel, "note": note,
+            "converged": None if converged is None else float(converged)}
 
 
 def _rows(r3, r4):
     amp_note = ("ours ~{:.0f}x the paper's; the paper's model drawing (Fig. 1) is missing, "
                 "Table 1 kept unchanged (docs/model.md)")
     opt_mm = 1e3 * r3["peak_amp_opt_m"]
+    # fig4's A0 = 0 response is the optimum of fig3 (same N0, same settings)
+    opt_conv = next((r.get("converged_peak_amp_m") for r in r4["rows"] if r["a0"] == 0.0
+                     and r4["n0_opt"] == r3["n0_opt"]), None)
     par = r3["optimisation"]["n0_parabola"]
     rows = [
         _row("ND1 natural frequency, bonded interface", PAPER["nd1_bonded_hz"],
@@ -412,7 +437,8 @@ def _rows(r3, r4):
              "through the best grid point and its neighbours gives "
              + ("none" if par is None else f"{par:.1f} N")),
         _row("peak tip amplitude at the optimal N0", PAPER["peak_amp_opt_mm"], opt_mm, "mm",
-             amp_note.format(opt_mm / PAPER["peak_amp_opt_mm"])),
+             amp_note.format(opt_mm / PAPER["peak_amp_opt_mm"]),
+             None if opt_conv is None else 1e3 * opt_conv),
         _row("resonance frequency at the optimal N0", None, r3["peak_freq_opt_hz"], "Hz",
              "not quoted in the paper"),
         _row(f"reduction of the peak amplitude vs N0 = {r3['n0_low']:g} N",
@@ -423,9 +449,13 @@ def _rows(r3, r4):
     for row in r4["rows"]:
         mm = 1e3 * row["peak_amp_m"]
         paper = paper_a0.get(row["a0"])
+        conv = row.get("converged_peak_amp_m")
+        note = "not quoted in the paper" if paper is None else amp_note.format(mm / paper)
+        if conv is not None:
+            note += (f"; converged (Nh = {row['converged_nh']}): Nh = 7 is "
+                     f"{100 * row['truncation_error_est']:+.1f} % off")
         rows.append(_row(f"peak tip amplitude at A0 = {row['a0']:g} N (N0 = {r4['n0_opt']:.1f} N)",
-                         paper, mm, "mm", "not quoted in the paper" if paper is None
-                         else amp_note.format(mm / paper)))
+                         paper, mm, "mm", note, None if conv is None else 1e3 * conv))
     a_max = max(r["a0"] for r in r4["rows"])
     if a_max == 1000.0:
         p_rel = 100.0 * (PAPER["peak_amp_a0_1000_mm"] - PAPER["peak_amp_a0_0_mm"]) \
@@ -528,13 +558,19 @@ def markdown(summary) -> str:
              f"continuation, E0 = {summary['settings']['e0']:g} N, "
              f"{f_lo:g}-{f_hi:g} Hz. "
              "Paper values are the numbers quoted in the paper's Section 5.", "",
-             "| quantity | paper | ours | unit | difference | relative | note |",
-             "|---|---|---|---|---|---|---|"]
+             "Ours are at the paper's Nh = 7; *converged* is the same peak with the converged "
+             "harmonic set (the reference set of the truncation estimate, which "
+             "`casadi-hbm frf --nh auto` selects): trust the converged column.", "",
+             "| quantity | paper | ours (Nh = 7) | converged | unit | difference | relative | "
+             "note |",
+             "|---|---|---|---|---|---|---|---|"]
     for r in summary["rows"]:
         rel = r["relative_difference"]
         rel = "—" if rel is None else f"{100 * rel:+.1f} %"
+        conv = "—" if r.get("converged") is None else _fmt(r["converged"])
         lines.append(f"| {_cell(r['quantity'])} | {_fmt(r['paper'])} | {_fmt(r['ours'])} | "
-                     f"{r['unit']} | {_fmt(r['difference'], 4)} | {rel} | {_cell(r['note'])} |")
+                     f"{conv} | {r['unit']} | {_fmt(r['difference'], 4)} | {rel} | "
+                     f"{_cell(r['note'])} |")
     lines += ["", "| claim | paper | ours | evidence |", "|---|---|---|---|"]
     for c in summary["claims"]:
         lines.append(f"| {_cell(c['claim'])} | {_fmt(c['paper'])} | {_fmt(c['ours'])} | "
