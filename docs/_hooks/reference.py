@@ -54,7 +54,10 @@ MODULE_ORDER = (
 EXTRA = (("paper", "The paper's studies",
           ("reproduce", "fig2_harmonics", "fig3_normal_load", "fig4_fluctuation")),
          ("checks", "One response of the bladed disk and its checks",
-          ("run_frf", "truncation_check", "verify")),
+          ("run_frf", "frf_truncation", "truncation_check", "verify")),
+         ("truncation", "Truncation estimate and adaptive harmonic selection",
+          ("estimate_truncation", "TruncationEstimate", "reference_harmonics",
+           "select_harmonics", "HarmonicSelection", "auto_nt")),
          ("residual_cache", "Built residuals, shared",
           ("cached_residual", "compiles")))
 """Objects outside ``__all__`` that the tutorials use: (module, title, names)."""
