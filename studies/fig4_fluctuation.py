@@ -23,11 +23,14 @@ def main(argv=None) -> int:
     r = fig4_fluctuation(args.out, quick=args.quick, n0_opt=args.n0)
 
     print(f"N0 = {r['n0_opt']:.1f} N ({r['n0_source']})")
-    print(f"{'A0 (N)':>7} {'peak (mm)':>11} {'f (Hz)':>10} {'change':>8} {'min N (N)':>10}  status")
+    print(f"{'A0 (N)':>7} {'peak (mm)':>11} {'converged':>10} {'f (Hz)':>10} {'change':>8} "
+          f"{'min N (N)':>10}  status")
     for row in r["rows"]:
-        print(f"{row['a0']:>7.0f} {1e3 * row['peak_amp_m']:>11.6f} {row['peak_freq_hz']:>10.4f} "
-              f"{100 * row['rel_amp_change_vs_a0_0']:>7.2f}% {row['min_normal_load_n']:>10.2f}  "
-              f"{row['status']}")
+        conv = row.get("converged_peak_amp_m")      # the converged harmonic set (full settings)
+        conv = f"{1e3 * conv:>10.6f}" if conv is not None else f"{'-':>10}"
+        print(f"{row['a0']:>7.0f} {1e3 * row['peak_amp_m']:>11.6f} {conv} "
+              f"{row['peak_freq_hz']:>10.4f} {100 * row['rel_amp_change_vs_a0_0']:>7.2f}% "
+              f"{row['min_normal_load_n']:>10.2f}  {row['status']}")
     print(f"separation: {'yes' if r['separation_any'] else 'no'} "
           f"(min N = {r['min_normal_load_n']:.2f} N)")
     for a in r["anomalies"]:
