@@ -243,8 +243,8 @@ def _print_truncation(args, out):
         return
     cap = " (reference capped)" if out["truncation_capped"] else ""
     print(f"truncation estimate: {100 * e:+.3f} % at the peak against Nh = "
-          f"{out['truncation_reference_nh']}{cap} (dominant neglected harmonic "
-          f"{out['truncation_harmonic']}; {out['truncation_s']:.2f} s)")
+          f"{out['truncation_reference_nh']}{cap} (the neglected harmonic that dominates "
+          f"it: {out['truncation_harmonic']}; {out['truncation_s']:.2f} s)")
     if abs(e) > tol:
         hint = ("" if out["nh_auto"] else "; --nh auto chooses a set that meets it")
         sys.stderr.write(f"casadi-hbm: warning: the truncation estimate {100 * e:+.2f} % exceeds "
