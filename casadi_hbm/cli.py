@@ -31,7 +31,7 @@ from .harmonics import NH_MAX, NT_MAX, check_nh_nt
 from .paper import reproduce
 from .stability import folds, is_stable
 from .study import CASE_FIELDS, load_grid, run_study
-from .truncation import DEFAULT_TOL, TOL_RANGE, check_tol
+from .truncation import DEFAULT_TOL, TOL_RANGE, check_tol, harmonics_of
 from .system import check_contact_param
 
 
@@ -293,7 +293,8 @@ def _cmd_frf(args):
            "condensed": bool(br.meta.get("condensed", False)),
            "unknowns": int(br.meta.get("unknowns", res.nx if res is not None else 0)),
            "newton_per_point": float(br.newton_iterations.mean()) if br.n_points else 0.0,
-           "harmonics": list(range(args.nh + 1)), "nh_auto": auto}
+           "harmonics": (list(harmonics_of(res.layout)) if res is not None
+                         else list(range(args.nh + 1))), "nh_auto": auto}
     out.update(_truncation_out(args, disk, res, br, auto, has_points))
     if args.stability:
         out["n_unstable"] = int((~is_stable(br)).sum())

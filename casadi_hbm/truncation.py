@@ -93,7 +93,7 @@ def _round30(n):
 
 
 def harmonics_of(layout) -> tuple:
-    """The harmonics a layout retains, as a tuple (0, 1, ..., Nh)."""
+    """The harmonics a layout retains, as a tuple ((0, 1, ..., Nh) for a full list)."""
     hs = getattr(layout, "harmonics", None)
     return tuple(int(h) for h in hs) if hs is not None else tuple(range(layout.nh + 1))
 
@@ -223,7 +223,8 @@ def estimate_truncation(residual, p, peak, *, reference=None, cap=NH_REFERENCE_C
     sol = solve_at(reference, omega, p, x0=transfer(X, residual.layout, reference.layout))
     rec = default_records(reference)[0]
     ref_amp = float(rec(sol.x, omega, p)) if sol.success else float("nan")
-    harmonic = _dominant(reference, sol.x, nh) if sol.success else None
+    harmonic = (_dominant(reference, sol.x, harmonics_of(residual.layout))
+                if sol.success else None)
     return TruncationEstimate(amp / ref_amp - 1.0 if sol.success else float("nan"), harmonic,
                               harmonics_of(residual.layout), harmonics_of(reference.layout),
                               reference.layout.nt, bool(sol.success), capped, float(f_hz),
@@ -231,14 +232,16 @@ def estimate_truncation(residual, p, peak, *, reference=None, cap=NH_REFERENCE_C
                               time.perf_counter() - t0, sol.x if sol.success else None)
 
 
-def _dominant(reference, x, nh):
-    """The neglected harmonic (> nh) with the largest amplitude of the contacts' relative
-    displacement (of any DOF if there are no contacts)."""
+def _dominant(reference, x, retained):
+    """The neglected harmonic (in the reference set, not in ``retained``) with the largest
+    amplitude of the contacts' relative displacement (of any DOF if there are no contacts)."""
     Xd = reference.reshape(x)
     B = reference.system.contact_matrix()
     coords = B @ Xd if B.shape[0] else Xd
     amps = reference.layout.amplitudes(np.atleast_2d(coords)).max(axis=0)
-    return int(nh + 1 + np.argmax(amps[nh + 1:]))
+    hs = harmonics_of(reference.layout)
+    out = [(a, h) for a, h in zip(amps, hs) if h not in set(retained)]
+    return int(max(out)[1]) if out else None
 
 
 def check_tol(tol, name="tol") -> float:
