@@ -102,7 +102,7 @@ def _run_frf_auto(disk, model, nt, fmin, fmax, solver, options, stability, compi
         return br
 
     if model == "full" and not disk.is_mistuned:
-        estimate = _cyclic_proxy_estimator(disk, compile)
+        estimate = _cyclic_proxy_estimator(_loads_neutral(disk), compile)
     else:
         estimate = None
     try:
@@ -151,7 +151,14 @@ def frf_truncation(disk, model, res, branch, compile=False, cap=NH_REFERENCE_CAP
     return replace(est, wall_s=time.perf_counter() - t0)
 
 
+def _loads_neutral(disk):
+    """The disk with the default loads: N0, A0 and E0 are symbolic parameters of a residual (the
+    branch's own values go in through p), so one cached reference serves every load."""
+    return replace(disk, n0=BladedDisk.n0, a0=BladedDisk.a0, e0=BladedDisk.e0)
+
+
 def _frf_truncation(disk, model, res, branch, compile, cap):
+    disk = _loads_neutral(disk)
     pk = branch.peak("tip_amp_m")
     p = res.system.p() if branch.meta.get("p") is None else res.system.p(**branch.meta["p"])
     if model == "full" and not disk.is_mistuned:
@@ -176,7 +183,8 @@ def truncation_check(disk, model, res, branch, nh_check=None):
     else:
         pk = branch.peak("tip_amp_m")
         ref = HBMResidual(disk.system(model), nh=nh_check, nt=reference_nt(nh_check))
-        est = estimate_truncation(res, res.system.p(), pk, reference=ref)
+        p = res.system.p(**branch.meta["p"]) if branch.meta.get("p") else res.system.p()
+        est = estimate_truncation(res, p, pk, reference=ref)
     return {"check_nh": est.reference_nh if est.reference else None,
             "check_peak_amp_m": est.ref_amp, "truncation_rel_err": est.rel_err,
             "check_converged": est.converged}
