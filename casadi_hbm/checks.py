@@ -38,7 +38,8 @@ from .results import Peak
 
 def run_frf(disk: BladedDisk, model="cyclic", nh=7, nt=None, fmin=F_RANGE_HZ[0],
             fmax=F_RANGE_HZ[1], solver="pseudo", options=None, stability=False, compile=False,
-            check_units=True, names=("fmin", "fmax"), tol=DEFAULT_TOL, progress=None):
+            check_units=True, names=("fmin", "fmax"), tol=DEFAULT_TOL, progress=None,
+            harmonics=None):
     """Build the residual and trace one frequency response of the bladed disk from ``fmin`` to
     ``fmax`` (Hz); returns (branch, residual, build_s), the branch of an interrupted trace too
     (status "interrupted").  ``compile``: True, False, or "auto" (the rule of
@@ -46,6 +47,7 @@ def run_frf(disk: BladedDisk, model="cyclic", nh=7, nt=None, fmin=F_RANGE_HZ[0],
     contact, if a compiler works).  ``check_units``: refuse a range that is plainly rad/s
     (``check_frequency_range``, its error naming the range by ``names``).  ``nt`` None: the
     rule of :func:`casadi_hbm.harmonics.auto_nt` with the disk's ``nt_multiple()``.
+    ``harmonics``: a harmonic set (e.g. ``parse_harmonics("odd:31")``) instead of 0..``nh``.
 
     ``nh="auto"``: the harmonic set is chosen adaptively
     (:func:`casadi_hbm.truncation.select_harmonics`, from Nh = 7, each set's Nt at least
@@ -56,12 +58,17 @@ def run_frf(disk: BladedDisk, model="cyclic", nh=7, nt=None, fmin=F_RANGE_HZ[0],
     is the time spent building residuals.  ``progress``: None or a callable taking one line per
     set."""
     if nh == "auto":
+        if harmonics is not None:
+            raise ValueError("harmonics cannot be given with nh='auto' (the estimate chooses "
+                             "the set)")
         return _run_frf_auto(disk, model, nt, fmin, fmax, solver, options, stability, compile,
                              check_units, names, tol, progress)
+    if harmonics is not None:
+        nh = None
     if nt is None:
-        nt = auto_nt(nh, disk.nt_multiple())
+        nt = auto_nt(max(harmonics) if harmonics is not None else nh, disk.nt_multiple())
     t0 = time.perf_counter()
-    res = build_residual(disk.system(model), nh, nt, compile=compile)
+    res = build_residual(disk.system(model), nh, nt, compile=compile, harmonics=harmonics)
     build = time.perf_counter() - t0
     recs = default_records(res) + ([stability_record(res)] if stability else [])
     if check_units:

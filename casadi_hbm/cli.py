@@ -27,7 +27,7 @@ from ._validate import check_int, check_real
 from .bladed_disk import F_RANGE_HZ, BladedDisk
 from .checks import frf_truncation, run_frf, verify
 from .continuation import ContinuationOptions, caused_by_interrupt
-from .harmonics import NH_MAX, NT_MAX, check_nh_nt
+from .harmonics import NH_MAX, NT_MAX, check_nh_nt, parse_harmonics
 from .paper import reproduce
 from .stability import folds, is_stable, stability_events
 from .study import CASE_FIELDS, load_grid, run_study
@@ -153,6 +153,14 @@ def _check_frf_args(args):
     check_contact_param("n0", args.n0, "--n0")
     check_contact_param("a0", args.a0, "--a0")
     check_real("--e0", args.e0, lo=0, lo_open=True)
+    if args.harmonics is not None:
+        if args.nh is not None:
+            raise UserError("--harmonics replaces --nh (the set's largest harmonic is its Nh); "
+                            "give one of them")
+        args.harmonics = parse_harmonics(args.harmonics, "--harmonics")
+        args.nh = max(args.harmonics)
+    elif args.nh is None:
+        args.nh = 7
     if args.nh == "auto":
         if args.nt is not None:
             check_int("--nt", args.nt, lo=3, hi=NT_MAX)
@@ -278,6 +286,7 @@ def _cmd_frf(args):
                              args.solver, opts, stability=args.stability,
                              compile=_SWITCH[args.compile], check_units=args.unit_check,
                              names=("--fmin", "--fmax"), tol=args.trunc_tol,
+                             harmonics=args.harmonics,
                              progress=_stage(args))
     has_points = br.n_points > 0
     auto = args.nh == "auto"
@@ -299,7 +308,7 @@ def _cmd_frf(args):
            "unknowns": int(br.meta.get("unknowns", res.nx if res is not None else 0)),
            "newton_per_point": float(br.newton_iterations.mean()) if br.n_points else 0.0,
            "harmonics": (list(res.layout.harmonics) if res is not None
-                         else list(range(args.nh + 1))), "nh_auto": auto}
+                         else list(args.harmonics or range(args.nh + 1))), "nh_auto": auto}
     out.update(_truncation_out(args, disk, res, br, auto, has_points))
     if args.stability:
         out["n_unstable"] = int((~is_stable(br)).sum())
@@ -595,9 +604,14 @@ def build_parser() -> argparse.ArgumentParser:
                    help="normal-load fluctuation amplitude A0, N, >= 0 (A0 > N0: the contact "
                         "separates for part of the period)")
     f.add_argument("--e0", type=float, default=BladedDisk.e0, help="excitation amplitude E0, N, > 0")
-    f.add_argument("--nh", type=_nh_arg, default=7,
-                   help=f"retained harmonics Nh, 1 to {NH_MAX}, or auto: from 7 harmonics, "
-                        "richer sets until the truncation estimate is below --trunc-tol")
+    f.add_argument("--nh", type=_nh_arg, default=None,
+                   help=f"retained harmonics 0..Nh, Nh 1 to {NH_MAX} (default 7), or auto: from "
+                        "7 harmonics, richer sets until the truncation estimate is below "
+                        "--trunc-tol")
+    f.add_argument("--harmonics", metavar="SET", default=None,
+                   help="a harmonic set instead of 0..Nh: comma-separated harmonics, ranges A-B "
+                        "and odd:N / even:N, e.g. odd:31 (exact for a constant normal load, "
+                        "A0 = 0) or 0-7,25-31")
 
     from .harmonics import NT_MIN, NT_PER_HARMONIC
 

@@ -115,8 +115,21 @@ def refine_peak(branch, problem=None, measure=None) -> Peak:
 
     if 0 < k < n - 1:
         covered[k - 1:k + 1] = True
+        corners = st.corners
         best = max(best, solve(Y[k], k - 1, k + 1, [Y[k - 1], Y[k + 1]]),
                    key=lambda q: q.value)
+        if st.corners == corners and problem.full.system.contacts:
+            # a friction contact makes the measure piecewise smooth (an AFT sample switching
+            # between stick and slip is a corner): a stationary point found near the best
+            # point need not be the highest tooth near it (Table 1 disk, Nt = 270: a smooth
+            # maximum 0.036 % below a corner 0.02 Hz away, between points), so the teeth in
+            # the band around it are searched as for a corner
+            lo, hi = _peak_window(branch, k, band)
+            covered[lo:hi] = True
+            st.corners += 1
+            pk = _teeth(st, branch, k, band)
+            if pk is not None and pk.value > best.value:
+                best = pk
     # every other gap between points where the measure could exceed the best so far
     # (gap_bounds: arithmetic only), highest bound first: screened by a few bisections,
     # solved from its best trial only if it still could

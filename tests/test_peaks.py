@@ -194,3 +194,24 @@ def test_disk_peak_equals_a_dense_scan(cyclic_small):
     assert pk.value >= v * (1 - 1e-9)
     assert pk.value == pytest.approx(v, rel=1e-8)
     assert abs(pk.f_hz - f) < 1e-6
+
+
+def test_disk_peak_searches_the_teeth_beside_a_stationary_point(disk):
+    """Table 1 disk, Nh = 7, Nt = 270 (the frf default): near the best branch point the measure
+    has a smooth local maximum, but a stick/slip corner 0.02 Hz away is 0.036 % higher.  The
+    peak must be that corner: no point of a dense scan of the band around the best point
+    (Newton solutions 4e-4 Hz apart, then 2e-6 Hz apart around its best) is higher."""
+    res = ch.HBMResidual(disk.system("cyclic"), nh=7, nt=270)
+    p = res.system.p()
+    br = ch.trace_frf(res, p, 545.0, 556.0, options=QUIET)
+    assert br.converged, br.message
+    pk = br.peak()
+    rec = ch.max_amplitude(res, "tip")
+    k = int(np.argmax(br.records["tip_amp_m"]))
+    band_hz = 5e-3 * (556.0 - 545.0)
+    v1, f1, x1 = _scan_max(res, p, rec, br.freq_hz[k] - band_hz, br.freq_hz[k] + band_hz,
+                           br.X[k], 276)
+    v, f, _ = _scan_max(res, p, rec, f1 - 4e-4, f1 + 4e-4, x1, 401)
+    assert pk.value >= v * (1 - 1e-9)
+    assert abs(pk.f_hz - f) < 1e-3
+    assert pk.value > br.records["tip_amp_m"][k] * (1 + 2e-4)     # well above the best point

@@ -57,7 +57,7 @@ EXTRA = (("paper", "The paper's studies",
           ("run_frf", "frf_truncation", "truncation_check", "verify")),
          ("truncation", "Truncation estimate and adaptive harmonic selection",
           ("estimate_truncation", "TruncationEstimate", "reference_harmonics",
-           "select_harmonics", "HarmonicSelection", "auto_nt")),
+           "select_harmonics", "HarmonicSelection")),
          ("residual_cache", "Built residuals, shared",
           ("cached_residual", "compiles")))
 """Objects outside ``__all__`` that the tutorials use: (module, title, names)."""
