@@ -6,7 +6,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import QUIET, jenkins_oscillator
+from conftest import QUIET, jenkins_oscillator, run_cli
 
 import casadi_hbm as ch
 from casadi_hbm.harmonics import HarmonicLayout, transfer
@@ -253,3 +253,19 @@ def test_odd_only_peak_of_the_full_model(disk, full7):
     pf, po = bf.peak(), bo.peak()
     assert po.value == pytest.approx(pf.value, rel=1e-9)
     assert po.f_hz == pytest.approx(pf.f_hz, rel=1e-9)
+
+
+def test_cli_frf_harmonics_flag(tmp_path):
+    """frf --harmonics odd:7 at A0 = 0 gives the peak of 0..7 on half the unknowns; a bad set or
+    a set beside --nh is one line naming the flag, exit status 2."""
+    odd = json.loads(run_cli(["frf", "--harmonics", "odd:7", "--json", "--no-estimate"],
+                             tmp_path).stdout)
+    full = json.loads(run_cli(["frf", "--json", "--no-estimate"], tmp_path).stdout)
+    assert odd["harmonics"] == [1, 3, 5, 7] and full["harmonics"] == list(range(8))
+    assert odd["unknowns"] == 32 and full["unknowns"] == 60 and odd["nt"] == full["nt"]
+    assert odd["peak_amp_m"] == pytest.approx(full["peak_amp_m"], rel=1e-9)
+    for argv, word in ((["--harmonics", "2-1"], "--harmonics"),
+                       (["--harmonics", "odd:7", "--nh", "7"], "--harmonics"),
+                       (["--harmonics", "odd:7", "--nh", "auto"], "--harmonics")):
+        p = run_cli(["frf", *argv], tmp_path)
+        assert p.returncode == 2 and word in p.stderr and len(p.stderr.splitlines()) == 1
