@@ -611,7 +611,7 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--harmonics", metavar="SET", default=None,
                    help="a harmonic set instead of 0..Nh: comma-separated harmonics, ranges A-B "
                         "and odd:N / even:N, e.g. odd:31 (exact for a constant normal load, "
-                        "A0 = 0) or 0-7,25-31")
+                        "A0 = 0) or 0-7,25-31 (default: none, the harmonics 0..Nh of --nh)")
 
     from .harmonics import NT_MIN, NT_PER_HARMONIC
 
