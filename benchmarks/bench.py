@@ -63,6 +63,8 @@ import casadi_hbm as ch  # noqa: E402
 from casadi_hbm.codegen import (DEFAULT_FLAGS, BufferedCall, compile_function,  # noqa: E402
                                 compiler_version, find_compiler)
 from casadi_hbm.continuation import bordered_factor  # noqa: E402
+from casadi_hbm.harmonics import transfer  # noqa: E402
+from casadi_hbm.records import default_records  # noqa: E402
 from casadi_hbm.laws import (get_law, kernel_function, march_function, normal_load,  # noqa: E402
                              slip_limit)
 from casadi_hbm.solve import DENSE_UNKNOWNS  # noqa: E402
@@ -116,7 +118,8 @@ def table(rows, cols, title=None):
         line = []
         for k, _, f in cols:
             v = r.get(k, "")
-            line.append(f(v) if callable(f) else (f.format(v) if v != "" and v is not None else "-"))
+            line.append("-" if v is None or (isinstance(v, str) and v == "") else
+                        f(v) if callable(f) else f.format(v))
         cells.append(line)
     w = [max(len(c[i]) for c in cells) for i in range(len(cols))]
     for j, c in enumerate(cells):
@@ -976,7 +979,8 @@ def child_pyharm(args):
     out["version"] = getattr(mod, "__version__", "?")
     Maestro = __import__(f"{name}.Maestro", fromlist=["Maestro"]).Maestro
     logging.disable(logging.CRITICAL)
-    inp = pyharm_input()
+    nh, nt = args.child_nh, args.child_nt
+    inp = pyharm_input(nh=nh, nt=nt)
     nsol = args.child_pyharm_solutions
     if nsol:
         inp["analysis"]["FRF"]["stopper"] = "solnumber"
@@ -994,8 +998,8 @@ def child_pyharm(args):
         z = np.load(args.child_x)
         X, w = z["X"], float(z["omega"])
         e = sysm.expl_dofs
-        Xr = X.reshape(-1, 2 * NH + 1)
-        for h in range(NH + 1):
+        Xr = X.reshape(-1, 2 * nh + 1)
+        for h in range(nh + 1):
             for cs in (("c",) if h == 0 else ("c", "s")):
                 k = 0 if h == 0 else (2 * h - 1 if cs == "c" else 2 * h)
                 sel = e.index[(e["harm"] == h) & (e["cs"] == cs)]
@@ -1091,6 +1095,536 @@ def section_pyharm(args, frf_rows, keep, out_dir):
     return res
 
 
+# ------------------------------------------------------------------------------------------
+# 6. cost that follows the work: the Nh table (Nh = 7, 15, 31, 63) and the issue's targets
+# ------------------------------------------------------------------------------------------
+NH_TABLE = (7, 15, 31, 63)
+NT_MULTIPLE = N_SECTORS
+"""Nt of the Nh table is a multiple of the sector count: the full and the cyclic model then
+sample the friction law at the same instants and agree to ~1e-10 (top-level README)."""
+
+
+def auto_nt(nh, multiple=NT_MULTIPLE):
+    """Nt for ``nh`` harmonics: ``casadi_hbm.harmonics.auto_nt`` where the installed package
+    has it, else the rule the issue's targets use, max(256, 32 (Nh + 1)) rounded up to a
+    multiple of ``multiple``.  Returns (nt, where the rule came from)."""
+    from casadi_hbm import harmonics
+    lib = getattr(harmonics, "auto_nt", None)
+    if lib is not None:
+        try:
+            return int(lib(nh, multiple)), "casadi_hbm.harmonics.auto_nt"
+        except TypeError:
+            return int(lib(nh)), "casadi_hbm.harmonics.auto_nt"
+    nt = max(256, 32 * (nh + 1))
+    return int(-(-nt // multiple) * multiple), "bench.py: max(256, 32(Nh+1)), multiple of 30"
+
+
+def coarse_nt(nh, multiple=NT_MULTIPLE):
+    """The issue's floor 4 (Nh + 1), rounded up to a multiple of ``multiple``."""
+    return int(-(-4 * (nh + 1) // multiple) * multiple)
+
+
+NA = "not available"
+
+
+def _fit_exponent(x, y):
+    """Slope of log y against log x over the finite, positive entries (NaN with < 2)."""
+    x, y = np.asarray(x, float), np.asarray(y, float)
+    ok = np.isfinite(x) & np.isfinite(y) & (x > 0) & (y > 0)
+    return float(np.polyfit(np.log(x[ok]), np.log(y[ok]), 1)[0]) if ok.sum() >= 2 else float("nan")
+
+
+def build_timed(sysm, nh, nt, compile_mode, cache_dir):
+    """(residual, build s, fresh compile s, cached compile s, eval mode): ``compile_mode`` by
+    the library's rule (residual_cache.compiles); the fresh compile goes into ``cache_dir``
+    (NaN when the library was already there, i.e. a persistent --compile-cache), the cached
+    time is a second residual loading it."""
+    from casadi_hbm.residual_cache import compiles
+    t0 = now()
+    res = ch.HBMResidual(sysm, nh=nh, nt=nt)
+    build = now() - t0
+    fresh = cached = float("nan")
+    mode = "VM"
+    if compiles(sysm, compile_mode):
+        t0 = now()
+        res.compile(directory=cache_dir)
+        t = now() - t0
+        info = res.compile_info
+        if info["compiled"]:
+            mode = "compiled"
+            if info["cached"]:
+                cached = t
+            else:
+                fresh = t
+                t0 = now()
+                ch.HBMResidual(sysm, nh=nh, nt=nt).compile(directory=cache_dir)
+                cached = now() - t0
+    return res, build, fresh, cached, mode
+
+
+def timed_trace(res, p, f_range, opts, x0=None, records=None):
+    """trace_frf + Branch.peak once: (branch, trace s, peak s, peak, R+J evaluations of the
+    peak refinement, R+J seconds in the trace)."""
+    tim = EvalTimer(res)
+    try:
+        t0 = now()
+        br = ch.trace_frf(res, p, *f_range, options=opts, x0=x0, records=records)
+        tt = now() - t0
+        _, t_rj = tim.take()
+        pk, tp, n_pk = None, float("nan"), 0
+        if br.n_points:
+            t0 = now()
+            pk = br.peak("tip_amp_m")
+            tp = now() - t0
+            n_pk, _ = tim.take()
+    finally:
+        tim.close()
+    return br, tt, tp, pk, n_pk, t_rj
+
+
+def start_and_trace(res, p, f_range, opts, prev, repeats, records=None):
+    """The trace of the Nh table with its start: the library's own start first (x0 None); if
+    it fails, x0 = the start solution of the previous Nh moved into this layout
+    (``harmonics.transfer``), the workaround until every Nh starts by itself.  Repeats the
+    trace + peak ``repeats`` times (fewer if one run is long).  Returns a dict."""
+    from casadi_hbm.harmonics import transfer
+    out = {"start": "default", "start_fail_s": float("nan")}
+    br, tt, tp, pk, n_pk, t_rj = timed_trace(res, p, f_range, opts, records=records)
+    x0 = None
+    if br.status == "start_failed" and callable(prev):
+        prev = prev()
+    if br.status == "start_failed" and prev is not None:
+        out["start_fail_s"] = tt
+        x0 = transfer(prev[1], prev[0], res.layout)
+        out["start"] = f"from Nh={prev[0].nh}"
+        br, tt, tp, pk, n_pk, t_rj = timed_trace(res, p, f_range, opts, x0=x0, records=records)
+    elif br.status == "start_failed":
+        out["start"] = "failed"
+    tts, tps = [tt], [tp]
+    for _ in range(repeats - 1):
+        if tt + tp > 20.0:            # one long run is enough (the spread is small against it)
+            break
+        _, a, b, _, _, _ = timed_trace(res, p, f_range, opts, x0=x0, records=records)
+        tts.append(a)
+        tps.append(b)
+    cnt = br.counters
+    out.update(branch=br, peak=pk, trace_s=float(np.median(tts)), peak_s=float(np.median(tps)),
+               runs=len(tts), status=br.status, points=br.n_points,
+               newton=int(np.sum(br.newton_iterations)) if br.n_points else 0,
+               rj_trace=cnt.get("residual_evaluations", 0), lin_trace=cnt.get("factorizations", 0),
+               rj_peak=n_pk, rj_share=t_rj / tt if tt > 0 else float("nan"),
+               peak_amp_m=pk.value if pk is not None else float("nan"),
+               peak_hz=pk.f_hz if pk is not None else float("nan"))
+    return out
+
+
+def stability_points(res, p, br, k, predicted, budget):
+    """Seconds per point of the stability record ``stability_record(res)`` (Hill's method, as
+    ``frf --stability`` records it) at ``k`` points of the branch around its peak: (s per
+    point, how many timed, note).  Skipped when ``predicted`` (s per point) exceeds
+    ``budget``."""
+    if predicted == predicted and predicted > budget:
+        return float("nan"), 0, f"not affordable (~{predicted:.0f} s/point predicted)"
+    rec = ch.stability_record(res)
+    j = int(np.nanargmax(br.records["tip_amp_m"]))
+    idx = sorted({int(i) for i in np.linspace(0, br.n_points - 1, k + 2)[1:-1]} | {j})[:k]
+    ts = []
+    for i in idx:
+        t0 = now()
+        rec(br.X[i], br.omega[i], p)
+        ts.append(now() - t0)
+        if ts[-1] > budget:
+            break
+    return float(np.median(ts)), len(ts), ""
+
+
+def section_nh_cost(args, cache_dir, out):
+    """The Nh table of the issue's item 6, cyclic and full model."""
+    from casadi_hbm.residual_cache import compiles
+    nts = {nh: auto_nt(nh) for nh in args.nh_table}
+    print("\n" + "=" * 100)
+    print(f"6. COST AGAINST Nh  N0 = {N0:g} N, {F_RANGE[0]:g}-{F_RANGE[1]:g} Hz, Nh in "
+          f"{{{', '.join(map(str, args.nh_table))}}}, Nt = {', '.join(str(nts[n][0]) for n in args.nh_table)} "
+          f"({nts[args.nh_table[0]][1]}); the library's compile rule (compile='auto': full model "
+          f"compiled, cyclic VM{'; --no-compile: VM' if args.no_compile else ''}); uncondensed; "
+          f"trace budget {args.trace_budget:g} s, stability budget {args.stab_budget:g} s/point")
+    print("=" * 100)
+    opts = OPTS
+    rows, stab_ref = [], None           # stab_ref: (unknowns, s per point) of the largest timed
+    for model in ("cyclic", "full"):
+        sysm = disk().system(model)
+        p = sysm.p()
+        prev = None
+        for nh in args.nh_table:
+            nt = nts[nh][0]
+            cmode = False if args.no_compile else "auto"
+            res, build, fresh, cached, mode = build_timed(sysm, nh, nt, cmode, cache_dir)
+            row = dict(model=model, nh=nh, nt=nt, nx=res.nx, mode=mode, build_s=build,
+                       compile_s=fresh, cached_s=cached)
+            # affordable? one R+J near resonance (the previous Nh's peak moved into this
+            # layout, or the linear solution) times the R+J count of the previous Nh (or 250)
+            w_r = 2 * np.pi * 550.4
+            X_r = res.linear_solution(w_r, p) if prev is None else transfer(
+                prev[2], prev[0], res.layout)
+            res.evaluate(X_r, w_r, p)            # the first call sets up buffers
+            ts = []
+            for _ in range(3):
+                t0 = now()
+                res.evaluate(X_r, w_r, p)
+                ts.append(now() - t0)
+            one = float(np.median(ts))
+            n_exp = rows[-1]["rj_trace"] if rows and rows[-1]["model"] == model and \
+                rows[-1].get("rj_trace") else 250
+            est = 2.5 * n_exp * one             # R+J ~ 40 % of a trace (section 1)
+            row["rj_s"] = one
+            if est > args.trace_budget:
+                row.update(status=f"not run (~{est:.0f} s estimated > budget)", start="-")
+                rows.append(row)
+                print(f"  [{model} Nh={nh}] trace skipped: ~{est:.0f} s estimated", flush=True)
+                continue
+            r = start_and_trace(res, p, F_RANGE, opts, prev, args.repeats_nh)
+            br = r.pop("branch")
+            pk = r.pop("peak")
+            row.update(r)
+            if br.n_points:
+                prev = (res.layout, br.X[0], pk.X if pk is not None else br.X[-1])
+                X_r, w_r = prev[2], (pk.omega if pk is not None else br.omega[-1])
+            # R+J per evaluation, timed at this Nh's peak (median)
+            row["rj_s"] = median_time(lambda: res.evaluate(X_r, w_r, p), repeats=args.rate_repeats,
+                                      min_time=0.1, max_number=200)
+            # stability: a few points, if affordable (predicted ~ unknowns^3 from the largest
+            # case timed so far: the dense Hill eigenproblem)
+            if br.n_points and not args.no_stability:
+                pred = float("nan") if stab_ref is None else stab_ref[1] * (res.nx / stab_ref[0]) ** 3
+                sp, k, note = stability_points(res, p, br, args.stab_points, pred, args.stab_budget)
+                row.update(stab_pt_s=sp, stab_n=k, stab_note=note)
+                if k:
+                    stab_ref = (res.nx, sp) if stab_ref is None or res.nx >= stab_ref[0] else stab_ref
+                    row["stab_est_s"] = sp * br.n_points
+                    row["stab_ratio"] = row["stab_est_s"] / row["trace_s"]
+            row["tp_s"] = row["trace_s"] + row["peak_s"]
+            rows.append(row)
+            print(f"  [{model} Nh={nh} Nt={nt}] {row['status']}: trace {fmt_t(row['trace_s'])}, "
+                  f"peak {fmt_t(row['peak_s'])}, {row['points']} points, start {row['start']}",
+                  flush=True)
+    cols = [("model", "model", "{}"), ("nh", "Nh", "{}"), ("nt", "Nt", "{}"),
+            ("nx", "unknowns", "{}"), ("mode", "eval", "{}"), ("build_s", "build", fmt_t),
+            ("compile_s", "compile(fresh)", fmt_t), ("cached_s", "compile(cached)", fmt_t),
+            ("rj_s", "R+J/eval", fmt_t), ("start", "start", "{}"),
+            ("points", "points", "{}"), ("newton", "Newton", "{}"),
+            ("lin_trace", "factoris.", "{}"), ("rj_trace", "R+J trace", "{}"),
+            ("rj_peak", "R+J peak", "{}"), ("trace_s", "trace", fmt_t), ("peak_s", "peak", fmt_t),
+            ("tp_s", "trace+peak", fmt_t), ("rj_share", "R+J share", "{:.0%}"),
+            ("stab_pt_s", "stab/point", fmt_t), ("stab_est_s", "stab (est.)", fmt_t),
+            ("stab_ratio", "stab/trace", "{:.1f}"),
+            ("peak_amp_m", "peak (mm)", lambda v: f"{1e3 * v:.6f}" if v == v else "-"),
+            ("peak_hz", "peak Hz", "{:.4f}"), ("status", "status", "{}")]
+    table(rows, cols, title="\n  (R+J/eval: evaluate() timed at the refined peak (median; one call at "
+          "the previous Nh's peak where not traced); "
+          "stab (est.) = stab/point x points, the stability record timed at a few points; "
+          "trace and peak: median of the runs)")
+    for r in rows:
+        if r.get("stab_note"):
+            print(f"  [{r['model']} Nh={r['nh']}] stability: {r['stab_note']}")
+        if r.get("start_fail_s", float("nan")) == r.get("start_fail_s", 0.0) and r.get("start", "default") != "default":
+            print(f"  [{r['model']} Nh={r['nh']}] the default start failed "
+                  f"({fmt_t(r['start_fail_s'])}); traced {r['start']} (harmonics.transfer)")
+    slopes = {}
+    for model in ("cyclic", "full"):
+        mr = [r for r in rows if r["model"] == model]
+        x = [r["nh"] for r in mr]
+        for key, what in (("rj_s", "R+J/eval"), ("trace_s", "trace"), ("peak_s", "peak"),
+                          ("tp_s", "trace+peak"), ("build_s", "build"), ("cached_s", "compile(cached)"),
+                          ("compile_s", "compile(fresh)"), ("stab_pt_s", "stab/point")):
+            slopes[f"{model} {what}"] = _fit_exponent(x, [r.get(key, float("nan")) for r in mr])
+    print("\n  cost exponents in Nh (log-log least squares over the table, time ~ Nh^e; n/a: "
+          "fewer than 2 measured entries):")
+    for model in ("cyclic", "full"):
+        print(f"    {model:6s} " + ", ".join(
+            f"{k.split(' ', 1)[1]} {v:.2f}" if v == v else f"{k.split(' ', 1)[1]} n/a"
+            for k, v in slopes.items() if k.startswith(model)))
+    # the agreement of the models (same Nt multiple of 30) and the accuracy of Nt = 4(Nh+1)
+    pk = {(r["model"], r["nh"]): r.get("peak_amp_m", float("nan")) for r in rows}
+    for nh in args.nh_table:
+        a, b = pk.get(("full", nh), float("nan")), pk.get(("cyclic", nh), float("nan"))
+        if a == a and b == b:
+            print(f"  Nh = {nh}: full vs cyclic peak {abs(a - b) / b:.1e} relative")
+    nt_rows = section_coarse_nt(args, rows)
+    peers = section_nh_peers(args, rows)
+    write_csv(out / "nh_cost.csv", [{k: v for k, v in r.items()} for r in rows])
+    print(f"  wrote {out / 'nh_cost.csv'}")
+    return rows, slopes, nt_rows, peers
+
+
+def section_coarse_nt(args, rows):
+    """Accuracy of the coarse Nt = 4(Nh+1) (multiple of 30): cyclic peak against the table's."""
+    print("\n  accuracy of the coarse Nt = 4(Nh+1), rounded up to a multiple of 30 (cyclic model, "
+          "VM; relative to the peak at the table's Nt):")
+    out = []
+    ref = {r["nh"]: r for r in rows if r["model"] == "cyclic" and r.get("points")}
+    sysm = disk().system("cyclic")
+    p = sysm.p()
+    prev = None
+    for nh in args.nh_table:
+        if nh not in ref:
+            continue
+        nt = coarse_nt(nh)
+        res = ch.HBMResidual(sysm, nh=nh, nt=nt)
+        r = start_and_trace(res, p, F_RANGE, OPTS, prev, 1)
+        br = r.pop("branch")
+        pk = r.pop("peak")
+        if br.n_points:
+            prev = (res.layout, br.X[0], pk.X)
+        a = r["peak_amp_m"]
+        row = dict(nh=nh, nt=nt, nt_ref=ref[nh]["nt"], peak_amp_m=a, peak_ref_m=ref[nh]["peak_amp_m"],
+                   rel=a / ref[nh]["peak_amp_m"] - 1 if a == a else float("nan"),
+                   dhz=r["peak_hz"] - ref[nh]["peak_hz"], trace_s=r["trace_s"], status=r["status"])
+        out.append(row)
+    table(out, [("nh", "Nh", "{}"), ("nt", "Nt coarse", "{}"), ("nt_ref", "Nt table", "{}"),
+                ("peak_amp_m", "peak (mm)", lambda v: f"{1e3 * v:.6f}" if v == v else "-"),
+                ("rel", "vs table", "{:+.2e}"), ("dhz", "dHz", "{:+.4f}"),
+                ("trace_s", "trace", fmt_t), ("status", "status", "{}")])
+    return out
+
+
+def section_nh_peers(args, rows):
+    """The peers along the Nh table: the plain-numpy (NLvib-style) AFT of one contact against
+    casadi_hbm's contact_forces per contact, and pyHarm's R+J where it is installed."""
+    print("\n  peers per Nh: one contact, F and dF/dr (cyclic model's contact at its peak):"
+          " plain numpy (NLvib-style AFT, Python loop over the samples) vs casadi_hbm")
+    sysm = disk().system("cyclic")
+    p = sysm.p()
+    out = []
+    peaks = {r["nh"]: r for r in rows if r["model"] == "cyclic"}
+    for nh in args.nh_table:
+        nt = auto_nt(nh)[0]
+        res = ch.HBMResidual(sysm, nh=nh, nt=nt)
+        lay = res.layout
+        X = res.linear_solution(2 * np.pi * 550.4, p)
+        rcs = (res.Bh @ X).reshape(len(sysm.contacts), lay.ncoef)
+        qv = sysm.contact_law_values(p, 0)
+        kx, mu, n0, a0, ph = (float(v) for v in qv)
+        F_ref, dF_ref = res.contact_forces(rcs, p)
+        F_np, dF_np = numpy_aft(rcs[0], kx, mu, n0, a0, ph, lay, periods=res.periods)
+        err = max(np.max(np.abs(F_np - F_ref[0])) / np.max(np.abs(F_ref[0])),
+                  np.max(np.abs(dF_np - dF_ref[0])) / np.max(np.abs(dF_ref[0])))
+        t_np = median_time(lambda: numpy_aft(rcs[0], kx, mu, n0, a0, ph, lay, periods=res.periods),
+                           repeats=3, min_time=0.05, max_number=50)
+        t_vm = median_time(lambda: res.contact_forces(rcs, p), repeats=3, min_time=0.05,
+                           max_number=200)
+        row = dict(nh=nh, nt=nt, numpy_s=t_np, vm_s=t_vm, ratio=t_np / t_vm, err=err)
+        r = peaks.get(nh)
+        if r and r.get("rj_trace"):
+            row["numpy_trace_est_s"] = t_np * r["rj_trace"] * N_SECTORS
+        out.append(row)
+    table(out, [("nh", "Nh", "{}"), ("nt", "Nt", "{}"), ("numpy_s", "numpy AFT", fmt_t),
+                ("vm_s", "contact_forces VM", fmt_t), ("ratio", "numpy/VM", "{:.1f}"),
+                ("err", "numpy vs ours", "{:.1e}"),
+                ("numpy_trace_est_s", "numpy: 30 contacts x R+J of a trace (est.)", fmt_t)])
+    print("  (the last column: the plain-numpy AFT alone for 30 contacts times the cyclic trace's R+J "
+          "count -- a lower bound of an NLvib-style full-model trace, its linear algebra left out)")
+    name, mod, err = _import_pyharm()
+    if mod is None:
+        print(f"  pyHarm: not installed ({err}); no pyHarm column")
+    elif args.no_pyharm:
+        print("  pyHarm: --no-pyharm, skipped")
+    else:
+        for row in out:
+            if row["nh"] > args.pyharm_max_nh:
+                print(f"  pyHarm Nh = {row['nh']}: not run (> --pyharm-max-nh {args.pyharm_max_nh})")
+                continue
+            res_, err_, wall, to = run_child(["--_child", "pyharm", "--_child-pyharm-solutions", "0",
+                                              "--_child-nh", str(row["nh"]),
+                                              "--_child-nt", str(row["nt"])],
+                                             timeout=args.pyharm_timeout)
+            if res_ is None or "error" in res_ or "rj_s" not in res_:
+                print(f"  pyHarm Nh = {row['nh']}: failed ({'timeout' if to else 'error'}): "
+                      f"{res_ or err_}")
+                continue
+            row["pyharm_rj_s"] = res_["rj_s"]
+            ours = [r for r in rows if r["model"] == "full" and r["nh"] == row["nh"]]
+            if ours:
+                row["pyharm_ratio"] = res_["rj_s"] / ours[0]["rj_s"]
+            print(f"  pyHarm Nh = {row['nh']}, Nt = {row['nt']}: full-model R+J {fmt_t(res_['rj_s'])}"
+                  + (f", {row['pyharm_ratio']:.0f}x casadi_hbm's ({ours[0]['mode']})" if ours else ""))
+    return out
+
+
+def _cli_json(argv, timeout, cwd):
+    """Run the installed ``casadi-hbm`` with ``argv`` (+ --json): (dict or None, exit status,
+    wall s, last stderr line)."""
+    exe = shutil.which("casadi-hbm")
+    if exe is None:
+        return None, None, float("nan"), "the casadi-hbm console script is not installed"
+    t0 = now()
+    try:
+        proc = subprocess.run([exe, *argv, "--json"], capture_output=True, text=True,
+                              timeout=timeout, cwd=cwd, env=dict(os.environ))
+    except subprocess.TimeoutExpired:
+        return None, None, now() - t0, f"timeout after {timeout:.0f} s"
+    last = None
+    for line in proc.stdout.splitlines():
+        if line.strip().startswith("{"):
+            try:
+                last = json.loads(line)
+            except json.JSONDecodeError:
+                pass
+    tail = (proc.stderr.strip().splitlines() or [""])[-1]
+    return last, proc.returncode, now() - t0, tail
+
+
+def _target_row(name, measured, target, what, note=""):
+    ok = measured == measured and measured <= target
+    return dict(target=name, measured=measured, limit=target, what=what,
+                verdict=("met" if ok else "not met") if measured == measured else NA, note=note)
+
+
+def _trace_peak_target(sysm, nh, nt, cache_dir, repeats, prev_nh=None):
+    """trace + peak of one target configuration as ``frf`` runs it (the library's compile
+    rule, condense="auto"), after the build and a cached compile: (dict, note).  The start as
+    the Nh table's (the library's own, else transferred from a trace at ``prev_nh``)."""
+    res, build, fresh, cached, mode = build_timed(sysm, nh, nt, "auto", cache_dir)
+    p = sysm.p()
+    opts = ch.ContinuationOptions(progress=False)
+    note = ""
+
+    def prev():             # only if the library's own start fails
+        lo = ch.HBMResidual(sysm, nh=prev_nh, nt=auto_nt(prev_nh)[0])
+        b0 = ch.trace_frf(lo, p, F_RANGE[0], F_RANGE[0] + 0.5, options=opts)
+        return (lo.layout, b0.X[0], b0.X[0]) if b0.n_points else None
+    r = start_and_trace(res, p, F_RANGE, opts, prev if prev_nh else None, repeats)
+    br = r.pop("branch")
+    r.pop("peak")
+    r.update(build_s=build, compile_s=fresh, cached_s=cached, mode=mode, nx=res.nx,
+             condensed=bool(br.meta.get("condensed", False)), tp_s=r["trace_s"] + r["peak_s"])
+    if r["start"] != "default":
+        note = (f"default start failed ({fmt_t(r['start_fail_s'])}, not counted); started "
+                f"{r['start']}")
+    return r, note, res, br
+
+
+def section_targets(args, cache_dir):
+    """The five targets of issue 14, measured against their limits."""
+    print("\n" + "=" * 100)
+    print(f"TARGETS of issue 14 (N0 = {N0:g} N, {F_RANGE[0]:g}-{F_RANGE[1]:g} Hz; as `casadi-hbm frf` runs: "
+          f"compile='auto', condense='auto'; median of {args.repeats_targets} run(s); load average "
+          f"{', '.join(f'{v:.1f}' for v in os.getloadavg())})")
+    print("=" * 100)
+    rows, detail = [], []
+    runs = {}
+
+    def show(tag, r, note):
+        detail.append(dict(case=tag, **{k: r.get(k) for k in (
+            "nx", "mode", "condensed", "build_s", "compile_s", "cached_s", "start", "points", "newton",
+            "rj_trace", "rj_peak", "trace_s", "peak_s", "tp_s", "peak_amp_m", "peak_hz", "status")}))
+        print(f"  [{tag}] {r['status']}: trace {fmt_t(r['trace_s'])} + peak {fmt_t(r['peak_s'])} = "
+              f"{fmt_t(r['tp_s'])} ({r['runs']} run(s)); build {fmt_t(r['build_s'])}, compile "
+              f"fresh {fmt_t(r['compile_s'])} / cached {fmt_t(r['cached_s'])}; {r['points']} points"
+              + (f"; {note}" if note else ""), flush=True)
+
+    # T1: cyclic, Nh = 31, Nt = 1024
+    cyc = disk().system("cyclic")
+    r, note, _, _ = _trace_peak_target(cyc, 31, 1024, cache_dir, args.repeats_targets, prev_nh=15)
+    show("cyclic Nh=31 Nt=1024", r, note)
+    ok = r["status"] == "completed"
+    rows.append(_target_row("cyclic Nh=31 Nt=1024 trace+peak", r["tp_s"] if ok else float("nan"), 1.0,
+                            "s after build", note if ok else f"trace {r['status']}"))
+    # T2: full, Nh = 7, Nt = 256, after build and cached compile
+    full = disk().system("full")
+    r, note, res7, br7 = _trace_peak_target(full, 7, 256, cache_dir, args.repeats_targets)
+    show("full Nh=7 Nt=256", r, note)
+    runs["full7"] = r
+    rows.append(_target_row("full Nh=7 Nt=256 trace+peak", r["tp_s"], 0.4,
+                            "s after build + cached compile", note))
+    # T3: full Nh = 31, Nt = 1024, tuned and mistuned
+    for tag, d in (("tuned", disk()), ("mistuned 2 %, seed 3",
+                                       ch.BladedDisk.mistuned(level=0.02, seed=3, n0=N0))):
+        if args.skip_full31:
+            rows.append(_target_row(f"full Nh=31 Nt=1024 {tag} trace+peak", float("nan"), 30.0,
+                                    "s", "--skip-full31"))
+            continue
+        r, note, _, _ = _trace_peak_target(d.system("full"), 31, 1024, cache_dir, 1, prev_nh=15)
+        show(f"full Nh=31 Nt=1024 {tag}", r, note)
+        ok = r["status"] == "completed"
+        rows.append(_target_row(f"full Nh=31 Nt=1024 {tag} trace+peak",
+                                r["tp_s"] if ok else float("nan"), 30.0, "s (build "
+                                f"{fmt_t(r['build_s'])}, compile {fmt_t(r['compile_s'])} apart)",
+                                note if ok else f"trace {r['status']}"))
+    # T4: --nh auto on the cyclic model at 1100 N vs one trace at the set it selects
+    rows.append(target_nh_auto(args))
+    # T5: stability along the full-model trace (Nh = 7, Nt = 256) vs the trace
+    rows.append(target_stability(args, res7, br7, runs["full7"]))
+    table(detail, [("case", "case", "{}"), ("nx", "unknowns", "{}"), ("mode", "eval", "{}"),
+                   ("condensed", "condensed", "{}"), ("build_s", "build", fmt_t),
+                   ("compile_s", "compile(fresh)", fmt_t), ("cached_s", "compile(cached)", fmt_t),
+                   ("start", "start", "{}"), ("points", "points", "{}"), ("newton", "Newton", "{}"),
+                   ("rj_trace", "R+J trace", "{}"), ("rj_peak", "R+J peak", "{}"),
+                   ("trace_s", "trace", fmt_t), ("peak_s", "peak", fmt_t), ("tp_s", "trace+peak", fmt_t),
+                   ("peak_amp_m", "peak (mm)", lambda v: f"{1e3 * v:.6f}" if v == v else "-"),
+                   ("peak_hz", "peak Hz", "{:.4f}"), ("status", "status", "{}")], title="")
+    print()
+    table(rows, [("target", "target", "{}"), ("measured", "measured", "{:.3g}"),
+                 ("limit", "limit", "{:g}"), ("what", "unit", "{}"), ("verdict", "verdict", "{}"),
+                 ("note", "note", "{}")], title="  measured vs target:")
+    return rows, detail
+
+
+def target_nh_auto(args):
+    """`casadi-hbm frf --nh auto` (cyclic, 1100 N) against `frf` at the Nh and Nt it reports."""
+    name = "frf --nh auto (cyclic) / one trace at its set"
+    with tempfile.TemporaryDirectory(prefix="casadi_hbm_bench_cli_") as tmp:
+        a, rc, wall_a, tail = _cli_json(["frf", "--nh", "auto"], args.cli_timeout, tmp)
+        if a is None or rc not in (0, 1):
+            return _target_row(name, float("nan"), 3.0, "x", f"{NA}: exit {rc}, {tail}")
+        nh, nt = a.get("nh"), a.get("nt")
+        if not isinstance(nh, int):
+            return _target_row(name, float("nan"), 3.0, "x", f"{NA}: --json nh = {nh!r}")
+        fixed = ["frf", "--nh", str(nh)] + (["--nt", str(nt)] if isinstance(nt, int) else [])
+        ws_a, ws_f = [a["wall_s"]], []
+        for i in range(args.repeats_targets):
+            b, rcb, _, tailb = _cli_json(fixed, args.cli_timeout, tmp)
+            if b is None:
+                return _target_row(name, float("nan"), 3.0, "x", f"fixed run failed: {tailb}")
+            ws_f.append(b["wall_s"])
+            if i + 1 < args.repeats_targets:
+                a2, _, _, _ = _cli_json(["frf", "--nh", "auto"], args.cli_timeout, tmp)
+                if a2 is not None:
+                    ws_a.append(a2["wall_s"])
+    ta, tf = float(np.median(ws_a)), float(np.median(ws_f))
+    est = a.get("truncation_error_est")
+    print(f"  [--nh auto] picks Nh = {nh}, Nt = {nt}" + (f", truncation_error_est {est:.2e}"
+                                                        if isinstance(est, float) else "")
+          + f", peak {1e3 * a['peak_amp_m']:.6f} mm; wall_s {ta:.2f} s vs {tf:.2f} s at "
+          f"{' '.join(fixed[1:])} (--json wall_s: build + trace + peak)")
+    return _target_row(name, ta / tf, 3.0, "x", f"Nh = {nh}, Nt = {nt}: {ta:.2f} s / {tf:.2f} s")
+
+
+def target_stability(args, res, br, run):
+    """Stability along the full-model trace (Nh = 7, Nt = 256) against the trace: the trace
+    with the stability record when it is affordable, else the record timed at a few points
+    times the points (an estimate, so marked)."""
+    name = "full Nh=7: stability along the trace / the trace"
+    p = res.system.p()
+    opts = ch.ContinuationOptions(progress=False)
+    sp, k, note = stability_points(res, p, br, args.stab_points, float("nan"), args.stab_budget)
+    if not k:
+        return _target_row(name, float("nan"), 3.0, "x", note)
+    est = sp * br.n_points
+    print(f"  [stability] {fmt_t(sp)} per point ({k} points timed) x {br.n_points} points = "
+          f"{fmt_t(est)} vs trace {fmt_t(run['trace_s'])}", flush=True)
+    if est > args.trace_budget:
+        return _target_row(name, est / run["trace_s"], 3.0, "x",
+                           f"estimate: {fmt_t(sp)}/point x {br.n_points} points (a trace with "
+                           f"it would take ~{est:.0f} s > budget)")
+    recs = default_records(res) + [ch.stability_record(res)]
+    t0 = now()
+    bs = ch.trace_frf(res, p, *F_RANGE, options=opts, records=recs)
+    ts = now() - t0
+    return _target_row(name, (ts - run["trace_s"]) / run["trace_s"], 3.0, "x",
+                       f"trace with the stability record {fmt_t(ts)} vs {fmt_t(run['trace_s'])} "
+                       f"({bs.n_points} points, {bs.status})")
+
+
 _RATE = {}
 
 
@@ -1125,6 +1659,34 @@ def main(argv=None):
                          "residual/Jacobian timing only); its full range takes > 20 min")
     ap.add_argument("--pyharm-timeout", type=float, default=400.0,
                     help="seconds allowed to the pyHarm child process")
+    ap.add_argument("--targets", action="store_true",
+                    help="measure the five targets of issue 14 (measured vs target) and nothing else")
+    ap.add_argument("--nh-cost", action="store_true",
+                    help="section 6 only: the cost table against Nh (cyclic and full model)")
+    ap.add_argument("--nh-table", default=None,
+                    help="comma-separated Nh of section 6 (default 7,15,31,63; --quick 7,15)")
+    ap.add_argument("--no-nh-cost", action="store_true", help="skip section 6")
+    ap.add_argument("--trace-budget", type=float, default=None,
+                    help="section 6 and the stability target: a trace estimated to take longer (s) "
+                         "is not run (default 300; --quick 20)")
+    ap.add_argument("--stab-budget", type=float, default=None,
+                    help="stability: a point predicted to take longer (s) is not timed "
+                         "(default 30; --quick 3)")
+    ap.add_argument("--stab-points", type=int, default=3,
+                    help="stability: points timed per branch (default 3)")
+    ap.add_argument("--no-stability", action="store_true", help="section 6 without stability")
+    ap.add_argument("--compile-cache", default=None, metavar="DIR",
+                    help="compile into DIR and keep it (default: a fresh temporary directory, "
+                         "deleted at the end; with DIR a second run measures cached compiles)")
+    ap.add_argument("--repeats", type=int, default=None, dest="repeats_nh",
+                    help="repeats of each trace + peak in section 6 and the targets (default 3; "
+                         "--quick 1); a run longer than 20 s is not repeated")
+    ap.add_argument("--skip-full31", action="store_true",
+                    help="--targets: leave out the full-model Nh = 31 targets")
+    ap.add_argument("--cli-timeout", type=float, default=600.0,
+                    help="--targets: seconds allowed to each casadi-hbm run (--nh auto target)")
+    ap.add_argument("--pyharm-max-nh", type=int, default=15,
+                    help="section 6: largest Nh at which pyHarm's R+J is timed (if installed)")
     ap.add_argument("--_child", dest="child", choices=("memory", "pyharm"), help=argparse.SUPPRESS)
     ap.add_argument("--_child-tracemalloc", dest="child_tracemalloc", action="store_true",
                     help=argparse.SUPPRESS)
@@ -1133,6 +1695,8 @@ def main(argv=None):
     ap.add_argument("--_child-x", dest="child_x", default=None, help=argparse.SUPPRESS)
     ap.add_argument("--_child-pyharm-solutions", dest="child_pyharm_solutions", type=int, default=0,
                     help=argparse.SUPPRESS)
+    ap.add_argument("--_child-nh", dest="child_nh", type=int, default=NH, help=argparse.SUPPRESS)
+    ap.add_argument("--_child-nt", dest="child_nt", type=int, default=NT, help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     if args.child == "memory":
         return child_memory(args)
@@ -1148,6 +1712,22 @@ def main(argv=None):
         args.sector_list = (10, 30, 60, 120)
     if args.pyharm_solutions is None:
         args.pyharm_solutions = 0 if args.quick else 4
+    if args.nh_table is None:
+        args.nh_table = (7, 15) if args.quick else NH_TABLE
+    else:
+        try:
+            args.nh_table = tuple(int(v) for v in args.nh_table.split(","))
+        except ValueError:
+            ap.error(f"--nh-table must be comma-separated integers, got {args.nh_table!r}")
+        if not args.nh_table or any(v < 1 or v > 200 for v in args.nh_table):
+            ap.error("--nh-table: every Nh must be in [1, 200]")
+    if args.trace_budget is None:
+        args.trace_budget = 20.0 if args.quick else 300.0
+    if args.stab_budget is None:
+        args.stab_budget = 3.0 if args.quick else 30.0
+    if args.repeats_nh is None:
+        args.repeats_nh = 1 if args.quick else 3
+    args.repeats_targets = args.repeats_nh
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     t_all = now()
@@ -1160,7 +1740,32 @@ def main(argv=None):
     print("BLAS threads: " + ", ".join(f"{k}={os.environ.get(k, 'unset')}" for k in (
         "OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS")) + _blas_info())
     summary = {"args": {k: v for k, v in vars(args).items() if not k.startswith("_")}}
-    cache_dir = tempfile.mkdtemp(prefix="casadi_hbm_bench_cache_")
+    if args.compile_cache:
+        cache_dir = str(Path(args.compile_cache).resolve())
+        Path(cache_dir).mkdir(parents=True, exist_ok=True)
+    else:
+        cache_dir = tempfile.mkdtemp(prefix="casadi_hbm_bench_cache_")
+    if args.targets or args.nh_cost:
+        try:
+            if args.nh_cost:
+                nh_rows6, slopes6, nt6, peers6 = section_nh_cost(args, cache_dir, out)
+                summary.update(nh_cost=nh_rows6, nh_cost_exponents=slopes6, coarse_nt=nt6,
+                               nh_peers=peers6)
+            if args.targets:
+                trows, tdet = section_targets(args, cache_dir)
+                summary.update(targets=trows, targets_detail=tdet)
+        finally:
+            if not args.compile_cache:
+                shutil.rmtree(cache_dir, ignore_errors=True)
+        wall = now() - t_all
+        print(f"\nwall time of the benchmark: {wall:.0f} s; load average now "
+              f"{', '.join(f'{v:.1f}' for v in os.getloadavg())}")
+        summary["wall_s"] = wall
+        name = "targets.json" if args.targets and not args.nh_cost else "summary.json"
+        with open(out / name, "w") as fh:
+            json.dump(summary, fh, indent=1, default=lambda o: o.tolist() if hasattr(o, "tolist") else str(o))
+        print(f"wrote {out / name}")
+        return 0
     try:
         frf_rows, keep, r1 = section_frf(args, cache_dir)
         cond_rows, r1b = section_condense(args, keep, cache_dir)
@@ -1171,8 +1776,10 @@ def main(argv=None):
         nh_rows, nt_rows, sec_rows, slopes = section_scaling(args, keep, cache_dir, out)
         mem = section_memory(args, cache_dir)
         ph = section_pyharm(args, frf_rows, keep, out)
+        nh6 = None if args.no_nh_cost else section_nh_cost(args, cache_dir, out)
     finally:
-        shutil.rmtree(cache_dir, ignore_errors=True)
+        if not args.compile_cache:
+            shutil.rmtree(cache_dir, ignore_errors=True)
     print("\n" + "=" * 100)
     print("RATIOS (same run)")
     for k, v in {**r1, **r2}.items():
@@ -1183,6 +1790,8 @@ def main(argv=None):
     summary.update(frf=frf_rows, condense=cond_rows, rates=rate_rows, one_contact=crow, check=chk, ratios={**r1, **r2},
                    scaling_nh=nh_rows, scaling_nt=nt_rows, scaling_sectors=sec_rows, slopes=slopes,
                    memory=mem, pyharm=ph, wall_s=wall)
+    if nh6 is not None:
+        summary.update(nh_cost=nh6[0], nh_cost_exponents=nh6[1], coarse_nt=nh6[2], nh_peers=nh6[3])
     with open(out / "summary.json", "w") as fh:
         json.dump(summary, fh, indent=1, default=lambda o: o.tolist() if hasattr(o, "tolist") else str(o))
     print(f"wrote {out / 'summary.json'}")
