@@ -17,11 +17,17 @@ Sections (all ratios are measured in the same run):
   4. peak memory of the full-model run (child process: ru_maxrss, and tracemalloc for Python
      allocations).
   5. pyHarm (``pyharm-os``, optional): the same full-model problem, if it is importable.
+  6. cost against Nh (Nh = 7, 15, 31, 63; Nt = auto_nt, a multiple of 30), cyclic and full model:
+     build, compile, R+J per evaluation, start, points, Newton iterations, factorisations, trace,
+     peak, stability at a few points; the cost exponents in Nh; the accuracy of Nt = 4 (Nh + 1);
+     the plain-numpy and pyHarm peers per Nh.  ``--nh-cost``: this section only.
+  targets (``--targets``): issue 14's five targets, measured vs limit.
 
 Timings are the median of several repeats (the machine is shared and noisy).
 
     python benchmarks/bench.py [--out out/bench] [--quick] [--no-compile]
                                             [--compile-scaling] [--no-pyharm]
+                                            [--nh-cost] [--targets] [--nh-table 7,15,31,63]
 """
 from __future__ import annotations
 
@@ -1125,6 +1131,24 @@ def coarse_nt(nh, multiple=NT_MULTIPLE):
 
 
 NA = "not available"
+SPARSE_STABILITY = hasattr(ch.stability, "hill_exponents")
+"""Whether the library has the sparse shift-invert Hill exponents (issue 14) or only the dense
+eigenproblem of the whole companion matrix."""
+_EIG400 = []
+
+
+def predict_stability_s(nx, ref=None):
+    """Predicted seconds of one stability evaluation with ``nx`` unknowns, for the
+    affordability guess only: the dense eigenproblem of the 2 nx companion matrix, from a random
+    400 x 400 eigvals timed here, times (2 nx / 400)^3; for the sparse method, from ``ref`` =
+    (unknowns, s) of the largest case timed so far ~ unknowns^1.5 (NaN without one: time it)."""
+    if SPARSE_STABILITY:
+        return float("nan") if ref is None else ref[1] * (nx / ref[0]) ** 1.5
+    if not _EIG400:
+        A = np.random.default_rng(0).standard_normal((400, 400))
+        _EIG400.append(median_time(lambda: np.linalg.eigvals(A), repeats=3, min_time=0.1,
+                                   max_number=5))
+    return _EIG400[0] * (2 * nx / 400) ** 3
 
 
 def _fit_exponent(x, y):
@@ -1257,10 +1281,13 @@ def section_nh_cost(args, cache_dir, out):
         prev = None
         for nh in args.nh_table:
             nt = nts[nh][0]
-            cmode = False if args.no_compile else "auto"
+            cmode = False if args.no_compile or (nh > args.compile_max_nh and not args.compile_cache) \
+                else "auto"
             res, build, fresh, cached, mode = build_timed(sysm, nh, nt, cmode, cache_dir)
             row = dict(model=model, nh=nh, nt=nt, nx=res.nx, mode=mode, build_s=build,
                        compile_s=fresh, cached_s=cached)
+            if cmode is False and not args.no_compile and compiles(sysm, "auto"):
+                row["mode"] = "VM*"
             # affordable? one R+J near resonance (the previous Nh's peak moved into this
             # layout, or the linear solution) times the R+J count of the previous Nh (or 250)
             w_r = 2 * np.pi * 550.4
@@ -1292,10 +1319,11 @@ def section_nh_cost(args, cache_dir, out):
             # R+J per evaluation, timed at this Nh's peak (median)
             row["rj_s"] = median_time(lambda: res.evaluate(X_r, w_r, p), repeats=args.rate_repeats,
                                       min_time=0.1, max_number=200)
-            # stability: a few points, if affordable (predicted ~ unknowns^3 from the largest
-            # case timed so far: the dense Hill eigenproblem)
+            # stability: a few points, if affordable (predicted from the largest case timed so
+            # far ~ unknowns^3 for the dense Hill eigenproblem, ~ unknowns^1.5 where the
+            # library has the sparse shift-invert one)
             if br.n_points and not args.no_stability:
-                pred = float("nan") if stab_ref is None else stab_ref[1] * (res.nx / stab_ref[0]) ** 3
+                pred = predict_stability_s(res.nx, stab_ref)
                 sp, k, note = stability_points(res, p, br, args.stab_points, pred, args.stab_budget)
                 row.update(stab_pt_s=sp, stab_n=k, stab_note=note)
                 if k:
@@ -1323,6 +1351,11 @@ def section_nh_cost(args, cache_dir, out):
           "the previous Nh's peak where not traced); "
           "stab (est.) = stab/point x points, the stability record timed at a few points; "
           "trace and peak: median of the runs)")
+    if any(r["mode"] == "VM*" for r in rows):
+        print(f"  VM*: the library would compile this case; its fresh compile is not affordable "
+              f"here (Nh > --compile-max-nh {args.compile_max_nh}: the unrolled march grows with "
+              f"(2Nh+1) Nt, and gcc's time faster), so it runs on the VM (--compile-cache DIR "
+              f"compiles every case, once)")
     for r in rows:
         if r.get("stab_note"):
             print(f"  [{r['model']} Nh={r['nh']}] stability: {r['stab_note']}")
@@ -1473,6 +1506,23 @@ def _cli_json(argv, timeout, cwd):
     return last, proc.returncode, now() - t0, tail
 
 
+def cpu_probe(n=2_000_000):
+    """Seconds of a pure-Python loop of ``n`` additions (median of 3): how much of one core this
+    process gets right now, printed beside the load average so that a busy machine shows."""
+    ts = []
+    for _ in range(3):
+        t0 = now()
+        k = 0
+        for i in range(n):
+            k += i
+        ts.append(now() - t0)
+    return float(np.median(ts))
+
+
+def load_now():
+    return f"{os.getloadavg()[0]:.1f}"
+
+
 def _target_row(name, measured, target, what, note=""):
     ok = measured == measured and measured <= target
     return dict(target=name, measured=measured, limit=target, what=what,
@@ -1512,11 +1562,20 @@ def section_targets(args, cache_dir):
     print("=" * 100)
     rows, detail = [], []
     runs = {}
+    probe0 = cpu_probe()
+    # the baseline of this run: the cyclic model at Nh = 7, Nt = 256 (the paper's settings)
+    ref, _, _, _ = _trace_peak_target(disk().system("cyclic"), NH, NT, cache_dir,
+                                      max(args.repeats_targets, 3))
+    print(f"  CPU probe (pure-Python loop, 2e6 additions): {probe0:.3f} s; baseline of this run: "
+          f"cyclic Nh = {NH}, Nt = {NT} trace + peak {fmt_t(ref['tp_s'])} (load {load_now()})")
 
     def show(tag, r, note):
+        r["load"] = load_now()
+        r["x_baseline"] = r["tp_s"] / ref["tp_s"]
         detail.append(dict(case=tag, **{k: r.get(k) for k in (
             "nx", "mode", "condensed", "build_s", "compile_s", "cached_s", "start", "points", "newton",
-            "rj_trace", "rj_peak", "trace_s", "peak_s", "tp_s", "peak_amp_m", "peak_hz", "status")}))
+            "rj_trace", "rj_peak", "trace_s", "peak_s", "tp_s", "x_baseline", "peak_amp_m", "peak_hz",
+            "status", "load")}))
         print(f"  [{tag}] {r['status']}: trace {fmt_t(r['trace_s'])} + peak {fmt_t(r['peak_s'])} = "
               f"{fmt_t(r['tp_s'])} ({r['runs']} run(s)); build {fmt_t(r['build_s'])}, compile "
               f"fresh {fmt_t(r['compile_s'])} / cached {fmt_t(r['cached_s'])}; {r['points']} points"
@@ -1560,8 +1619,14 @@ def section_targets(args, cache_dir):
                    ("start", "start", "{}"), ("points", "points", "{}"), ("newton", "Newton", "{}"),
                    ("rj_trace", "R+J trace", "{}"), ("rj_peak", "R+J peak", "{}"),
                    ("trace_s", "trace", fmt_t), ("peak_s", "peak", fmt_t), ("tp_s", "trace+peak", fmt_t),
+                   ("x_baseline", "x baseline", "{:.1f}"),
                    ("peak_amp_m", "peak (mm)", lambda v: f"{1e3 * v:.6f}" if v == v else "-"),
-                   ("peak_hz", "peak Hz", "{:.4f}"), ("status", "status", "{}")], title="")
+                   ("peak_hz", "peak Hz", "{:.4f}"), ("status", "status", "{}"),
+                   ("load", "load avg", "{}")],
+          title=f"\n  (x baseline: trace + peak over this run's cyclic Nh = {NH}, Nt = {NT} trace + "
+                f"peak, {fmt_t(ref['tp_s'])}; load avg: the 1-minute load average when it ended, "
+                f"{os.cpu_count()} CPUs)")
+    print(f"  CPU probe at the end: {cpu_probe():.3f} s (at the start {probe0:.3f} s)")
     print()
     table(rows, [("target", "target", "{}"), ("measured", "measured", "{:.3g}"),
                  ("limit", "limit", "{:g}"), ("what", "unit", "{}"), ("verdict", "verdict", "{}"),
@@ -1606,9 +1671,15 @@ def target_stability(args, res, br, run):
     name = "full Nh=7: stability along the trace / the trace"
     p = res.system.p()
     opts = ch.ContinuationOptions(progress=False)
-    sp, k, note = stability_points(res, p, br, args.stab_points, float("nan"), args.stab_budget)
+    pred = predict_stability_s(res.nx)
+    print(f"  [stability] {'sparse' if SPARSE_STABILITY else 'dense'} Hill exponents in this "
+          f"casadi_hbm" + (f"; predicted ~{fmt_t(pred)} per point (a random 400 x 400 eigvals "
+                           f"timed, x (2 nx / 400)^3)" if pred == pred else ""), flush=True)
+    sp, k, note = stability_points(res, p, br, args.stab_points, pred, args.stab_budget)
     if not k:
-        return _target_row(name, float("nan"), 3.0, "x", note)
+        return _target_row(name, float("nan"), 3.0, "x",
+                           f"{note} > --stab-budget {args.stab_budget:g} s: not measured; the "
+                           f"prediction is ~{pred * br.n_points / run['trace_s']:.0f}x the trace")
     est = sp * br.n_points
     print(f"  [stability] {fmt_t(sp)} per point ({k} points timed) x {br.n_points} points = "
           f"{fmt_t(est)} vs trace {fmt_t(run['trace_s'])}", flush=True)
@@ -1681,6 +1752,9 @@ def main(argv=None):
     ap.add_argument("--repeats", type=int, default=None, dest="repeats_nh",
                     help="repeats of each trace + peak in section 6 and the targets (default 3; "
                          "--quick 1); a run longer than 20 s is not repeated")
+    ap.add_argument("--compile-max-nh", type=int, default=None,
+                    help="section 6: the full model is compiled up to this Nh, above it it runs on "
+                         "the VM (default 15; --quick 0; no limit with --compile-cache)")
     ap.add_argument("--skip-full31", action="store_true",
                     help="--targets: leave out the full-model Nh = 31 targets")
     ap.add_argument("--cli-timeout", type=float, default=600.0,
@@ -1728,6 +1802,8 @@ def main(argv=None):
     if args.repeats_nh is None:
         args.repeats_nh = 1 if args.quick else 3
     args.repeats_targets = args.repeats_nh
+    if args.compile_max_nh is None:
+        args.compile_max_nh = 0 if args.quick and not args.targets else 15
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     t_all = now()
