@@ -1105,6 +1105,7 @@ def section_pyharm(args, frf_rows, keep, out_dir):
 # 6. cost that follows the work: the Nh table (Nh = 7, 15, 31, 63) and the issue's targets
 # ------------------------------------------------------------------------------------------
 NH_TABLE = (7, 15, 31, 63)
+NH_MAX = 200
 NT_MULTIPLE = N_SECTORS
 """Nt of the Nh table is a multiple of the sector count: the full and the cyclic model then
 sample the friction law at the same instants and agree to ~1e-10 (top-level README)."""
@@ -1224,6 +1225,8 @@ def start_and_trace(res, p, f_range, opts, prev, repeats, records=None):
         br, tt, tp, pk, n_pk, t_rj = timed_trace(res, p, f_range, opts, x0=x0, records=records)
     elif br.status == "start_failed":
         out["start"] = "failed"
+    elif br.meta.get("start"):          # the library's own start names how it started
+        out["start"] = f"default ({br.meta['start']})"
     tts, tps = [tt], [tp]
     for _ in range(repeats - 1):
         if tt + tp > 20.0:            # one long run is enough (the spread is small against it)
@@ -1281,8 +1284,7 @@ def section_nh_cost(args, cache_dir, out):
         prev = None
         for nh in args.nh_table:
             nt = nts[nh][0]
-            cmode = False if args.no_compile or (nh > args.compile_max_nh and not args.compile_cache) \
-                else "auto"
+            cmode = False if args.no_compile or nh > args.compile_max_nh else "auto"
             res, build, fresh, cached, mode = build_timed(sysm, nh, nt, cmode, cache_dir)
             row = dict(model=model, nh=nh, nt=nt, nx=res.nx, mode=mode, build_s=build,
                        compile_s=fresh, cached_s=cached)
@@ -1354,8 +1356,8 @@ def section_nh_cost(args, cache_dir, out):
     if any(r["mode"] == "VM*" for r in rows):
         print(f"  VM*: the library would compile this case; its fresh compile is not affordable "
               f"here (Nh > --compile-max-nh {args.compile_max_nh}: the unrolled march grows with "
-              f"(2Nh+1) Nt, and gcc's time faster), so it runs on the VM (--compile-cache DIR "
-              f"compiles every case, once)")
+              f"(2Nh+1) Nt, and gcc's time faster), so it runs on the VM (a larger --compile-max-nh "
+              f"with --compile-cache DIR compiles it once)")
     for r in rows:
         if r.get("stab_note"):
             print(f"  [{r['model']} Nh={r['nh']}] stability: {r['stab_note']}")
@@ -1529,11 +1531,17 @@ def _target_row(name, measured, target, what, note=""):
                 verdict=("met" if ok else "not met") if measured == measured else NA, note=note)
 
 
-def _trace_peak_target(sysm, nh, nt, cache_dir, repeats, prev_nh=None):
+def _trace_peak_target(sysm, nh, nt, cache_dir, repeats, prev_nh=None, compile_max_nh=NH_MAX):
     """trace + peak of one target configuration as ``frf`` runs it (the library's compile
     rule, condense="auto"), after the build and a cached compile: (dict, note).  The start as
-    the Nh table's (the library's own, else transferred from a trace at ``prev_nh``)."""
-    res, build, fresh, cached, mode = build_timed(sysm, nh, nt, "auto", cache_dir)
+    the Nh table's (the library's own, else transferred from a trace at ``prev_nh``).  Above
+    ``compile_max_nh`` the case runs on the VM (mode "VM*": its fresh compile not affordable)."""
+    from casadi_hbm.residual_cache import compiles
+    vm_star = nh > compile_max_nh and compiles(sysm, "auto")
+    res, build, fresh, cached, mode = build_timed(sysm, nh, nt, False if vm_star else "auto",
+                                                  cache_dir)
+    if vm_star:
+        mode = "VM*"
     p = sysm.p()
     opts = ch.ContinuationOptions(progress=False)
     note = ""
@@ -1602,7 +1610,11 @@ def section_targets(args, cache_dir):
             rows.append(_target_row(f"full Nh=31 Nt=1024 {tag} trace+peak", float("nan"), 30.0,
                                     "s", "--skip-full31"))
             continue
-        r, note, _, _ = _trace_peak_target(d.system("full"), 31, 1024, cache_dir, 1, prev_nh=15)
+        r, note, _, _ = _trace_peak_target(d.system("full"), 31, 1024, cache_dir, 1, prev_nh=15,
+                                           compile_max_nh=args.compile_max_nh)
+        if r["mode"] == "VM*":
+            note = (note + "; " if note else "") + (f"on the VM: its fresh compile is not affordable "
+                                                    f"here (Nh > --compile-max-nh {args.compile_max_nh})")
         show(f"full Nh=31 Nt=1024 {tag}", r, note)
         ok = r["status"] == "completed"
         rows.append(_target_row(f"full Nh=31 Nt=1024 {tag} trace+peak",
@@ -1754,7 +1766,7 @@ def main(argv=None):
                          "--quick 1); a run longer than 20 s is not repeated")
     ap.add_argument("--compile-max-nh", type=int, default=None,
                     help="section 6: the full model is compiled up to this Nh, above it it runs on "
-                         "the VM (default 15; --quick 0; no limit with --compile-cache)")
+                         "the VM (default 15; --quick 0)")
     ap.add_argument("--skip-full31", action="store_true",
                     help="--targets: leave out the full-model Nh = 31 targets")
     ap.add_argument("--cli-timeout", type=float, default=600.0,
