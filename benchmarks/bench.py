@@ -1361,7 +1361,7 @@ def section_nh_cost(args, cache_dir, out):
     for r in rows:
         if r.get("stab_note"):
             print(f"  [{r['model']} Nh={r['nh']}] stability: {r['stab_note']}")
-        if r.get("start_fail_s", float("nan")) == r.get("start_fail_s", 0.0) and r.get("start", "default") != "default":
+        if r.get("start_fail_s", float("nan")) == r.get("start_fail_s", float("nan")):
             print(f"  [{r['model']} Nh={r['nh']}] the default start failed "
                   f"({fmt_t(r['start_fail_s'])}); traced {r['start']} (harmonics.transfer)")
     slopes = {}
@@ -1555,7 +1555,7 @@ def _trace_peak_target(sysm, nh, nt, cache_dir, repeats, prev_nh=None, compile_m
     r.pop("peak")
     r.update(build_s=build, compile_s=fresh, cached_s=cached, mode=mode, nx=res.nx,
              condensed=bool(br.meta.get("condensed", False)), tp_s=r["trace_s"] + r["peak_s"])
-    if r["start"] != "default":
+    if r["start_fail_s"] == r["start_fail_s"]:
         note = (f"default start failed ({fmt_t(r['start_fail_s'])}, not counted); started "
                 f"{r['start']}")
     return r, note, res, br

@@ -18,6 +18,7 @@ def test_bench_nh_cost_section_quick(tmp_path):
     env = dict(os.environ, OPENBLAS_NUM_THREADS="1")
     proc = subprocess.run([sys.executable, "-W", "error", str(ROOT / "benchmarks" / "bench.py"),
                            "--nh-cost", "--quick", "--nh-table", "1,3", "--no-pyharm",
+                           "--trace-budget", "1e9",
                            "--out", str(tmp_path / "bench")],
                           capture_output=True, text=True, timeout=900, cwd=tmp_path, env=env)
     assert proc.returncode == 0, proc.stderr[-2000:]
