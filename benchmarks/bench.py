@@ -1656,10 +1656,18 @@ def target_nh_auto(args):
         nh, nt = a.get("nh"), a.get("nt")
         if not isinstance(nh, int):
             return _target_row(name, float("nan"), 3.0, "x", f"{NA}: --json nh = {nh!r}")
-        fixed = ["frf", "--nh", str(nh)] + (["--nt", str(nt)] if isinstance(nt, int) else [])
+        hs = a.get("harmonics")
+        if isinstance(hs, list) and hs != list(range(nh + 1)):
+            print(f"  [--nh auto] its set {hs} is not 0..{nh}: the fixed run keeps 0..{nh}")
+        # the single trace at that set: without the truncation estimate (the part --nh auto adds)
+        fixed = ["frf", "--nh", str(nh)] + (["--nt", str(nt)] if isinstance(nt, int) else []) \
+            + ["--no-estimate"]
         ws_a, ws_f = [a["wall_s"]], []
         for i in range(args.repeats_targets):
             b, rcb, _, tailb = _cli_json(fixed, args.cli_timeout, tmp)
+            if b is None and rcb == 2 and "--no-estimate" in fixed:
+                fixed.remove("--no-estimate")       # a frf that has no estimate to leave out
+                b, rcb, _, tailb = _cli_json(fixed, args.cli_timeout, tmp)
             if b is None:
                 return _target_row(name, float("nan"), 3.0, "x", f"fixed run failed: {tailb}")
             ws_f.append(b["wall_s"])
@@ -1747,7 +1755,7 @@ def main(argv=None):
     ap.add_argument("--nh-cost", action="store_true",
                     help="section 6 only: the cost table against Nh (cyclic and full model)")
     ap.add_argument("--nh-table", default=None,
-                    help="comma-separated Nh of section 6 (default 7,15,31,63; --quick 7,15)")
+                    help="comma-separated Nh of section 6 (default 7,15,31,63; --quick 3,7)")
     ap.add_argument("--no-nh-cost", action="store_true", help="skip section 6")
     ap.add_argument("--trace-budget", type=float, default=None,
                     help="section 6 and the stability target: a trace estimated to take longer (s) "
@@ -1799,7 +1807,7 @@ def main(argv=None):
     if args.pyharm_solutions is None:
         args.pyharm_solutions = 0 if args.quick else 4
     if args.nh_table is None:
-        args.nh_table = (7, 15) if args.quick else NH_TABLE
+        args.nh_table = (3, 7) if args.quick else NH_TABLE
     else:
         try:
             args.nh_table = tuple(int(v) for v in args.nh_table.split(","))
