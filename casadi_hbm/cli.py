@@ -29,7 +29,7 @@ from .checks import run_frf, truncation_check, verify
 from .continuation import ContinuationOptions, caused_by_interrupt
 from .harmonics import NH_MAX, NT_MAX, check_nh_nt
 from .paper import reproduce
-from .stability import folds, is_stable
+from .stability import folds, is_stable, stability_events
 from .study import CASE_FIELDS, load_grid, run_study
 from .system import check_contact_param
 
@@ -152,6 +152,10 @@ def _check_frf_args(args):
     check_contact_param("n0", args.n0, "--n0")
     check_contact_param("a0", args.a0, "--a0")
     check_real("--e0", args.e0, lo=0, lo_open=True)
+    if args.nt is None:                       # --nt auto (the default): harmonics.auto_nt
+        from .harmonics import auto_nt
+        args.nt = auto_nt(check_int("--nh", args.nh, lo=1, hi=NH_MAX),
+                          BladedDisk().nt_multiple())
     check_nh_nt(args.nh, args.nt, "--nh", "--nt")
     check_int("--max-points", args.max_points, lo=2)
     _output_file("--csv", args.csv)
@@ -220,6 +224,10 @@ def _cmd_frf(args):
     if args.stability:
         out["n_unstable"] = int((~is_stable(br)).sum())
         out["folds_hz"] = [float(br.freq_hz[i]) for i in folds(br)]
+        out["n_stability_unknown"] = int(np.isnan(br.records["max_real_floquet"]).sum()) \
+            if br.n_points else 0
+        out["stability_events"] = [e.as_dict() for e in stability_events(br)] \
+            if br.n_points else []
     if args.check and has_points:
         out.update(truncation_check(disk, args.model, res, br))
     if args.json:
@@ -237,6 +245,13 @@ def _cmd_frf(args):
                      if out["folds_hz"] else "none")
         print(f"stability (Hill's method): {out['n_unstable']} of {br.n_points} points "
               f"unstable; folds (turning points): {folds_txt}")
+        if out["n_stability_unknown"]:
+            print(f"stability: the exponents did not converge at {out['n_stability_unknown']} "
+                  "points (counted unstable)")
+        for e in out["stability_events"]:
+            where = (f"point {e['index']}" if e["kind"] == "fold"
+                     else f"between points {e['index']} and {e['index'] + 1}")
+            print(f"stability event: {e['kind']} at {e['f_hz']:.5f} Hz ({where})")
     if args.check and has_points:
         if out["check_converged"]:
             print(f"truncation check: Nh = {out['check_nh']} gives "
@@ -510,8 +525,23 @@ def build_parser() -> argparse.ArgumentParser:
                         "separates for part of the period)")
     f.add_argument("--e0", type=float, default=BladedDisk.e0, help="excitation amplitude E0, N, > 0")
     f.add_argument("--nh", type=int, default=7, help=f"retained harmonics Nh, 1 to {NH_MAX}")
-    f.add_argument("--nt", type=int, default=256,
-                   help=f"AFT time samples per period Nt, 2 Nh + 1 to {NT_MAX}")
+
+    from .harmonics import NT_MIN, NT_PER_HARMONIC
+
+    def nt_value(text):                  # --nt N, or auto (None: harmonics.auto_nt's rule)
+        if text == "auto":
+            return None
+        try:
+            return int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"must be an integer or 'auto', got {text!r}") \
+                from None
+
+    f.add_argument("--nt", type=nt_value, default="auto",
+                   help=f"AFT time samples per period Nt, 2 Nh + 1 to {NT_MAX}; auto: "
+                        f"max({NT_MIN}, {NT_PER_HARMONIC} (Nh + 1)) rounded up to a multiple of "
+                        f"Nb / gcd(EO, Nb) = {BladedDisk().nt_multiple()}, for which the full "
+                        "and cyclic models agree (casadi_hbm.harmonics.auto_nt)")
     f.add_argument("--fmin", type=float, default=F_RANGE_HZ[0], help="start frequency, Hz")
     f.add_argument("--fmax", type=float, default=F_RANGE_HZ[1], help="end frequency, Hz, > --fmin")
     f.add_argument("--model", choices=("cyclic", "full"), default="cyclic",
