@@ -1591,24 +1591,28 @@ def section_targets(args, cache_dir):
 
     # T1: cyclic, Nh = 31, Nt = 1024
     cyc = disk().system("cyclic")
-    r, note, _, _ = _trace_peak_target(cyc, 31, 1024, cache_dir, args.repeats_targets, prev_nh=15)
-    show("cyclic Nh=31 Nt=1024", r, note)
-    ok = r["status"] == "completed"
-    rows.append(_target_row("cyclic Nh=31 Nt=1024 trace+peak", r["tp_s"] if ok else float("nan"), 1.0,
-                            "s after build", note if ok else f"trace {r['status']}"))
+    if 1 in args.which:
+        r, note, _, _ = _trace_peak_target(cyc, 31, 1024, cache_dir, args.repeats_targets,
+                                           prev_nh=15)
+        show("cyclic Nh=31 Nt=1024", r, note)
+        ok = r["status"] == "completed"
+        rows.append(_target_row("cyclic Nh=31 Nt=1024 trace+peak", r["tp_s"] if ok else float("nan"),
+                                1.0, "s after build", note if ok else f"trace {r['status']}"))
     # T2: full, Nh = 7, Nt = 256, after build and cached compile
     full = disk().system("full")
-    r, note, res7, br7 = _trace_peak_target(full, 7, 256, cache_dir, args.repeats_targets)
-    show("full Nh=7 Nt=256", r, note)
-    runs["full7"] = r
-    rows.append(_target_row("full Nh=7 Nt=256 trace+peak", r["tp_s"], 0.4,
-                            "s after build + cached compile", note))
+    if {2, 5} & args.which:
+        r, note, res7, br7 = _trace_peak_target(full, 7, 256, cache_dir, args.repeats_targets)
+        show("full Nh=7 Nt=256", r, note)
+        runs["full7"] = r
+    if 2 in args.which:
+        rows.append(_target_row("full Nh=7 Nt=256 trace+peak", r["tp_s"], 0.4,
+                                "s after build + cached compile", note))
     # T3: full Nh = 31, Nt = 1024, tuned and mistuned
     for tag, d in (("tuned", disk()), ("mistuned 2 %, seed 3",
                                        ch.BladedDisk.mistuned(level=0.02, seed=3, n0=N0))):
-        if args.skip_full31:
+        if 3 not in args.which:
             rows.append(_target_row(f"full Nh=31 Nt=1024 {tag} trace+peak", float("nan"), 30.0,
-                                    "s", "--skip-full31"))
+                                    "s", "not measured in this run (--which / --skip-full31)"))
             continue
         r, note, _, _ = _trace_peak_target(d.system("full"), 31, 1024, cache_dir, 1, prev_nh=15,
                                            compile_max_nh=args.compile_max_nh)
@@ -1622,9 +1626,11 @@ def section_targets(args, cache_dir):
                                 f"{fmt_t(r['build_s'])}, compile {fmt_t(r['compile_s'])} apart)",
                                 note if ok else f"trace {r['status']}"))
     # T4: --nh auto on the cyclic model at 1100 N vs one trace at the set it selects
-    rows.append(target_nh_auto(args))
+    if 4 in args.which:
+        rows.append(target_nh_auto(args))
     # T5: stability along the full-model trace (Nh = 7, Nt = 256) vs the trace
-    rows.append(target_stability(args, res7, br7, runs["full7"]))
+    if 5 in args.which:
+        rows.append(target_stability(args, res7, br7, runs["full7"]))
     table(detail, [("case", "case", "{}"), ("nx", "unknowns", "{}"), ("mode", "eval", "{}"),
                    ("condensed", "condensed", "{}"), ("build_s", "build", fmt_t),
                    ("compile_s", "compile(fresh)", fmt_t), ("cached_s", "compile(cached)", fmt_t),
@@ -1775,6 +1781,8 @@ def main(argv=None):
     ap.add_argument("--compile-max-nh", type=int, default=None,
                     help="section 6: the full model is compiled up to this Nh, above it it runs on "
                          "the VM (default 15; --quick 0)")
+    ap.add_argument("--which", default="1,2,3,4,5",
+                    help="--targets: which of the five targets to measure (default 1,2,3,4,5)")
     ap.add_argument("--skip-full31", action="store_true",
                     help="--targets: leave out the full-model Nh = 31 targets")
     ap.add_argument("--cli-timeout", type=float, default=600.0,
@@ -1822,6 +1830,14 @@ def main(argv=None):
     if args.repeats_nh is None:
         args.repeats_nh = 1 if args.quick else 3
     args.repeats_targets = args.repeats_nh
+    try:
+        args.which = {int(v) for v in args.which.split(",")}
+    except ValueError:
+        ap.error(f"--which must be comma-separated integers 1-5, got {args.which!r}")
+    if not args.which or not args.which <= {1, 2, 3, 4, 5}:
+        ap.error("--which: every target number must be in [1, 5]")
+    if args.skip_full31:
+        args.which.discard(3)
     if args.compile_max_nh is None:
         args.compile_max_nh = 0 if args.quick and not args.targets else 15
     out = Path(args.out)
