@@ -1631,19 +1631,20 @@ def section_targets(args, cache_dir):
     # T5: stability along the full-model trace (Nh = 7, Nt = 256) vs the trace
     if 5 in args.which:
         rows.append(target_stability(args, res7, br7, runs["full7"]))
-    table(detail, [("case", "case", "{}"), ("nx", "unknowns", "{}"), ("mode", "eval", "{}"),
-                   ("condensed", "condensed", "{}"), ("build_s", "build", fmt_t),
-                   ("compile_s", "compile(fresh)", fmt_t), ("cached_s", "compile(cached)", fmt_t),
-                   ("start", "start", "{}"), ("points", "points", "{}"), ("newton", "Newton", "{}"),
-                   ("rj_trace", "R+J trace", "{}"), ("rj_peak", "R+J peak", "{}"),
-                   ("trace_s", "trace", fmt_t), ("peak_s", "peak", fmt_t), ("tp_s", "trace+peak", fmt_t),
-                   ("x_baseline", "x baseline", "{:.1f}"),
-                   ("peak_amp_m", "peak (mm)", lambda v: f"{1e3 * v:.6f}" if v == v else "-"),
-                   ("peak_hz", "peak Hz", "{:.4f}"), ("status", "status", "{}"),
-                   ("load", "load avg", "{}")],
-          title=f"\n  (x baseline: trace + peak over this run's cyclic Nh = {NH}, Nt = {NT} trace + "
-                f"peak, {fmt_t(ref['tp_s'])}; load avg: the 1-minute load average when it ended, "
-                f"{os.cpu_count()} CPUs)")
+    if detail:
+        table(detail, [("case", "case", "{}"), ("nx", "unknowns", "{}"), ("mode", "eval", "{}"),
+                       ("condensed", "condensed", "{}"), ("build_s", "build", fmt_t),
+                       ("compile_s", "compile(fresh)", fmt_t), ("cached_s", "compile(cached)", fmt_t),
+                       ("start", "start", "{}"), ("points", "points", "{}"), ("newton", "Newton", "{}"),
+                       ("rj_trace", "R+J trace", "{}"), ("rj_peak", "R+J peak", "{}"),
+                       ("trace_s", "trace", fmt_t), ("peak_s", "peak", fmt_t), ("tp_s", "trace+peak", fmt_t),
+                       ("x_baseline", "x baseline", "{:.1f}"),
+                       ("peak_amp_m", "peak (mm)", lambda v: f"{1e3 * v:.6f}" if v == v else "-"),
+                       ("peak_hz", "peak Hz", "{:.4f}"), ("status", "status", "{}"),
+                       ("load", "load avg", "{}")],
+              title=f"\n  (x baseline: trace + peak over this run's cyclic Nh = {NH}, Nt = {NT} trace + "
+                    f"peak, {fmt_t(ref['tp_s'])}; load avg: the 1-minute load average when it ended, "
+                    f"{os.cpu_count()} CPUs)")
     print(f"  CPU probe at the end: {cpu_probe():.3f} s (at the start {probe0:.3f} s)")
     print()
     table(rows, [("target", "target", "{}"), ("measured", "measured", "{:.3g}"),
