@@ -17,7 +17,7 @@ import time
 from collections import OrderedDict
 
 from .bladed_disk import BladedDisk
-from .harmonics import check_harmonics, harmonic_set
+from .harmonics import HarmonicLayout, check_harmonics, harmonic_set
 from .residual import HBMResidual
 
 CACHE_SIZE = 8
@@ -29,15 +29,25 @@ COMPILE_CHOICES = (True, False, "auto")
 _local = threading.local()
 
 
-def compiles(system, compile) -> bool:
+AUTO_COMPILE_MAX = 8400
+"""The largest per-DOF coefficients x Nt (``layout.ncoef * layout.nt``) that "auto" compiles:
+the generated C of the contact march grows with it and gcc's time faster (measured on a shared
+2-core machine: ~5-10 s at Nh = 7, Nt = 256; 52 s at Nh = 15, Nt = 270 (8370); not done after
+54 min at Nh = 31, Nt = 1024), so a larger layout runs on the virtual machine unless compile
+is True."""
+
+
+def compiles(system, compile, layout=None) -> bool:
     """The one "auto compile" rule: ``compile`` True (always), False (never) or "auto" =
     generated C when the system has more than one contact (the full bladed disk: 1.7x faster;
     the one-sector model gains 1.3x on a ~50 ms response, less than its first compile of ~5-10
-    s; benchmarks/bench.py).  Compiling falls back to the virtual machine, with a warning, if no
+    s; benchmarks/bench.py) and the ``layout`` (if given) is at most :data:`AUTO_COMPILE_MAX`
+    coefficients x samples.  Compiling falls back to the virtual machine, with a warning, if no
     C compiler works (``HBMResidual.compile``)."""
     if compile not in COMPILE_CHOICES:
         raise ValueError(f"compile = {compile!r} is not allowed; allowed True, False or 'auto'")
-    return compile is True or (compile == "auto" and len(system.contacts) > 1)
+    small = layout is None or layout.ncoef * layout.nt <= AUTO_COMPILE_MAX
+    return compile is True or (compile == "auto" and len(system.contacts) > 1 and small)
 
 
 def build_residual(system, nh: int | None, nt: int, eps=None, compile=False,
@@ -45,7 +55,7 @@ def build_residual(system, nh: int | None, nt: int, eps=None, compile=False,
     """A new residual of ``system`` (harmonics 0..Nh, or the set ``harmonics``), compiled by
     the :func:`compiles` rule."""
     res = HBMResidual(system, nh=nh, nt=nt, eps=eps, harmonics=harmonics)
-    if compiles(system, compile):
+    if compiles(system, compile, res.layout):
         res.compile()
     return res
 
@@ -70,7 +80,9 @@ def cached_residual(disk: BladedDisk | None = None, model: str = "cyclic", nh: i
     if harmonics is not None:
         harmonics = check_harmonics(harmonics)
         nh = harmonics[-1]
-    key = (disk, model, harmonics or harmonic_set(nh), nt, eps, compiles(system, compile))
+    hs = harmonics or harmonic_set(nh)
+    key = (disk, model, hs, nt, eps,
+           compiles(system, compile, HarmonicLayout(nt=nt, harmonics=hs)))
     cache = _store()
     if key in cache:
         cache.move_to_end(key)

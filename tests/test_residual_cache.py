@@ -17,3 +17,16 @@ def test_shared_residual_cache_and_the_one_compile_rule():
     assert rc.compiles(cyc, True) and not rc.compiles(full, False)
     with pytest.raises(ValueError, match="compile"):
         rc.compiles(full, "yes")
+
+
+def test_auto_compile_skips_a_layout_whose_c_would_take_too_long(disk):
+    """"auto" compiles the full model at the paper's layout but not at Nh = 31, Nt = 1024 (its
+    generated C took more than 54 minutes to compile); True still compiles any layout."""
+    from casadi_hbm.harmonics import HarmonicLayout
+    from casadi_hbm.residual_cache import AUTO_COMPILE_MAX, compiles
+    full = disk.system("full")
+    small, big = HarmonicLayout(7, 270), HarmonicLayout(31, 1024)
+    assert small.ncoef * small.nt <= AUTO_COMPILE_MAX < big.ncoef * big.nt
+    assert compiles(full, "auto", small) and not compiles(full, "auto", big)
+    assert compiles(full, True, big) and not compiles(full, False, small)
+    assert not compiles(disk.system("cyclic"), "auto", small)
