@@ -71,6 +71,22 @@ def harmonic_set(spec, name="harmonics") -> tuple:
     return check_harmonics(spec, name)
 
 
+def harmonic_label(harmonics) -> str:
+    """A harmonic set as a short string, ranges compressed: '0-7', '1,3,5,7', '0-7,25-31'
+    (:func:`parse_harmonics` reads it back)."""
+    hs = check_harmonics(harmonics)
+    runs = []
+    start = prev = hs[0]
+    for h in hs[1:] + (None,):
+        if h is not None and h == prev + 1:
+            prev = h
+            continue
+        runs.append(str(start) if start == prev else f"{start}-{prev}")
+        if h is not None:
+            start = prev = h
+    return ",".join(runs)
+
+
 def parse_harmonics(text: str, name: str = "harmonics") -> tuple:
     """A harmonic set from a user string: comma-separated items, each a harmonic ``5``, an
     inclusive range ``0-7``, or ``odd:N`` / ``even:N`` (the odd harmonics 1, 3, ... <= N; the
@@ -198,16 +214,7 @@ class HarmonicLayout:
     @property
     def label(self) -> str:
         """The set as a short string, ranges compressed: '0-7', '1,3,5,7', '0-7,25-31'."""
-        runs, hs = [], self.harmonics
-        start = prev = hs[0]
-        for h in hs[1:] + (None,):
-            if h is not None and h == prev + 1:
-                prev = h
-                continue
-            runs.append(str(start) if start == prev else f"{start}-{prev}")
-            if h is not None:
-                start = prev = h
-        return ",".join(runs)
+        return harmonic_label(self.harmonics)
 
     @cached_property
     def mean_row(self) -> np.ndarray:

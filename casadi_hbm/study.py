@@ -57,7 +57,8 @@ from ._threads import child_env, limit_blas
 from ._validate import check_int, check_real
 from .bladed_disk import F_RANGE_HZ, BladedDisk
 from .continuation import ContinuationOptions, caused_by_interrupt, trace_frf
-from .harmonics import check_nh_nt
+from .harmonics import (check_harmonics, check_nh_nt, harmonic_label, harmonic_set,
+                        parse_harmonics)
 from .mistuning import blade_amplitudes, magnification_factor, worst_blade
 from .records import max_amplitude
 from .residual_cache import cached_residual, compiles
@@ -91,10 +92,15 @@ class Case:
     """"cyclic" (tuned only) or "full" (needed for mistuning)."""
     n_sectors: int = BladedDisk.n_sectors
     """Number of blades Nb."""
-    nh: int = 7
-    """Retained harmonics Nh."""
+    nh: int | None = None
+    """Retained harmonics Nh (0..Nh); None: 7, or the highest harmonic of ``harmonics``."""
     nt: int = 256
     """AFT time samples Nt, in [2 Nh + 1, 65536]."""
+    harmonics: str = ""
+    """A harmonic set instead of 0..Nh, in :func:`~casadi_hbm.harmonics.parse_harmonics`
+    syntax (e.g. ``"odd:31"``, ``"0-7,25-31"``) or a sequence of harmonics; stored in the
+    compressed form (``"1,3,5,7"`` ranges as ``"0-7"``).  Empty: 0..Nh.  Given, ``nh`` is its
+    highest harmonic."""
     f_start_hz: float = F_RANGE_HZ[0]
     """Start of the frequency range, Hz."""
     f_end_hz: float = F_RANGE_HZ[1]
@@ -104,6 +110,7 @@ class Case:
 
     def __post_init__(self):
         set_ = object.__setattr__
+        self._resolve_harmonics(set_)
         for name in ("n0", "a0", "e0", "mu", "kx", "mistuning_level", "f_start_hz", "f_end_hz"):
             set_(self, name, check_real(name, getattr(self, name)))
         for name in ("mistuning_seed", "n_sectors", "nh", "nt"):
@@ -130,6 +137,30 @@ class Case:
             raise ValueError(f"mistuning_level = {self.mistuning_level:g} needs model = 'full' "
                              "(the cyclic model is exact for the tuned disk only)")
 
+    def _resolve_harmonics(self, set_):
+        hs = self.harmonics
+        if isinstance(hs, str):
+            hs = parse_harmonics(hs, "harmonics") if hs.strip() else None
+        elif hs is not None:
+            hs = check_harmonics(hs, "harmonics")
+        if hs is None:
+            set_(self, "harmonics", "")
+            if self.nh is None:
+                set_(self, "nh", 7)
+            return
+        if self.nh is not None and check_int("nh", self.nh) != hs[-1]:
+            raise ValueError(f"nh = {self.nh} and harmonics = {self.harmonics!r} (highest "
+                             f"harmonic {hs[-1]}) disagree: give one of them")
+        set_(self, "nh", hs[-1])
+        if hs == harmonic_set(hs[-1]):              # 0..Nh written as a set: the plain case
+            set_(self, "harmonics", "")
+        else:
+            set_(self, "harmonics", harmonic_label(hs))
+
+    def harmonic_set(self) -> tuple | None:
+        """The case's harmonic set, or None for 0..Nh."""
+        return parse_harmonics(self.harmonics) if self.harmonics else None
+
     @property
     def mistuned(self) -> bool:
         return self.mistuning_level > 0
@@ -143,8 +174,8 @@ class Case:
 
     def structure(self) -> tuple:
         """What a residual is built from: every input except the parameters p."""
-        return (self.model, self.n_sectors, self.nh, self.nt, self.mistuning_level,
-                self.mistuning_seed)
+        return (self.model, self.n_sectors, self.nh, self.nt, self.harmonics,
+                self.mistuning_level, self.mistuning_seed)
 
     def tuned(self) -> "Case":
         """The tuned reference of this case: the cyclic model at the same settings."""
@@ -171,7 +202,10 @@ def _options_key(options: ContinuationOptions) -> dict:
 def case_id(case: Case, options: ContinuationOptions | None = None) -> str:
     """Stable id of a case: a hash of its inputs and of the continuation options (the same in
     every Python process and on every machine)."""
-    payload = {"case": asdict(case), "options": _options_key(options or ContinuationOptions())}
+    c = asdict(case)
+    if not c["harmonics"]:
+        del c["harmonics"]          # 0..Nh: the id of a case written before the field existed
+    payload = {"case": c, "options": _options_key(options or ContinuationOptions())}
     text = json.dumps(payload, sort_keys=True, allow_nan=False)
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 
@@ -287,7 +321,8 @@ def _tuned_peaks() -> dict:
 def _residual(case: Case, compile):
     """The worker's residual for the case's structure: (residual, build seconds, 0 if cached),
     from the shared per-thread cache of built residuals (residual_cache.py)."""
-    return cached_residual(case.disk(), case.model, case.nh, case.nt, compile=compile)
+    return cached_residual(case.disk(), case.model, case.nh, case.nt, compile=compile,
+                           harmonics=case.harmonic_set())
 
 
 def _trace(case, options, compile):

@@ -267,3 +267,44 @@ def test_case_defaults_are_the_disks_and_the_default_range():
     assert (c.n0, c.a0, c.e0, c.mu, c.kx, c.n_sectors) == (d.n0, d.a0, d.e0, d.mu, d.kx,
                                                           d.n_sectors)
     assert (c.f_start_hz, c.f_end_hz) == F_RANGE_HZ
+
+
+def test_case_harmonic_set_gives_the_full_lists_answer_and_keeps_old_ids():
+    """A case with the odd harmonics (exact at A0 = 0, where the loop is symmetric) gives the
+    0..Nh case's peak; the default case's id is the hash of its fields without the new
+    ``harmonics`` key, so study folders written before it resume."""
+    import hashlib
+    import json
+    from dataclasses import asdict
+
+    odd = st.Case(a0=0.0, harmonics="odd:7")
+    full = st.Case(a0=0.0, nh=7)
+    assert (odd.nh, odd.harmonics, odd.harmonic_set()) == (7, "1,3,5,7", (1, 3, 5, 7))
+    assert odd.structure() != full.structure() and st.case_id(odd) != st.case_id(full)
+    r_odd, b_odd = st.run_case(odd)
+    r_full, _ = st.run_case(full)
+    assert r_odd["status"] == r_full["status"] == "completed"
+    assert b_odd.X.shape[1] == 4 * 8          # 4 DOFs x (4 harmonics x cos, sin): no mean
+    assert r_odd["peak_amp_m"] == pytest.approx(r_full["peak_amp_m"], rel=1e-9)
+    assert r_odd["peak_freq_hz"] == pytest.approx(r_full["peak_freq_hz"], rel=1e-9)
+    # 0..Nh given as a set is the plain case
+    assert st.case_id(st.Case(harmonics=range(8))) == st.case_id(st.Case())
+    d = asdict(st.Case())
+    del d["harmonics"]
+    payload = {"case": d, "options": {k: v for k, v in asdict(ch.ContinuationOptions()).items()
+                                      if k != "progress"}}
+    text = json.dumps(payload, sort_keys=True, allow_nan=False)
+    assert st.case_id(st.Case()) == hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+@pytest.mark.parametrize("kw, words", [
+    (dict(harmonics="odd:31", nh=7), ["nh = 7", "harmonics", "disagree"]),
+    (dict(harmonics="1-x"), ["harmonics = '1-x'", "not a harmonic"]),
+    (dict(harmonics="odd:31", nt=32), ["nt = 32", "63"]),
+    (dict(harmonics=[0]), ["harmonics", ">= 1"]),
+])
+def test_case_bad_harmonics_name_the_problem(kw, words):
+    with pytest.raises(ValueError) as e:
+        st.Case(**kw)
+    for w in words:
+        assert w in str(e.value)
