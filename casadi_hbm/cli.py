@@ -352,8 +352,17 @@ _LOAD_FLAGS = {"nmin": "--nmin", "nmax": "--nmax", "nh": "--nh", "nt": "--nt", "
 
 def _check_load_args(args):
     from .optimize import F_RANGE, _check_common
+    if args.harmonics is not None:
+        if args.nh is not None:
+            raise UserError("--harmonics replaces --nh (the set's largest harmonic is its Nh); "
+                            "give one of them")
+        args.harmonics = parse_harmonics(args.harmonics, "--harmonics")
+        args.nh = max(args.harmonics)
+    elif args.nh is None:
+        args.nh = 7
     _check_common(args.nmin, args.nmax, args.nh, args.nt, args.eps, F_RANGE, "time_max",
-                  "auto", names=_LOAD_FLAGS)
+                  "auto", names=_LOAD_FLAGS | {"harmonics": "--harmonics"},
+                  harmonics=args.harmonics)
 
 
 def _cmd_optimize_load(args):
@@ -362,12 +371,13 @@ def _cmd_optimize_load(args):
     check_contact_param("a0", args.a0, "--a0")
     t0 = time.perf_counter()
     r = optimal_load(nmin=args.nmin, nmax=args.nmax, a0=args.a0, nh=args.nh, nt=args.nt,
-                     eps=args.eps, progress=_stage(args))
+                     eps=args.eps, progress=_stage(args), harmonics=args.harmonics)
     out = {"n0_opt": r.n0_opt, "peak_amp_m": r.peak_amp_m, "peak_freq_hz": r.peak_freq_hz,
            "verified_peak_amp_m": r.verified_peak_amp_m,
            "verified_peak_freq_hz": r.verified_peak_freq_hz,
            "ipopt_iterations": r.ipopt_iterations, "ipopt_status": r.ipopt_status,
-           "success": r.success, "message": r.message, "wall_s": time.perf_counter() - t0}
+           "success": r.success, "message": r.message, "nh": r.settings["nh"],
+           "harmonics": r.settings["harmonics"], "wall_s": time.perf_counter() - t0}
     if args.json:
         print(to_json(out))
     elif not r.success:
@@ -389,7 +399,7 @@ def _cmd_robust_load(args):
     t0 = time.perf_counter()
     r = robust_load(nmin=args.nmin, nmax=args.nmax, a0_max=args.a0_max, n_a0=args.n_a0,
                     delta=args.delta, nh=args.nh, nt=args.nt, eps=args.eps,
-                    progress=_stage(args))
+                    progress=_stage(args), harmonics=args.harmonics)
     out = {"n0_robust": r.n0_robust, "worst_peak_amp_m": r.worst_peak_amp_m,
            "verified_worst_peak_amp_m": r.verified_worst_peak_amp_m,
            "verified_worst_scenario": r.verified_worst_scenario,
@@ -399,6 +409,7 @@ def _cmd_robust_load(args):
            "ipopt_iterations": r.ipopt_iterations, "ipopt_status": r.ipopt_status,
            "success": r.success, "message": r.message,
            "scenarios": [{k: v for k, v in sc.items()} for sc in r.scenarios],
+           "nh": r.settings["nh"], "harmonics": r.settings["harmonics"],
            "wall_s": time.perf_counter() - t0}
     if args.json:
         print(to_json(out))
@@ -571,7 +582,11 @@ def _add_load_bounds(parser):
 
 def _add_nlp_settings(parser):
     """--nh/--nt/--eps of the load optimisations."""
-    parser.add_argument("--nh", type=int, default=7, help=f"retained harmonics Nh, 1 to {NH_MAX}")
+    parser.add_argument("--nh", type=int, default=None,
+                        help=f"retained harmonics Nh, 1 to {NH_MAX} (default 7)")
+    parser.add_argument("--harmonics", metavar="SET", default=None,
+                        help="a harmonic set instead of 0..Nh, e.g. odd:31 (exact at A0 = 0) or "
+                             "0-7,25-31 (default: none, the harmonics 0..Nh of --nh)")
     parser.add_argument("--nt", type=int, default=256,
                         help=f"AFT time samples per period Nt, 2 Nh + 1 to {NT_MAX}")
     parser.add_argument("--eps", type=float, default=1e-3,

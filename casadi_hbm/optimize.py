@@ -32,7 +32,7 @@ from ._validate import check_int, check_real
 from .bladed_disk import F_RANGE_HZ, BladedDisk
 from .design import (EPS, HESSIANS, IPOPT_SUCCESS, DesignResult,  # noqa: F401 (re-exported)
                      optimal_design, plain, resonance_sensitivity, robust_design)
-from .harmonics import check_nh_nt
+from .harmonics import check_harmonics, check_nh_nt, harmonic_label
 from .records import Measure, measure as make_measure
 from .residual import HBMResidual
 from .residual_cache import cached_residual
@@ -148,10 +148,10 @@ class PeakSensitivity:
         return plain(d)
 
 
-def _residual(disk: BladedDisk, nh: int, nt: int, eps):
+def _residual(disk: BladedDisk, nh: int, nt: int, eps, harmonics=None):
     """The cyclic residual of ``disk`` from the package's one cache (residual_cache); N0, A0,
-    E0, mu, kx are symbolic parameters."""
-    return cached_residual(disk, "cyclic", nh, nt, eps=eps)[0]
+    E0, mu, kx are symbolic parameters; ``harmonics`` a set instead of 0..nh."""
+    return cached_residual(disk, "cyclic", nh, nt, eps=eps, harmonics=harmonics)[0]
 
 
 def _disk_measures(measure):
@@ -168,10 +168,15 @@ def _disk_measures(measure):
 
 
 # -- argument checks ----------------------------------------------------------------------------
-def _check_common(nmin, nmax, nh, nt, eps, f_range_hz, measure, hessian, names=None):
+def _check_common(nmin, nmax, nh, nt, eps, f_range_hz, measure, hessian, names=None,
+                  harmonics=None):
     """The argument rules of optimal_load and robust_load; ``names`` maps an argument to the
-    name errors give it (the CLI passes its flags: "--nmin", ...)."""
+    name errors give it (the CLI passes its flags: "--nmin", ...).  With a harmonic set
+    ``harmonics``, Nh is its highest harmonic (``nh`` ignored)."""
     n = (names or {}).get
+    if harmonics is not None:
+        harmonics = check_harmonics(harmonics, n("harmonics", "harmonics"))
+        nh = harmonics[-1]
     nmin = check_real(n("nmin", "nmin"), nmin, lo=0, lo_open=True)
     nmax = check_real(n("nmax", "nmax"), nmax, lo=0, lo_open=True)
     if nmin >= nmax:
@@ -188,7 +193,7 @@ def _check_common(nmin, nmax, nh, nt, eps, f_range_hz, measure, hessian, names=N
     _disk_measures(measure)
     if hessian not in HESSIANS:
         raise ValueError(f"hessian = {hessian!r} is not allowed; allowed {HESSIANS}")
-    return nmin, nmax, nh, nt, eps, (f_lo, f_hi)
+    return nmin, nmax, nh, nt, eps, (f_lo, f_hi), harmonics
 
 
 def _check_scenarios(a0_max, n_a0, delta, nmin, names=None):
@@ -247,7 +252,8 @@ def _design_result(r: OptimalLoadResult) -> DesignResult:
 def optimal_load(nmin=600.0, nmax=3000.0, a0=0.0, nh=7, nt=256, eps=EPS, f_range_hz=F_RANGE,
                  e0=None, disk: BladedDisk | None = None, n_scan=5, n0_start=None,
                  measure="time_max", ipopt=None, max_rounds=3, verify=True,
-                 tol_hz=None, hessian="limited-memory", progress=None) -> OptimalLoadResult:
+                 tol_hz=None, hessian="limited-memory", progress=None,
+                 harmonics=None) -> OptimalLoadResult:
     """The static normal load N0* in [nmin, nmax] minimising the resonance peak (max over
     frequency and over one period of |x_tip(t)|) of the tuned bladed disk (cyclic model):
     :func:`casadi_hbm.design.optimal_design` on the parameter ``"N0"``.
@@ -261,15 +267,17 @@ def optimal_load(nmin=600.0, nmax=3000.0, a0=0.0, nh=7, nt=256, eps=EPS, f_range
     or a ``casadi_hbm.measure(...)``.  ``ipopt`` are extra Ipopt options (``defaults | ipopt``,
     bare names get ``ipopt.``); ``hessian`` is ``"limited-memory"`` (default), ``"exact"`` or
     ``"auto"`` (both in turn).  ``progress``: None or a callable taking a one-line message at
-    each stage (start traces, Ipopt rounds, exact-law checks).
+    each stage (start traces, Ipopt rounds, exact-law checks).  ``harmonics``: a harmonic set
+    instead of 0..nh (e.g. ``parse_harmonics("odd:31")``, exact at A0 = 0; ``nh`` is then its
+    highest harmonic), for the NLP and the exact-law check alike.
 
     Failures are reported, not raised: ``success`` is False and ``ipopt_status``/``message`` say
     why (Ipopt's return status, a start trace without a peak in the range, a resonance pushed to
     the end of the frequency range, a failed verification).
     """
     say = progress or (lambda msg: None)
-    nmin, nmax, nh, nt, eps, f_range_hz = _check_common(nmin, nmax, nh, nt, eps, f_range_hz,
-                                                         measure, hessian)
+    nmin, nmax, nh, nt, eps, f_range_hz, harmonics = _check_common(
+        nmin, nmax, nh, nt, eps, f_range_hz, measure, hessian, harmonics=harmonics)
     a0 = check_contact_param("a0", a0)
     n_scan = check_int("n_scan", n_scan, lo=1, hi=100)
     max_rounds = check_int("max_rounds", max_rounds, lo=1, hi=20)
@@ -277,16 +285,17 @@ def optimal_load(nmin=600.0, nmax=3000.0, a0=0.0, nh=7, nt=256, eps=EPS, f_range
         n0_start = check_real("n0_start", n0_start, lo=nmin, hi=nmax)
     m_nlp, m_check = _disk_measures(measure)
     disk = disk or BladedDisk()
-    say(f"building the residuals (Nh = {nh}, Nt = {nt})")
+    say(f"building the residuals (Nh = {nh}, Nt = {nt}"
+        + (f", harmonics {harmonic_label(harmonics)})" if harmonics else ")"))
     t0 = time.perf_counter()
-    res = _residual(disk, nh, nt, eps)
-    res_exact = _residual(disk, nh, nt, None)
+    res = _residual(disk, nh, nt, eps, harmonics)
+    res_exact = _residual(disk, nh, nt, None, harmonics)
     build_s = time.perf_counter() - t0
     system = res.system
     over = {"A0": a0} | ({"E0": check_real("e0", e0)} if e0 is not None else {})
     p = system.p(**over)
     settings = {"nmin": nmin, "nmax": nmax, "a0": a0, "nh": nh, "nt": nt, "eps": eps,
-                "f_range_hz": list(f_range_hz), "measure": measure if isinstance(measure, str)
+                "harmonics": list(res.layout.harmonics), "f_range_hz": list(f_range_hz), "measure": measure if isinstance(measure, str)
                 else measure.name, "n_scan": n_scan, "hessian": hessian,
                 "p": system.param_dict(p)}
     d = optimal_design(res, "N0", (nmin, nmax), f_range_hz, m_nlp, p=p,
@@ -302,7 +311,8 @@ def optimal_load(nmin=600.0, nmax=3000.0, a0=0.0, nh=7, nt=256, eps=EPS, f_range
 def robust_load(nmin=600.0, nmax=3000.0, a0_max=1000.0, n_a0=3, delta=50.0, e0=None, mu=None,
                 nh=7, nt=256, eps=EPS, f_range_hz=F_RANGE, disk: BladedDisk | None = None,
                 nominal: OptimalLoadResult | None = None, measure="time_max", ipopt=None,
-                max_rounds=3, tol_hz=None, hessian="auto", progress=None) -> RobustLoadResult:
+                max_rounds=3, tol_hz=None, hessian="auto", progress=None,
+                harmonics=None) -> RobustLoadResult:
     """The N0 minimising the worst resonance peak over scenarios (min-max design):
     :func:`casadi_hbm.design.robust_design` on ``"N0"``.
 
@@ -320,12 +330,13 @@ def robust_load(nmin=600.0, nmax=3000.0, a0_max=1000.0, n_a0=3, delta=50.0, e0=N
     "Solved_To_Acceptable_Level" 8 N short of it (Nh = 7, Nt = 256, 9 scenarios), the exact
     Hessian alone converged there (55 iterations, both peaks equal) but reported
     Infeasible_Problem_Detected from the start of a coarser model (Nh = 3, Nt = 64, 6 scenarios).
-    ``progress`` as in :func:`optimal_load`.
+    ``progress`` and ``harmonics`` as in :func:`optimal_load` (a set with A0 > 0 scenarios
+    should keep the even harmonics: the fluctuating load breaks the odd symmetry).
     """
     t0 = time.perf_counter()
     say = progress or (lambda msg: None)
-    nmin, nmax, nh, nt, eps, f_range_hz = _check_common(nmin, nmax, nh, nt, eps, f_range_hz,
-                                                         measure, hessian)
+    nmin, nmax, nh, nt, eps, f_range_hz, harmonics = _check_common(
+        nmin, nmax, nh, nt, eps, f_range_hz, measure, hessian, harmonics=harmonics)
     a0_max, n_a0, delta = _check_scenarios(a0_max, n_a0, delta, nmin)
     e0s = [None] if e0 is None else [check_real("e0", v, lo=0, lo_open=True)
                                      for v in np.atleast_1d(e0)]
@@ -338,17 +349,18 @@ def robust_load(nmin=600.0, nmax=3000.0, a0_max=1000.0, n_a0=3, delta=50.0, e0=N
     if nominal is None:
         say("nominal optimum (A0 = 0) first")
         nominal = optimal_load(nmin, nmax, 0.0, nh, nt, eps, f_range_hz, disk=disk, measure=measure,
-                               ipopt=ipopt, progress=progress)
+                               ipopt=ipopt, progress=progress, harmonics=harmonics)
     settings = {"nmin": nmin, "nmax": nmax, "a0_max": a0_max, "n_a0": n_a0, "delta": delta,
                 "e0": e0, "mu": mu, "nh": nh, "nt": nt, "eps": eps, "f_range_hz": list(f_range_hz),
                 "measure": measure if isinstance(measure, str) else measure.name,
                 "hessian": hessian}
-    res = _residual(disk, nh, nt, eps)
+    res = _residual(disk, nh, nt, eps, harmonics)
+    settings["harmonics"] = list(res.layout.harmonics)
     a0s = list(np.linspace(0.0, a0_max, n_a0)) if n_a0 > 1 else [a0_max]
     scenarios = [{"A0": float(a)} | ({"E0": e} if e is not None else {})
                  | ({"mu": m} if m is not None else {}) for a, e, m in product(a0s, e0s, mus)]
     r = robust_design(res, "N0", (nmin, nmax), f_range_hz, scenarios, delta, m_nlp,
-                      p=res.system.p(A0=0.0), verify_residual=_residual(disk, nh, nt, None),
+                      p=res.system.p(A0=0.0), verify_residual=_residual(disk, nh, nt, None, harmonics),
                       verify_measure=m_check, nominal=_design_result(nominal), scale=N_SCALE,
                       ipopt=ipopt, max_rounds=max_rounds, tol_hz=tol_hz, hessian=hessian,
                       progress=progress)

@@ -134,6 +134,18 @@ def test_bad_arguments(kw, name):
         optimal_load(**args)
 
 
+def test_odd_harmonics_give_the_full_sets_optimum(nominal):
+    """At A0 = 0 the loop is symmetric, the even harmonics and the mean vanish exactly, so the
+    odd set (1, 3) poses the same NLP with fewer unknowns: the same optimum and exact-law peak."""
+    odd = optimal_load(n_scan=3, harmonics=(1, 3), **SMALL)
+    assert odd.success and nominal.success
+    assert odd.settings["harmonics"] == [1, 3] and nominal.settings["harmonics"] == [0, 1, 2, 3]
+    assert odd.n0_opt == pytest.approx(nominal.n0_opt, rel=1e-6)
+    assert odd.verified_peak_amp_m == pytest.approx(nominal.verified_peak_amp_m, rel=1e-9)
+    with pytest.raises(ValueError, match="harmonics"):
+        optimal_load(harmonics=(0,), **SMALL)
+
+
 def test_bad_arguments_robust_and_sensitivity(smooth):
     with pytest.raises(ValueError, match="delta"):
         robust_load(delta=700.0, **SMALL)
@@ -162,7 +174,10 @@ def test_optimal_load_study_script_quick(tmp_path):
 
 @pytest.mark.parametrize("argv", [["optimize-load", "--nmin", "3000", "--nmax", "600"],
                                   ["optimize-load", "--nh", "0"], ["robust-load", "--delta", "-1"],
-                                  ["optimize-load", "--a0", "-5"]])
+                                  ["optimize-load", "--a0", "-5"],
+                                  ["optimize-load", "--harmonics", "odd:3", "--nh", "3"],
+                                  ["robust-load", "--harmonics", "1-x"],
+                                  ["optimize-load", "--harmonics", "odd:31", "--nt", "32"]])
 def test_cli_bad_arguments(argv):
     import subprocess
     import sys
