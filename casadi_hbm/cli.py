@@ -153,14 +153,7 @@ def _check_frf_args(args):
     check_contact_param("n0", args.n0, "--n0")
     check_contact_param("a0", args.a0, "--a0")
     check_real("--e0", args.e0, lo=0, lo_open=True)
-    if args.harmonics is not None:
-        if args.nh is not None:
-            raise UserError("--harmonics replaces --nh (the set's largest harmonic is its Nh); "
-                            "give one of them")
-        args.harmonics = parse_harmonics(args.harmonics, "--harmonics")
-        args.nh = max(args.harmonics)
-    elif args.nh is None:
-        args.nh = 7
+    _resolve_harmonics(args)
     if args.nh == "auto":
         if args.nt is not None:
             check_int("--nt", args.nt, lo=3, hi=NT_MAX)
@@ -350,8 +343,9 @@ _LOAD_FLAGS = {"nmin": "--nmin", "nmax": "--nmax", "nh": "--nh", "nt": "--nt", "
 """The optimisation commands' flags by the library's argument names (its errors name them)."""
 
 
-def _check_load_args(args):
-    from .optimize import F_RANGE, _check_common
+def _resolve_harmonics(args):
+    """--harmonics SET or --nh (default 7), not both: sets args.harmonics (a tuple or None)
+    and args.nh (the set's highest harmonic)."""
     if args.harmonics is not None:
         if args.nh is not None:
             raise UserError("--harmonics replaces --nh (the set's largest harmonic is its Nh); "
@@ -360,6 +354,11 @@ def _check_load_args(args):
         args.nh = max(args.harmonics)
     elif args.nh is None:
         args.nh = 7
+
+
+def _check_load_args(args):
+    from .optimize import F_RANGE, _check_common
+    _resolve_harmonics(args)
     _check_common(args.nmin, args.nmax, args.nh, args.nt, args.eps, F_RANGE, "time_max",
                   "auto", names=_LOAD_FLAGS | {"harmonics": "--harmonics"},
                   harmonics=args.harmonics)
