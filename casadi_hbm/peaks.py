@@ -329,7 +329,8 @@ class _Stationary:
                     kind="stationary" if smooth else "corner"), not smooth
 
 
-def _teeth(st, branch, m, band, n_grid=9, budget=200, rtol=1e-10, rtol_lip=1e-7):
+def _teeth(st, branch, m, band, n_grid=9, budget=200, rtol=1e-10, rtol_lip=1e-7,
+           split_at_corner=True):
     """The highest tooth of a stick/slip sawtooth around branch point m: trials with their
     slopes (:meth:`_Stationary.corrected`) at the branch points within ``band`` (rad/s) of m
     and its neighbours and on a grid of ``n_grid`` over their arc (each on the hyperplane
@@ -400,14 +401,21 @@ def _teeth(st, branch, m, band, n_grid=9, budget=200, rtol=1e-10, rtol_lip=1e-7)
                 continue
             ga, va, gb, vb = ca[0], ca[1], cb[0], cb[1]
             mid, v_lip = 0.5 * (a + b), max(va, vb)
+            lip_at = mid
             if ga > 0 > gb:
                 # a corner where the tangent lines meet (a smooth top below them), or
                 # several pieces steeper than the ends (twice the steeper end's slope)
                 si = (vb - va + ga * a - gb * b) / (ga - gb)
                 ex = va + ga * (si - a) - best - rtol * abs(best)
-                if ex > top and a + 1e-3 * h < si < b - 1e-3 * h:
+                inside = a + 1e-3 * h < si < b - 1e-3 * h
+                if ex > top and inside:
                     top, split = ex, si
                 v_lip = 0.5 * (va + vb + 2 * max(ga, -gb) * h)
+                if inside and split_at_corner:
+                    # the slope bound is split where the tangent lines meet too: a corner
+                    # converges there in a few trials, as a bisection in ~10; a piece
+                    # hidden inside is still bounded, by the two parts' own bounds
+                    lip_at = si
             elif ga < 0 < gb:           # a valley: a tooth inside rises at most so much
                 v_lip = max(va, vb) + max(-ga, gb) * h / 2
             else:                       # one sign: a tooth inside shows as the defect
@@ -417,7 +425,7 @@ def _teeth(st, branch, m, band, n_grid=9, budget=200, rtol=1e-10, rtol_lip=1e-7)
                     top, split = ex, mid
             ex = v_lip - best - rtol_lip * abs(best)
             if ex > top:
-                top, split = ex, mid
+                top, split = ex, lip_at
         if split is None:
             break
         trial(float(split))
