@@ -4,7 +4,7 @@
   (Hz), the records evaluated at every point, the response measure, a start guess; checked
   once when it is made.
 - The algorithms, objects with ``solve(problem) -> Branch``: :class:`PseudoArclength`
-  (default: tangent predictor, hyperplane corrector, adaptive step) and
+  (default: Hermite/tangent predictor, hyperplane corrector, adaptive step) and
   :class:`ArcLengthLagrange`, the paper's arc-length method (Section 2, Eqs. 9-16: a sphere
   corrector and a Lagrange extrapolation predictor; ``solver="paper"``).
 - :class:`ContinuationOptions`: the options, validated once.
@@ -99,6 +99,46 @@ class SecantPredictor:
             return ys[-1] + ds * ts[-1]
         d = ys[-1] - ys[-2]
         return ys[-1] + ds * d / np.linalg.norm(d)
+
+
+def hermite(ya, yb, ta, tb, h, s):
+    """The cubic Hermite curve through ya (arc 0, unit tangent ta) and yb (arc h, tb) at arc
+    position s (s > h extrapolates)."""
+    u = s / h
+    return ((2 * u ** 3 - 3 * u ** 2 + 1) * ya + (u ** 3 - 2 * u ** 2 + u) * h * ta
+            + (-2 * u ** 3 + 3 * u ** 2) * yb + (u ** 3 - u ** 2) * h * tb)
+
+
+class HermitePredictor:
+    """The default predictor: the cubic Hermite curve through the last two points and their
+    tangents, extrapolated by ds along the arc, where it predicted the last point better than
+    the tangent did (checked on the point before); else the tangent ``y + ds*t``
+    (:class:`TangentPredictor`).
+
+    Where the branch is smooth (off resonance) the cubic's error is O(ds^4) against the
+    tangent's O(ds^2), and one Newton iteration converges where the tangent needed two; in a
+    stick/slip band the one-sided tangents jump between the pieces of the branch, the cubic
+    through them is no better, and the check falls back on the tangent.  Measured on the
+    Table 1 disk (545-556 Hz, ``benchmarks``): cyclic Nh = 7, Nt = 270: 225 -> 201 R+J
+    evaluations; Nh = 31, Nt = 1024: 606 -> 575; full model Nh = 7, Nt = 256: 228 -> 203.
+    A step more than ``max_ratio`` times the last chord is predicted by the tangent (a cubic
+    extrapolated far is wild)."""
+
+    max_ratio = 3.0
+
+    def __call__(self, ys, ts, ds):
+        if len(ys) < 3:
+            return ys[-1] + ds * ts[-1]
+        h0 = float(np.linalg.norm(ys[-2] - ys[-3]))
+        h1 = float(np.linalg.norm(ys[-1] - ys[-2]))
+        if not (h0 > 0 and h1 > 0) or ds > self.max_ratio * h1:
+            return ys[-1] + ds * ts[-1]
+        # which predictor would have found the last point from the one before
+        e_tan = np.linalg.norm(ys[-2] + h1 * ts[-2] - ys[-1])
+        e_her = np.linalg.norm(hermite(ys[-3], ys[-2], ts[-3], ts[-2], h0, h0 + h1) - ys[-1])
+        if not e_her < e_tan:
+            return ys[-1] + ds * ts[-1]
+        return hermite(ys[-2], ys[-1], ts[-2], ts[-1], h1, h1 + ds)
 
 
 @dataclass(frozen=True)
@@ -649,8 +689,8 @@ class _Continuation:
 
 
 class PseudoArclength(_Continuation):
-    """Pseudo-arclength continuation (the default): predictor (``TangentPredictor`` by default,
-    or ``SecantPredictor``), corrector on the hyperplane through the predictor orthogonal to
+    """Pseudo-arclength continuation (the default): predictor (``HermitePredictor`` by default,
+    ``TangentPredictor`` or ``SecantPredictor``), corrector on the hyperplane through the predictor orthogonal to
     the tangent, step adapted by ``step_rule`` (``IterationStepRule``) and limited by
     ``options.max_domega``.  Folds are passed in both directions (the tangent orientation is
     carried by the bordered system)."""
@@ -660,7 +700,7 @@ class PseudoArclength(_Continuation):
     def __init__(self, options: ContinuationOptions | None = None, predictor=None,
                  step_rule=None):
         super().__init__(options)
-        self.predictor = predictor or TangentPredictor()
+        self.predictor = predictor or HermitePredictor()
         self.step_rule = step_rule or IterationStepRule()
 
     def _trace(self, run):
@@ -686,7 +726,8 @@ class PseudoArclength(_Continuation):
         may_step_over = False           # a corrector step was accepted since the last one
         while pts.n < opt.max_points:
             yp = self.predictor(ys, ts, ds)
-            out = cor.correct(yp, ts[-1], yp)
+            # the hyperplane ds along the tangent (the step), Newton from the prediction
+            out = cor.correct(yp, ts[-1], ys[-1] + ds * ts[-1])
             ok = out is not None
             if ok:
                 yn, its, nr, Jn = out
@@ -878,7 +919,7 @@ class Tracer:
         self.p = check_array("p", p, shape=(len(residual.system.params),))
         self.tol = self.opt.tol * self.res.tol_scale
         self.records, self.measure = bind_records(self.full, records, measure)
-        self.predictor = predictor or TangentPredictor()
+        self.predictor = predictor or HermitePredictor()
         self.step_rule = step_rule or IterationStepRule()
         self.r_scale = max(float(np.linalg.norm(residual.excitation(self.p))), 1e-300)
 

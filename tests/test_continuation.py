@@ -221,3 +221,53 @@ def test_corner_of_a_stick_slip_switch_is_passed():
         assert np.linalg.norm(x - X) <= 1e-6 * np.linalg.norm(X)
     pk = br.peak()
     assert pk.value >= br.records["amp_m"].max() and 12.0 < pk.f_hz < 13.5
+
+
+def _fold_frequencies(br):
+    """omega at the folds of a branch: the vertex of the parabola omega(s) through the three
+    points around each turn of omega."""
+    w, s = br.omega, br.s
+    dw = np.sign(np.diff(w))
+    out = []
+    for i in np.flatnonzero(dw[1:] != dw[:-1]) + 1:
+        c = np.polyfit(s[i - 1:i + 2] - s[i], w[i - 1:i + 2], 2)
+        out.append(np.polyval(c, -c[1] / (2 * c[0])))
+    return np.array(out)
+
+
+def test_default_predictor_traces_a_fold_branch_as_a_dense_reference():
+    """The default (Hermite) predictor passes both Duffing folds on the branch a dense
+    tangent-predictor trace finds, with fewer evaluations than the tangent predictor."""
+    from dataclasses import replace
+
+    from casadi_hbm.continuation import HermitePredictor, PseudoArclength, TangentPredictor
+    assert isinstance(PseudoArclength().predictor, HermitePredictor)
+    res = duffing(5)
+    rec = harmonic_amplitudes(res, 0, name="amp")
+    p = res.system.p()
+    br = trace_frf(res, p, 0.1, 0.35, records=[rec], options=QUIET)
+    tan = trace_frf(res, p, 0.1, 0.35, records=[rec], options=QUIET,
+                    predictor=TangentPredictor())
+    dense = replace(QUIET, ds=0.01, ds_max=0.01, max_domega=0.005)
+    ref = trace_frf(res, p, 0.1, 0.35, records=[rec], options=dense,
+                    predictor=TangentPredictor())
+    for b in (br, tan, ref):
+        assert b.converged, b.message
+    _invariants(br, res, p, QUIET)
+    ws = br.meta["omega_scale"]
+    fb, fr = _fold_frequencies(br), _fold_frequencies(ref)
+    assert fb.size == fr.size == 2
+    assert np.abs(fb - fr).max() / ws < 2e-4
+    # every point lies on the reference curve (its polyline, in omega / range and amplitude /
+    # peak): the same branch, folds included, not a jump to another one
+    A = ref.records["amp"][:, 1].max()
+    P = np.column_stack([br.omega / ws, br.records["amp"][:, 1] / A])
+    Q = np.column_stack([ref.omega / ws, ref.records["amp"][:, 1] / A])
+    a, d = Q[:-1], np.diff(Q, axis=0)
+    t = np.clip(np.einsum("ijk,jk->ij", P[:, None] - a[None], d) / np.einsum("jk,jk->j", d, d),
+                0, 1)
+    dist = np.linalg.norm(P[:, None] - (a[None] + t[..., None] * d[None]), axis=2).min(axis=1)
+    assert dist.max() < 1e-4
+    ev = {k: b.meta["counters"]["residual_evaluations"] for k, b in (("hermite", br),
+                                                                      ("tangent", tan))}
+    assert ev["hermite"] < ev["tangent"], ev
