@@ -330,7 +330,7 @@ class _Stationary:
 
 
 def _teeth(st, branch, m, band, n_grid=9, budget=200, rtol=1e-10, rtol_lip=1e-7,
-           split_at_corner=True):
+           split_at_corner=True, secant_factor=2.0):
     """The highest tooth of a stick/slip sawtooth around branch point m: trials with their
     slopes (:meth:`_Stationary.corrected`) at the branch points within ``band`` (rad/s) of m
     and its neighbours and on a grid of ``n_grid`` over their arc (each on the hyperplane
@@ -410,14 +410,20 @@ def _teeth(st, branch, m, band, n_grid=9, budget=200, rtol=1e-10, rtol_lip=1e-7,
                 inside = a + 1e-3 * h < si < b - 1e-3 * h
                 if ex > top and inside:
                     top, split = ex, si
-                v_lip = 0.5 * (va + vb + 2 * max(ga, -gb) * h)
+                # the slope bound: twice the steeper end's slope, or the chord's slope if
+                # steeper (the ends' slopes then do not explain the gap: pieces inside
+                # are steeper still; Nh = 3, Nt = 60, condensed: a tooth 4e-5 higher hid
+                # in such a gap)
+                v_lip = 0.5 * (va + vb + max(2 * max(ga, -gb), secant_factor
+                                             * abs(vb - va) / h) * h)
                 if inside and split_at_corner:
                     # the slope bound is split where the tangent lines meet too: a corner
                     # converges there in a few trials, as a bisection in ~10; a piece
                     # hidden inside is still bounded, by the two parts' own bounds
                     lip_at = si
             elif ga < 0 < gb:           # a valley: a tooth inside rises at most so much
-                v_lip = max(va, vb) + max(-ga, gb) * h / 2
+                v_lip = max(va, vb) + max(-ga, gb, secant_factor / 2 * abs(vb - va) / h) \
+                    * h / 2
             else:                       # one sign: a tooth inside shows as the defect
                 ex = max(va, vb) + 2 * abs(vb - va - 0.5 * (ga + gb) * h) - best \
                     - rtol * abs(best)

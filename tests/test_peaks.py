@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 import casadi_hbm as ch
-from casadi_hbm.continuation import ContinuationOptions
+from casadi_hbm.continuation import ContinuationOptions, TangentPredictor
 
 from conftest import QUIET, duffing
 
@@ -56,14 +56,19 @@ def chain_top(chain_res):
     return v_ref, f_ref, dense.records[rec.name].max()
 
 
+@pytest.mark.parametrize("predictor", ["tangent", "default"])
 @pytest.mark.parametrize("f_range", [(0.05, 0.5), (0.04, 0.2)])
-def test_peak_finds_the_highest_tooth_between_branch_points(chain_res, chain_top, f_range):
+def test_peak_finds_the_highest_tooth_between_branch_points(chain_res, chain_top, f_range,
+                                                            predictor):
     """The issue's case: the third mass's RMS peaks in stick/slip teeth ~3e-5 Hz wide; the
     highest lies between two branch points.  Over 0.05-0.5 Hz the former refinement returned
     a lower tooth, 28.1157 at 0.070488 Hz, 4e-4 below the top (28.1270 at 0.070396 Hz)."""
     res = chain_res
     m = ch.measure("rms", dof=2)
-    br = ch.trace_frf(res, res.system.p(), *f_range, measure=m, options=QUIET)
+    # the tangent predictor's branch: its best point lies on a lower tooth (the default
+    # predictor's branch happens to put a point on the top tooth over 0.05-0.5 Hz)
+    br = ch.trace_frf(res, res.system.p(), *f_range, measure=m, options=QUIET,
+                      predictor=TangentPredictor() if predictor == "tangent" else None)
     assert br.converged, br.message
     pk = br.peak()
     v_ref, f_ref, dense_max = chain_top
@@ -72,7 +77,8 @@ def test_peak_finds_the_highest_tooth_between_branch_points(chain_res, chain_top
     assert pk.value >= dense_max * (1 - 1e-9)
     # the branch's best point sits on another, lower tooth
     kb = int(np.argmax(br.records[m.name]))
-    assert abs(br.freq_hz[kb] - pk.f_hz) > 2e-5
+    if predictor == "tangent":
+        assert abs(br.freq_hz[kb] - pk.f_hz) > 2e-5
 
 
 def _keep(br, keep):
