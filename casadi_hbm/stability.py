@@ -33,6 +33,20 @@ Two ways to the exponents:
   about 5 shifts and 450 operator applications, 2-3 s per point against 78 s dense; a
   63-point trace with the stability record took 125 s against 3.6-5.1 s without it.
 
+Two things make the record cheap along a trace (:func:`stability_record`):
+
+- Time-invariant points (every friction contact stuck for the whole period, 30 of the 63
+  points of the full disk's 545-556 Hz trace at Nh = 7): J couples no two harmonics and
+  commutes with a time shift, the Hill pencil is block diagonal by harmonic and each block's
+  exponents are the modal exponents of K_h + mu C_h + mu^2 M shifted by i h omega
+  (:func:`is_time_invariant`, :func:`lti_spectrum`).  Every exponent of the strip, exactly,
+  from one real 2 ndof companion eigenproblem per distinct harmonic block, remembered between
+  points (the full disk: one 240 x 240 problem for the whole trace).
+- Stick-slip points: a full covering (above), then the rightmost exponents of its certified
+  set are followed from point to point by one small shift-invert run each, until det J changes
+  sign, the record turns unstable, or an exponent not followed could have overtaken (the
+  certificate of :func:`stability_record`); then the next full covering.
+
 What is selected.  The dense selection (the 2*ndof smallest |Im|) and the strip agree on the
 largest real part whenever each exponent has a copy in the strip: the strip holds one copy of
 every exponent whose frequency is below (Nh + 1/2) omega, and the dense selection fills its
@@ -51,6 +65,7 @@ independent check.
 """
 from __future__ import annotations
 
+import weakref
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -164,7 +179,7 @@ def _check_method(method):
 
 @limit_blas
 def hill_exponents(residual, X, omega, p, method="auto", *, k=8, reach=None, max_shifts=80,
-                   hint=None) -> HillSpectrum:
+                   hint=None, lti=True) -> HillSpectrum:
     """The Floquet exponents of the strip ``|Im| <= omega/2`` that decide stability, as a
     :class:`HillSpectrum`.
 
@@ -175,7 +190,11 @@ def hill_exponents(residual, X, omega, p, method="auto", *, k=8, reach=None, max
     of real parts, 1/s (default ``max(-max_real, 2 max_real, 1e-3 omega)``: at least as far
     right of the axis as the exponents are left of it), ``max_shifts`` the budget of
     shift-invert runs before the result is reported as not converged, ``hint`` the shifts of a
-    neighbouring point (``HillSpectrum.centres``) to start from."""
+    neighbouring point (``HillSpectrum.centres``) to start from.  ``lti``: where the sparse
+    method would run and the linearisation is time invariant (every contact stuck, or no
+    nonlinearity; :func:`is_time_invariant`), every exponent comes exactly from the
+    per-harmonic modal problems instead (:func:`lti_spectrum`, ``method`` "lti" in the
+    result)."""
     _check_method(method)
     k = check_int("k", k, lo=1, hi=64)
     max_shifts = check_int("max_shifts", max_shifts, lo=1)
@@ -186,6 +205,8 @@ def hill_exponents(residual, X, omega, p, method="auto", *, k=8, reach=None, max
     nx = J.shape[0]
     if method == "dense" or (method == "auto" and nx <= DENSE_MAX) or 2 * nx <= 2 * k + 4:
         return _dense_spectrum(residual, J, omega)
+    if lti and is_time_invariant(residual, J):
+        return lti_spectrum(residual, J, omega)
     return _sparse_spectrum(residual, J, omega, k, reach, max_shifts, hint)
 
 
@@ -195,6 +216,172 @@ def _dense_spectrum(residual, J, omega):
     c = lam[0]
     return HillSpectrum(float(c.real), complex(c.real, abs(c.imag)), lam, True, np.inf,
                         "dense", 0, "dense companion eigenproblem")
+
+
+LTI_TOL = 1e-12
+"""Relative size (to the largest entry of J) below which the parts of J that couple different
+harmonics, or break the invariance under a time shift, count as rounding: the linearisation is
+then time invariant (:func:`is_time_invariant`)."""
+
+
+def _rotation(layout, ndof, theta):
+    """The time shift by theta/omega on the coefficients, I_ndof (x) R(theta) (sparse)."""
+    R = np.eye(layout.ncoef)
+    for h, c, s in zip(layout.harmonics, layout.cos_index, layout.sin_index):
+        if h > 0:
+            a = h * theta
+            R[np.ix_([c, s], [c, s])] = [[np.cos(a), np.sin(a)], [-np.sin(a), np.cos(a)]]
+    return sp.kron(sp.identity(ndof, format="csr"), sp.csr_matrix(R), format="csr")
+
+
+_PARTS = weakref.WeakKeyDictionary()      # residual -> its omega-independent pieces
+
+
+def _parts(residual):
+    """The pieces of a residual that do not depend on omega, made once: the time-shift matrix
+    of :func:`is_time_invariant`, and the harmonic blocks of Delta2 and of
+    Delta1 = D1a + omega D1b (:func:`hill_pencil`)."""
+    try:
+        return _PARTS[residual]
+    except (KeyError, TypeError):
+        pass
+    lay, n = residual.layout, residual.system.ndof
+    D2, D1a = hill_pencil(residual, 0.0)
+    _, D1c = hill_pencil(residual, 1.0)
+    out = {"T": _rotation(lay, n, 1.0), "D2": _harmonic_blocks(residual, D2)[0],
+           "D1a": _harmonic_blocks(residual, D1a), "D1b": _harmonic_blocks(residual, D1c - D1a)}
+    try:
+        _PARTS[residual] = out
+    except TypeError:
+        pass
+    return out
+
+
+def _harmonic_blocks(residual, A):
+    """(CC, CS): arrays (number of kept harmonics, ndof, ndof) of the cosine-cosine and
+    cosine-sine blocks of a matrix in the HBM layout (the mean's block in CC, CS zero there);
+    the entries coupling different harmonics are dropped (none for a time-invariant J)."""
+    lay, n = residual.layout, residual.system.ndof
+    nc = lay.ncoef
+    A = sp.coo_matrix(A)
+    r, c, v = A.row, A.col, A.data
+    pos = np.full(nc, -1)
+    sin = np.zeros(nc, bool)
+    for j, (h, ci, si) in enumerate(zip(lay.harmonics, lay.cos_index, lay.sin_index)):
+        pos[ci] = j
+        if h > 0:
+            pos[si] = j
+            sin[si] = True
+    cr, cc = r % nc, c % nc
+    keep = (pos[cr] == pos[cc]) & ~sin[cr]
+    out = []
+    for m in (keep & ~sin[cc], keep & sin[cc]):
+        B = np.zeros((len(lay.harmonics), n, n))
+        np.add.at(B, (pos[cr[m]], r[m] // nc, c[m] // nc), v[m])
+        out.append(B)
+    return tuple(out)
+
+
+def is_time_invariant(residual, J) -> bool:
+    """True when the HBM Jacobian J is that of a time-invariant linearisation (every friction
+    contact stuck for the whole period, or no nonlinearity at all), to :data:`LTI_TOL`: J couples
+    no two different harmonics and commutes with a time shift (here by 1 rad/omega, which no
+    harmonic's rotation h*1 rad leaves invariant).  Its Hill exponents are then exactly the
+    modal exponents of each harmonic's block shifted by i*h*omega (:func:`lti_spectrum`)."""
+    lay, n = residual.layout, residual.system.ndof
+    Jc = sp.coo_matrix(J)
+    v = np.abs(Jc.data)
+    if not v.size:
+        return True
+    tol = LTI_TOL * v.max()
+    hoc = lay.harmonic_of_coef
+    off = hoc[Jc.row % lay.ncoef] != hoc[Jc.col % lay.ncoef]
+    if off.any() and v[off].max() > tol:
+        return False
+    Jr = sp.csr_matrix(J)
+    T = _parts(residual)["T"]
+    E = (Jr @ T - T @ Jr).tocoo()
+    return not E.nnz or float(np.abs(E.data).max()) <= tol
+
+
+_MODAL_MEMO = []               # (K, C, M, exponents): the modal problems already solved
+_MODAL_MEMO_MAX = 64
+_MODAL_TOL = 1e-12
+
+
+def _quadratic_eig(K, C, M):
+    """Every eigenvalue of K + mu C + mu^2 M (M symmetric positive definite), dense."""
+    n = K.shape[0]
+    L = sla.cho_factor(M)
+    A = np.zeros((2 * n, 2 * n), dtype=np.result_type(K, C, float))
+    A[:n, n:] = np.eye(n)
+    A[n:, :n] = -sla.cho_solve(L, K)
+    A[n:, n:] = -sla.cho_solve(L, C)
+    return sla.eigvals(A, check_finite=False)
+
+
+def _modal_exponents(K, C, M):
+    """_quadratic_eig of a real pencil, remembered: along a trace the stuck points of a system
+    repeat the same (K, C, M) (equal to _MODAL_TOL relative; their exponents then agree to
+    about that relative accuracy times the conditioning)."""
+    def close(a, b):
+        return a.shape == b.shape and np.max(np.abs(a - b), initial=0.0) <= \
+            _MODAL_TOL * max(np.max(np.abs(a), initial=0.0), 1e-300)
+    for k_, c_, m_, lam in _MODAL_MEMO:
+        if close(K, k_) and close(C, c_) and close(M, m_):
+            return lam
+    lam = _quadratic_eig(K, C, M)
+    _MODAL_MEMO.append((K.copy(), C.copy(), M.copy(), lam))
+    del _MODAL_MEMO[:-_MODAL_MEMO_MAX]
+    return lam
+
+
+def lti_spectrum(residual, J, omega) -> HillSpectrum:
+    """Every Hill exponent of the strip |Im| <= omega/2 of a time-invariant linearisation
+    (:func:`is_time_invariant`), exactly: the Hill pencil is then block diagonal by harmonic,
+    harmonic h's block [[A, B], [-B, A]] (cosines, sines) has the eigenvalues of the complex
+    n x n pencil A + iB and their conjugates, and lambda = mu + i tau with tau = +-h omega turns
+    that pencil into the real modal one K_h + mu C_h + mu^2 M (the same at every frequency: its
+    eigenvalues are remembered, :func:`_modal_exponents`).  No shift-invert, nothing omitted."""
+    lay = residual.layout
+    pt = _parts(residual)
+    JCC, JCS = _harmonic_blocks(residual, J)
+    D1CC = pt["D1a"][0] + omega * pt["D1b"][0]
+    D1CS = pt["D1a"][1] + omega * pt["D1b"][1]
+    lam = []
+    for j, h in enumerate(lay.harmonics):
+        M = pt["D2"][j]
+        if h == 0:
+            lam.append(_modal_exponents(JCC[j], D1CC[j], M))
+            continue
+        A0 = JCC[j] + 1j * JCS[j]
+        A1 = D1CC[j] + 1j * D1CS[j]
+        best = None
+        for tau in (h * omega, -h * omega):
+            B1 = A1 + 2j * tau * M
+            B0 = A0 + 1j * tau * A1 - tau ** 2 * M
+            scale0 = np.abs(A0).max() + abs(tau) * np.abs(A1).max() + tau ** 2 * np.abs(M).max()
+            scale1 = np.abs(A1).max() + 2 * abs(tau) * np.abs(M).max()
+            bad = max(np.abs(B0.imag).max() / scale0, np.abs(B1.imag).max() / scale1)
+            if best is None or bad < best[0]:
+                best = (bad, tau, B0, B1)
+        bad, tau, B0, B1 = best
+        if bad <= 1e-10:
+            mu = _modal_exponents(np.ascontiguousarray(B0.real), np.ascontiguousarray(B1.real), M)
+            z = mu + 1j * tau
+        else:                            # (not a real modal pencil: solve this block as it is)
+            z = _quadratic_eig(A0, A1, M)
+        lam.append(z)
+        lam.append(np.conj(z))
+    lam = np.concatenate(lam)
+    strip = lam[np.abs(lam.imag) <= omega / 2 + 1e-9 * omega]
+    strip = strip[np.argsort(-strip.real, kind="stable")]
+    if not strip.size:
+        return HillSpectrum(float("nan"), complex("nan"), strip, False, np.inf, "lti", 0,
+                            "no exponent in the strip")
+    c = strip[0]
+    return HillSpectrum(float(c.real), complex(c.real, abs(c.imag)), strip, True, np.inf, "lti",
+                        0, "time-invariant linearisation: the per-harmonic modal exponents")
 
 
 class _Shift:
@@ -286,7 +473,10 @@ def _first_gap(intervals, top):
     return y if y < top else None
 
 
-def _sparse_spectrum(residual, J, omega, k, reach, max_shifts, hint):
+def _sparse_spectrum(residual, J, omega, k, reach, max_shifts, hint, depth=0.0):
+    """The covering of the module docstring; ``depth`` (a fraction) lowers the band's left edge
+    to max_real - depth*|max_real| (for max_real < 0): every exponent down to there is then
+    found too (the tracked record's certified set)."""
     D2, D1 = hill_pencil(residual, omega)
     J = sp.csc_matrix(J)
     top = omega / 2
@@ -302,7 +492,7 @@ def _sparse_spectrum(residual, J, omega, k, reach, max_shifts, hint):
         strip = [z for z in found if z.imag <= top + strip_tol]
         rho = max((z.real for z in strip), default=0.0)
         right = reach if reach is not None else max(-rho, 2 * rho, 1e-3 * omega)
-        return rho, max(right, rho + 1e-12 * omega)
+        return rho - depth * max(-rho, 0.0), max(right, rho + 1e-12 * omega)
 
     stuck = None               # the gap the last disk failed to cover
     v0 = None
@@ -371,22 +561,177 @@ def _sorted(found, top, strip_tol):
     return both[np.argsort(-both.real, kind="stable")]
 
 
-def stability_record(residual, name="max_real_floquet", method="auto") -> Record:
+TRACK_DEPTH = 0.5
+"""Tracked record: at a full covering every exponent down to max_real - 0.5 |max_real| is
+found (the certified set the followed exponents come from)."""
+
+TRACK_MAX = 6
+"""Tracked record: at most this many exponents (Im >= 0) are followed from point to point."""
+
+
+def _det_sign(J):
+    """Sign of det J (0 if the sparse LU finds J singular), from its sparse LU: the product of
+    the signs of U's diagonal and of the two permutations' parities."""
+    try:
+        lu = spla.splu(sp.csc_matrix(J, dtype=float))
+    except RuntimeError:
+        return 0
+    s = np.prod(np.sign(lu.U.diagonal()))
+
+    def parity(perm):
+        seen = np.zeros(perm.size, bool)
+        odd = 0
+        for i in range(perm.size):
+            if not seen[i]:
+                j, n = i, 0
+                while not seen[j]:
+                    seen[j] = True
+                    j = perm[j]
+                    n += 1
+                odd ^= (n - 1) & 1
+        return -1 if odd else 1
+    return int(s * parity(lu.perm_r) * parity(lu.perm_c))
+
+
+class _Tracker:
+    """The state of a tracked stability record (:func:`stability_record`): the certified set
+    of the last full covering and the exponents followed since."""
+
+    def __init__(self, residual, method, lti):
+        self.residual, self.method, self.lti = residual, method, lti
+        self.prev = None
+        self.centres = None
+        self.counts = {"dense": 0, "lti": 0, "full": 0, "tracked": 0}
+
+    def spectrum(self, X, omega, p) -> HillSpectrum:
+        res = self.residual
+        J = _jacobian(res, X, omega, p)
+        nx = J.shape[0]
+        if self.method == "dense" or (self.method == "auto" and nx <= DENSE_MAX) \
+                or 2 * nx <= 2 * 8 + 4:
+            self.prev = None
+            self.counts["dense"] += 1
+            return _dense_spectrum(res, J, omega)
+        if self.lti and is_time_invariant(res, J):
+            self.prev = None                     # the slipping stretch restarts with a covering
+            self.counts["lti"] += 1
+            return lti_spectrum(res, J, omega)
+        spec = self._follow(J, omega) if self.prev is not None else None
+        if spec is not None:
+            self.counts["tracked"] += 1
+            return spec
+        spec = _sparse_spectrum(res, J, omega, 8, None, 80, self.centres, depth=TRACK_DEPTH)
+        self.counts["full"] += 1
+        self.centres = spec.centres
+        self._start(spec, J, omega)
+        return spec
+
+    def _start(self, spec, J, omega):
+        self.prev = None
+        if not spec.converged or spec.max_real >= 0:
+            return                               # unstable or unknown: every point covered
+        rho = spec.max_real
+        lo = rho - TRACK_DEPTH * (-rho)
+        up = spec.exponents[(spec.exponents.imag >= 0) & (spec.exponents.real >= lo)]
+        up = up[np.argsort(-up.real, kind="stable")][:TRACK_MAX + 1]
+        if not up.size:
+            return
+        j = min(TRACK_MAX, up.size)
+        below = float(up[j].real) if up.size > j else lo    # the best an untracked one had
+        sign = _det_sign(J)
+        if sign == 0:
+            return
+        self.prev = {"z": list(up[:j]), "v0": [None] * j, "below": below,
+                     "drift": 0.0, "rho": rho, "sign": sign, "omega": omega}
+
+    def _follow(self, J, omega):
+        """The followed exponents at this point (a HillSpectrum, method "tracked"), or None
+        when a full covering is needed: not the next point of a trace, det J changed sign (a
+        real exponent crossed 0), a follower left the strip, an exponent not followed could
+        have overtaken (the best one not followed at the covering, raised by the followers'
+        accumulated drift, reaches their largest real part), or the largest reached 0."""
+        pv = self.prev
+        if abs(omega - pv["omega"]) > 0.05 * abs(pv["omega"]):
+            return None                          # not the next point of a trace
+        sign = _det_sign(J)
+        if sign != pv["sign"]:
+            return None
+        D2, D1 = hill_pencil(self.residual, omega)
+        Jc = sp.csc_matrix(J)
+        top = omega / 2
+        found, new_z, new_v, drift, n_shifts = [], [], [], 0.0, 0
+        for z, v0 in zip(pv["z"], pv["v0"]):
+            if v0 is not None and v0.size != 2 * Jc.shape[0]:
+                v0 = None
+            shift = _Shift(Jc, D1, D2, z)
+            vals, v = shift.nearest(4, v0)
+            n_shifts += 1
+            if vals is None:
+                return None
+            vals = np.array([complex(x.real, abs(x.imag)) for x in vals])
+            d = np.abs(vals - z)
+            o = np.argsort(d)
+            z1 = vals[o[0]]                      # (a double exponent: its nearest copy)
+            if z1.imag > top + 1e-9 * omega:
+                return None                      # the follower left the strip
+            drift = max(drift, abs(z1.real - z.real))
+            found.extend(vals)
+            new_z.append(z1)
+            new_v.append(v)
+        pv["drift"] += drift
+        strip = np.array([x for x in found if x.imag <= top + 1e-9 * omega])
+        rho = float(strip.real.max())
+        if pv["below"] + pv["drift"] >= rho or rho >= 0:
+            return None
+        pv.update(z=new_z, v0=new_v, omega=omega, sign=sign)
+        ex = _sorted(list(strip), top, 1e-9 * omega)
+        c = ex[0]
+        return HillSpectrum(rho, complex(c.real, abs(c.imag)), ex, True, float("nan"), "tracked",
+                            n_shifts, f"followed {len(new_z)} exponents from the last covering "
+                            f"(drift {pv['drift']:.3g} 1/s; the best untracked one had "
+                            f"{pv['below']:.6g} 1/s)")
+
+
+def stability_record(residual, name="max_real_floquet", method="auto", track=True,
+                     lti=True) -> Record:
     """Record of the largest real part of the selected Floquet exponents (1/s): negative means
     stable (:func:`is_stable` reads it with its tolerance relative to omega); NaN where the
     sparse method did not converge (not known to be stable).  ``method`` as in
     :func:`hill_exponents` ("auto": dense for small systems, sparse shift-invert above
-    :data:`DENSE_MAX` unknowns; each point starts from the previous point's shifts)."""
+    :data:`DENSE_MAX` unknowns; each point starts from the previous point's shifts); ``lti``
+    as there (stuck points exactly from the modal problems).
+
+    ``track`` (sparse points only): after a full covering, whose band reaches
+    :data:`TRACK_DEPTH` |max_real| below max_real, the rightmost exponents of that certified set
+    (at most :data:`TRACK_MAX`, Im >= 0) are followed to the next points, one shift-invert run
+    (k = 4) at each one's last position, the record being the largest real part found.  The
+    certificate that no other exponent came up: the best exponent not followed had the real
+    part b at the covering; none is assumed to move faster than the fastest follower, so while
+    b plus the followers' accumulated drift (the largest change of a follower's real part, summed
+    over the points) stays below the record, none can have overtaken.  A full covering is redone
+    when that fails, when det J changes sign (a real exponent crosses 0: folds, branch points;
+    sparse LU of J), when a follower leaves the strip, at every unstable or unconverged point,
+    at the first point after a time-invariant one, and when the record is not called at the next
+    point of a trace (omega jumped by more than 5 %).  ``track=False`` covers every point.
+    ``record.counts`` counts the points by how they were computed ("dense", "lti", "full",
+    "tracked")."""
     _check_method(method)
+    tracker = _Tracker(residual, method, bool(lti))
     last = {}
 
+    @limit_blas
     def fn(X, omega, p):
-        spec = hill_exponents(residual, X, omega, p, method=method,
-                              hint=last.get("centres"))
+        if track:
+            return tracker.spectrum(X, float(omega), p).max_real
+        spec = hill_exponents(residual, X, omega, p, method=method, hint=last.get("centres"),
+                              lti=lti)
         last["centres"] = spec.centres
+        tracker.counts[{"dense": "dense", "lti": "lti"}.get(spec.method, "full")] += 1
         return spec.max_real
 
-    return Record(name, fn)
+    rec = Record(name, fn)
+    rec.counts = tracker.counts
+    return rec
 
 
 EVENT_KINDS = ("fold", "branch_point", "neimark_sacker", "period_doubling")

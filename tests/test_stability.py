@@ -288,3 +288,118 @@ def test_sparse_equals_dense_at_nh31_where_the_stuck_modes_have_strip_copies():
     assert b.converged
     for i in sorted({0, int(np.argmax(b.records["tip_amp_m"])), b.n_points - 1}):
         _agree(res, b.X[i], b.omega[i], p)
+
+
+# -- time-invariant points exactly, and the tracked record (issue 14) -------------------------
+from casadi_hbm.stability import is_time_invariant, lti_spectrum  # noqa: E402
+
+
+def _jac(res, X, w, p):
+    _, J, _ = res.evaluate(np.asarray(X, float), float(w), np.asarray(p, float))
+    return J
+
+
+def _strip_of_dense(res, J, w):
+    """Every Hill eigenvalue of the dense companion matrix (built here from the public
+    hill_matrices) in the strip |Im| <= w/2, sorted."""
+    import scipy.linalg as sla
+    from casadi_hbm.stability import hill_matrices
+    J = J.toarray() if hasattr(J, "toarray") else np.asarray(J)
+    D2, D1 = hill_matrices(res, w)
+    n = J.shape[0]
+    A = np.zeros((2 * n, 2 * n))
+    A[:n, n:] = np.eye(n)
+    A[n:, :n] = -np.linalg.solve(D2, J)
+    A[n:, n:] = -np.linalg.solve(D2, D1)
+    lam = sla.eigvals(A)
+    return np.sort_complex(lam[np.abs(lam.imag) <= w / 2 * (1 + 1e-9)])
+
+
+def test_time_invariant_points_give_every_exponent_of_the_strip_exactly(cyclic7):
+    """Stuck contacts (X = 0: the whole period in stick) make the linearisation time
+    invariant: every Hill exponent of the strip from the per-harmonic modal problems equals the
+    dense eigenproblem's, for the full 4-sector disk (240 unknowns) and for the cyclic sector
+    (its disk coupling differs per harmonic); a stick-slip point is not time invariant."""
+    for res in (ch.HBMResidual(BladedDisk(n_sectors=4).system("full"), nh=7, nt=240), cyclic7):
+        p = res.system.p()
+        for f in (545.0, 551.0):
+            w = 2 * np.pi * f
+            J = _jac(res, np.zeros(res.nx), w, p)
+            assert is_time_invariant(res, J)
+            a = lti_spectrum(res, J, w)
+            d = _strip_of_dense(res, J, w)
+            assert a.method == "lti" and a.converged and a.exponents.size == d.size
+            assert np.max(np.abs(np.sort_complex(a.exponents) - d)) <= 1e-8 * w
+            s = hill_exponents(res, np.zeros(res.nx), w, p, method="sparse")
+            assert s.method == "lti" and s.max_real == a.max_real
+            assert abs(a.max_real - hill_exponents(res, np.zeros(res.nx), w, p,
+                                                   method="dense").max_real) <= 1e-9 * w
+    res = cyclic7
+    p = res.system.p()
+    b = ch.trace_frf(res, p, 548, 553, options=QUIET)
+    k = int(np.argmax(b.records["tip_amp_m"]))
+    assert not is_time_invariant(res, _jac(res, b.X[k], b.omega[k], p))
+
+
+def _compare_tracked(res, b, p, rec):
+    """The tracked record's values along a branch against the dense eigenproblem at every
+    point: the same verdict, the same largest real part of the strip |Im| <= omega/2 (the
+    sparse methods' criterion; at stick-slip points of the 4-sector disk the dense selection of
+    the 2 ndof smallest |Im| differs from it by up to 1.7 1/s, both stable: its extra
+    eigenvalues just above omega/2 stand in for the stuck root-disk modes, which have no copy
+    in the strip at Nh = 7, module docstring)."""
+    tr = np.array([rec(b.X[i], b.omega[i], p) for i in range(b.n_points)])
+    de = np.array([_strip_of_dense(res, _jac(res, b.X[i], b.omega[i], p), b.omega[i]).real.max()
+                   for i in range(b.n_points)])
+    tol = 1e-9 * b.omega
+    assert np.array_equal(tr < tol, de < tol)
+    assert np.max(np.abs(tr - de) / b.omega) <= 1e-7, np.max(np.abs(tr - de) / b.omega)
+    return tr, de
+
+
+def test_tracked_record_equals_dense_through_the_duffing_folds():
+    """The tracked sparse record (Nh = 15: 31 unknowns, sparse forced) along the Duffing branch
+    through both folds: the same verdict and largest real part as the dense eigenproblem at
+    every point, points were followed (not all covered), the folds' det J sign changes forced
+    new coverings, and the events are the two folds at the same frequencies."""
+    res = duffing(15, nt=64)
+    p = res.system.p()
+    rec = stability_record(res, method="sparse")
+    b = ch.trace_frf(res, p, 0.1, 0.35, records=[ch.harmonic_amplitudes(res, 0, name="amp"),
+                                                   rec], options=QUIET)
+    assert b.converged and len(folds(b)) == 2
+    assert rec.counts["tracked"] > 0 and rec.counts["full"] >= 3
+    _compare_tracked(res, b, p, stability_record(res, method="sparse"))
+    bd = ch.trace_frf(res, p, 0.1, 0.35, records=[ch.harmonic_amplitudes(res, 0, name="amp"),
+                                                    stability_record(res, method="dense")],
+                      options=QUIET)
+    ev, evd = stability_events(b), stability_events(bd)
+    assert [e.kind for e in ev] == [e.kind for e in evd] == ["fold", "fold"]
+    assert np.allclose([e.f_hz for e in ev], [e.f_hz for e in evd], rtol=1e-12)
+
+
+@__import__("pytest").mark.slow
+def test_tracked_record_equals_dense_on_a_few_sector_full_model():
+    """The 4-sector full disk at Nh = 7 (240 unknowns: sparse) through its friction-damped
+    nodal-diameter-1 resonance (586 Hz bonded): stuck points exactly (time invariant),
+    stick-slip points covered or followed; at every point the dense eigenproblem's verdict and
+    largest real part."""
+    res = ch.HBMResidual(BladedDisk(n_sectors=4).system("full"), nh=7, nt=240)
+    p = res.system.p()
+    b = ch.trace_frf(res, p, 578, 592, options=QUIET)
+    assert b.converged
+    rec = stability_record(res)
+    tr, de = _compare_tracked(res, b, p, rec)
+    assert rec.counts["lti"] > 0 and rec.counts["full"] > 0 and rec.counts["tracked"] > 0
+    assert rec.counts["lti"] + rec.counts["full"] + rec.counts["tracked"] == b.n_points
+
+
+def test_tracked_record_equals_dense_on_the_cyclic_sector(cyclic7):
+    """The one-sector model (60 unknowns, the sparse method forced) through its stick-slip
+    resonance: at every point the dense eigenproblem's verdict and largest real part."""
+    res = cyclic7
+    p = res.system.p()
+    b = ch.trace_frf(res, p, 548, 553, options=QUIET)
+    rec = stability_record(res, method="sparse")
+    _compare_tracked(res, b, p, rec)
+    assert rec.counts["lti"] > 0 and rec.counts["full"] > 0 and rec.counts["tracked"] > 0
