@@ -37,7 +37,7 @@ import casadi_hbm as ch  # noqa: E402
 from casadi_hbm.bladed_disk import BladedDisk  # noqa: E402
 from casadi_hbm.records import Record, default_records  # noqa: E402
 from casadi_hbm.residual_cache import compiles  # noqa: E402
-from casadi_hbm.stability import (hill_exponents, stability_events,  # noqa: E402
+from casadi_hbm.stability import (hill_matrices, stability_events,  # noqa: E402
                                   stability_record)
 
 CASES = {"full7": ("full", 7, 256), "cyclic7": ("cyclic", 7, 256),
@@ -69,6 +69,21 @@ def trace(res, p, records=None):
     t0 = time.perf_counter()
     br = ch.trace_frf(res, p, *F_RANGE, options=opts, records=records)
     return br, time.perf_counter() - t0
+
+
+def dense_eigenvalues(res, X, omega, p):
+    """Every eigenvalue of the dense companion matrix of the Hill pencil (the reference)."""
+    import scipy.linalg as sla
+    _, J, _ = res.evaluate(np.asarray(X, float), float(omega), np.asarray(p, float))
+    J = J.toarray() if hasattr(J, "toarray") else np.asarray(J)
+    D2, D1 = hill_matrices(res, omega)
+    n = J.shape[0]
+    L = sla.cho_factor(D2)
+    A = np.zeros((2 * n, 2 * n))
+    A[:n, n:] = np.eye(n)
+    A[n:, :n] = -sla.cho_solve(L, J)
+    A[n:, n:] = -sla.cho_solve(L, D1)
+    return sla.eigvals(A, check_finite=False)
 
 
 def run_case(tag, rounds, dense_points, cache_dir):
@@ -129,13 +144,20 @@ def run_case(tag, rounds, dense_points, cache_dir):
     dense = []
     for i in dict.fromkeys(picks):
         t0 = time.perf_counter()
-        d = hill_exponents(res, br_new.X[i], br_new.omega[i], p, method="dense")
+        lam = dense_eigenvalues(res, br_new.X[i], br_new.omega[i], p)
         td = time.perf_counter() - t0
-        dense.append({"index": i, "f_hz": float(br_new.freq_hz[i]), "dense": d.max_real,
+        w = br_new.omega[i]
+        sel = lam[np.argsort(np.abs(lam.imag), kind="stable")[:2 * res.system.ndof]]
+        strip = lam[np.abs(lam.imag) <= w / 2 * (1 + 1e-9)]
+        dense.append({"index": i, "f_hz": float(br_new.freq_hz[i]),
+                      "dense_selection": float(sel.real.max()),
+                      "dense_strip": float(strip.real.max()),
                       "new": float(a[i]), "old": float(b[i]) if same_pts else None,
                       "dense_s": td})
-        print(f"  dense at point {i} ({br_new.freq_hz[i]:.3f} Hz, {td:.1f} s): max_real dense "
-              f"{d.max_real:.10g}, new {a[i]:.10g}, old {b[i]:.10g} 1/s", flush=True)
+        print(f"  dense at point {i} ({br_new.freq_hz[i]:.3f} Hz, {td:.1f} s): max_real of the "
+              f"dense strip |Im| <= w/2 {strip.real.max():.10g} (of its selection of the 2 ndof "
+              f"smallest |Im| {sel.real.max():.10g}), new {a[i]:.10g}, old {b[i]:.10g} 1/s",
+              flush=True)
     out["dense"] = dense
     return out
 

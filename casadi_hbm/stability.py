@@ -249,7 +249,8 @@ def _parts(residual):
     D2, D1a = hill_pencil(residual, 0.0)
     _, D1c = hill_pencil(residual, 1.0)
     out = {"T": _rotation(lay, n, 1.0), "D2": _harmonic_blocks(residual, D2)[0],
-           "D1a": _harmonic_blocks(residual, D1a), "D1b": _harmonic_blocks(residual, D1c - D1a)}
+           "D1a": _harmonic_blocks(residual, D1a), "D1b": _harmonic_blocks(residual, D1c - D1a),
+           "sparse": (D2, D1a, sp.csc_matrix(D1c - D1a))}
     try:
         _PARTS[residual] = out
     except TypeError:
@@ -565,6 +566,17 @@ TRACK_DEPTH = 0.5
 """Tracked record: at a full covering every exponent down to max_real - 0.5 |max_real| is
 found (the certified set the followed exponents come from)."""
 
+TRACK_K = 16
+"""Tracked record: eigenvalues per shift of its full coverings (measured on the full disk at
+Nh = 7, stick-slip points: k = 16 took 5-6 shifts and 1.3-1.6 s, k = 8 8 shifts and 2.2-2.5 s,
+k = 32 and 64 3-5 shifts and 1.7-2.6 s, on a loaded 2-core machine)."""
+
+TRACK_MIN_UNKNOWNS = 1000
+"""Tracked record: below this many unknowns every sparse point is covered (measured along the
+545-556 Hz traces: the cyclic sector at Nh = 31, 252 unknowns, whose coverings take a few
+cheap shifts, was slower followed, 25 s against 21 s; the full disk at Nh = 7, 1800 unknowns,
+37 s against 176 s)."""
+
 TRACK_MAX = 6
 """Tracked record: at most this many exponents (Im >= 0) are followed from point to point."""
 
@@ -597,8 +609,8 @@ class _Tracker:
     """The state of a tracked stability record (:func:`stability_record`): the certified set
     of the last full covering and the exponents followed since."""
 
-    def __init__(self, residual, method, lti):
-        self.residual, self.method, self.lti = residual, method, lti
+    def __init__(self, residual, method, lti, track="auto"):
+        self.residual, self.method, self.lti, self.track = residual, method, lti, track
         self.prev = None
         self.centres = None
         self.counts = {"dense": 0, "lti": 0, "full": 0, "tracked": 0}
@@ -616,11 +628,17 @@ class _Tracker:
             self.prev = None                     # the slipping stretch restarts with a covering
             self.counts["lti"] += 1
             return lti_spectrum(res, J, omega)
+        if self.track == "auto" and nx < TRACK_MIN_UNKNOWNS:
+            spec = _sparse_spectrum(res, J, omega, 8, None, 80, self.centres)
+            self.counts["full"] += 1
+            self.centres = spec.centres
+            return spec
         spec = self._follow(J, omega) if self.prev is not None else None
         if spec is not None:
             self.counts["tracked"] += 1
             return spec
-        spec = _sparse_spectrum(res, J, omega, 8, None, 80, self.centres, depth=TRACK_DEPTH)
+        spec = _sparse_spectrum(res, J, omega, TRACK_K, None, 80, self.centres,
+                                depth=TRACK_DEPTH)
         self.counts["full"] += 1
         self.centres = spec.centres
         self._start(spec, J, omega)
@@ -656,28 +674,39 @@ class _Tracker:
         sign = _det_sign(J)
         if sign != pv["sign"]:
             return None
-        D2, D1 = hill_pencil(self.residual, omega)
+        D2, D1a, D1b = _parts(self.residual)["sparse"]
+        D1 = sp.csc_matrix(D1a + omega * D1b)
         Jc = sp.csc_matrix(J)
         top = omega / 2
         found, new_z, new_v, drift, n_shifts = [], [], [], 0.0, 0
-        for z, v0 in zip(pv["z"], pv["v0"]):
+        # followers within omega/100 of each other share one shift (double modes of a
+        # cyclic structure, a family's close pairs)
+        groups = []
+        for i in np.argsort([z.imag for z in pv["z"]], kind="stable"):
+            z = pv["z"][i]
+            if groups and abs(z - pv["z"][groups[-1][0]]) <= 0.01 * omega:
+                groups[-1].append(i)
+            else:
+                groups.append([i])
+        new_z, new_v = list(pv["z"]), list(pv["v0"])
+        for g in groups:
+            zs = [pv["z"][i] for i in g]
+            v0 = pv["v0"][g[0]]
             if v0 is not None and v0.size != 2 * Jc.shape[0]:
                 v0 = None
-            shift = _Shift(Jc, D1, D2, z)
-            vals, v = shift.nearest(4, v0)
+            shift = _Shift(Jc, D1, D2, complex(np.mean(zs)))
+            vals, v = shift.nearest(min(2 + 2 * len(g), K_MAX), v0)
             n_shifts += 1
             if vals is None:
                 return None
             vals = np.array([complex(x.real, abs(x.imag)) for x in vals])
-            d = np.abs(vals - z)
-            o = np.argsort(d)
-            z1 = vals[o[0]]                      # (a double exponent: its nearest copy)
-            if z1.imag > top + 1e-9 * omega:
-                return None                      # the follower left the strip
-            drift = max(drift, abs(z1.real - z.real))
+            for i, z in zip(g, zs):
+                z1 = vals[np.argmin(np.abs(vals - z))]   # (a double exponent: its nearest copy)
+                if z1.imag > top + 1e-9 * omega:
+                    return None                          # the follower left the strip
+                drift = max(drift, abs(z1.real - z.real))
+                new_z[i], new_v[i] = z1, v
             found.extend(vals)
-            new_z.append(z1)
-            new_v.append(v)
         pv["drift"] += drift
         strip = np.array([x for x in found if x.imag <= top + 1e-9 * omega])
         rho = float(strip.real.max())
@@ -692,7 +721,7 @@ class _Tracker:
                             f"{pv['below']:.6g} 1/s)")
 
 
-def stability_record(residual, name="max_real_floquet", method="auto", track=True,
+def stability_record(residual, name="max_real_floquet", method="auto", track="auto",
                      lti=True) -> Record:
     """Record of the largest real part of the selected Floquet exponents (1/s): negative means
     stable (:func:`is_stable` reads it with its tolerance relative to omega); NaN where the
@@ -701,10 +730,12 @@ def stability_record(residual, name="max_real_floquet", method="auto", track=Tru
     :data:`DENSE_MAX` unknowns; each point starts from the previous point's shifts); ``lti``
     as there (stuck points exactly from the modal problems).
 
-    ``track`` (sparse points only): after a full covering, whose band reaches
+    ``track`` (True; "auto": with :data:`TRACK_MIN_UNKNOWNS` or more unknowns; sparse points
+    only): after a full covering, whose band reaches
     :data:`TRACK_DEPTH` |max_real| below max_real, the rightmost exponents of that certified set
     (at most :data:`TRACK_MAX`, Im >= 0) are followed to the next points, one shift-invert run
-    (k = 4) at each one's last position, the record being the largest real part found.  The
+    (k = 4, or 2 + 2 per follower for followers within omega/100 of each other) at their last
+    positions, the record being the largest real part found.  The
     certificate that no other exponent came up: the best exponent not followed had the real
     part b at the covering; none is assumed to move faster than the fastest follower, so while
     b plus the followers' accumulated drift (the largest change of a follower's real part, summed
@@ -716,7 +747,9 @@ def stability_record(residual, name="max_real_floquet", method="auto", track=Tru
     ``record.counts`` counts the points by how they were computed ("dense", "lti", "full",
     "tracked")."""
     _check_method(method)
-    tracker = _Tracker(residual, method, bool(lti))
+    if track not in (True, False, "auto"):
+        raise ValueError(f"track = {track!r} is not allowed; allowed True, False or 'auto'")
+    tracker = _Tracker(residual, method, bool(lti), track)
     last = {}
 
     @limit_blas

@@ -85,8 +85,11 @@ def _duffing_branch():
 
 def _agree(res, X, w, p, k=8):
     d = hill_exponents(res, X, w, p, method="dense")
-    s = hill_exponents(res, X, w, p, method="sparse", k=k)
+    s = hill_exponents(res, X, w, p, method="sparse", k=k, lti=False)   # the covering itself
     assert s.converged and s.method == "sparse" and s.n_shifts >= 1, s.message
+    # the default (stuck points exactly from the modal problems) agrees as well
+    s2 = hill_exponents(res, X, w, p, method="sparse", k=k)
+    assert s2.converged and abs(s2.max_real - d.max_real) <= 1e-7 * w, (s2.method, s2.max_real)
     # the dense selection (2 ndof smallest |Im|) and the covered band give the same largest
     # real part, and the same critical exponent
     assert abs(s.max_real - d.max_real) <= 1e-7 * w, (s.max_real, d.max_real)
@@ -146,9 +149,9 @@ def test_sparse_reports_when_it_did_not_cover_the_band(cyclic7):
     p = res.system.p()
     X = np.zeros(res.nx)
     w = 2 * np.pi * 550.0
-    s = hill_exponents(res, X, w, p, method="sparse", k=2, max_shifts=1)
+    s = hill_exponents(res, X, w, p, method="sparse", k=2, max_shifts=1, lti=False)
     assert not s.converged and np.isnan(s.max_real) and "did not cover" in s.message
-    full = hill_exponents(res, X, w, p, method="sparse", k=2)
+    full = hill_exponents(res, X, w, p, method="sparse", k=2, lti=False)
     assert full.converged and full.n_shifts > 1
 
 
@@ -364,12 +367,12 @@ def test_tracked_record_equals_dense_through_the_duffing_folds():
     new coverings, and the events are the two folds at the same frequencies."""
     res = duffing(15, nt=64)
     p = res.system.p()
-    rec = stability_record(res, method="sparse")
+    rec = stability_record(res, method="sparse", track=True)
     b = ch.trace_frf(res, p, 0.1, 0.35, records=[ch.harmonic_amplitudes(res, 0, name="amp"),
                                                    rec], options=QUIET)
     assert b.converged and len(folds(b)) == 2
     assert rec.counts["tracked"] > 0 and rec.counts["full"] >= 3
-    _compare_tracked(res, b, p, stability_record(res, method="sparse"))
+    _compare_tracked(res, b, p, stability_record(res, method="sparse", track=True))
     bd = ch.trace_frf(res, p, 0.1, 0.35, records=[ch.harmonic_amplitudes(res, 0, name="amp"),
                                                     stability_record(res, method="dense")],
                       options=QUIET)
@@ -388,7 +391,7 @@ def test_tracked_record_equals_dense_on_a_few_sector_full_model():
     p = res.system.p()
     b = ch.trace_frf(res, p, 578, 592, options=QUIET)
     assert b.converged
-    rec = stability_record(res)
+    rec = stability_record(res, track=True)
     tr, de = _compare_tracked(res, b, p, rec)
     assert rec.counts["lti"] > 0 and rec.counts["full"] > 0 and rec.counts["tracked"] > 0
     assert rec.counts["lti"] + rec.counts["full"] + rec.counts["tracked"] == b.n_points
@@ -400,6 +403,6 @@ def test_tracked_record_equals_dense_on_the_cyclic_sector(cyclic7):
     res = cyclic7
     p = res.system.p()
     b = ch.trace_frf(res, p, 548, 553, options=QUIET)
-    rec = stability_record(res, method="sparse")
+    rec = stability_record(res, method="sparse", track=True)
     _compare_tracked(res, b, p, rec)
     assert rec.counts["lti"] > 0 and rec.counts["full"] > 0 and rec.counts["tracked"] > 0
