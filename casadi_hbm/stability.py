@@ -31,7 +31,9 @@ Two ways to the exponents:
   Along a trace each point starts from the previous point's covering shifts and start
   vectors.  Cost on the full disk at Nh = 7 (2-core machine under load, one BLAS thread):
   about 5 shifts and 450 operator applications, 2-3 s per point against 78 s dense; a
-  63-point trace with the stability record took 125 s against 3.6-5.1 s without it.
+  63-point trace with the stability record took 125 s against 3.6-5.1 s without it (the
+  covering at every point; the record of :func:`stability_record` now costs 9-12x the trace,
+  against 19-72x measured in the same runs, benchmarks/stability_cost.py).
 
 Two things make the record cheap along a trace (:func:`stability_record`):
 
@@ -57,7 +59,11 @@ at |Im| > 2 omega among the truncation's spurious ones (up to Re = +8000 1/s at 
 point), and the dense selection replaces them by copies of the soft modes.  Their real parts
 interleave with the soft modes' (the dampers are viscous, -2 to -15 1/s for both), so a
 criterion by real part would pick the wrong ones; the strip is the criterion here, tested
-against the dense selection at stable and unstable points (tests/test_stability.py).
+against the dense selection at stable and unstable points (tests/test_stability.py).  Where
+the contacts slip the copies are not exact, and the dense selection's fill-ins just above
+omega/2 can have a larger real part than any exponent of the strip: measured on the full disk
+at Nh = 7, 550.42 Hz, -3.67 1/s against the strip's -4.22 1/s (both stable; every dense
+eigenvalue of the strip agrees with the sparse methods, benchmarks/stability_cost.py).
 
 For friction contacts the linearisation is that of the AFT force map, as in every HBM
 stability analysis of hysteretic elements; the time integration (timesim.py) is the

@@ -233,7 +233,9 @@ def test_interrupting_the_stability_record_keeps_the_points(full_small):
             threading.Timer(0.05, fire).start()
         return 0.0
 
-    stab = stability_record(res)
+    # the shift-invert covering at every point (lti=False: these stuck points would otherwise
+    # take milliseconds, over before the signal comes)
+    stab = stability_record(res, lti=False)
     assert res.nx > ch.stability.DENSE_MAX                         # the sparse method
     recs = [ch.max_amplitude(res, "tip"), Record("trigger", trigger), stab]
     try:
