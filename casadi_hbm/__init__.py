@@ -12,8 +12,8 @@ from .results import Branch, Peak
 from .records import (Measure, Record, harmonic_amplitudes, hysteresis, max_amplitude,
                       measure)
 from .continuation import (ArcLengthLagrange, ContinuationOptions, FRFProblem,
-                           IterationStepRule, PseudoArclength, SecantPredictor,
-                           TangentPredictor, Tracer, check_frequency_range,
+                           HermitePredictor, IterationStepRule, PseudoArclength,
+                           SecantPredictor, TangentPredictor, Tracer, check_frequency_range,
                            natural_frequencies_hz, trace_frf)
 from .peaks import refine_peak
 from .bladed_disk import BladedDisk
@@ -32,7 +32,7 @@ __all__ = ["HarmonicLayout", "parse_harmonics", "Contact", "CubicSpring", "Forci
            "Residual", "HBMResidual", "CondensedResidual", "condense", "solve_at", "Branch",
            "Peak", "Record", "Measure", "measure", "max_amplitude",
            "harmonic_amplitudes", "hysteresis", "ContinuationOptions", "IterationStepRule",
-           "SecantPredictor", "TangentPredictor", "Tracer", "trace_frf", "check_frequency_range",
+           "HermitePredictor", "SecantPredictor", "TangentPredictor", "Tracer", "trace_frf", "check_frequency_range",
            "FRFProblem", "PseudoArclength", "ArcLengthLagrange", "refine_peak",
            "natural_frequencies_hz", "BladedDisk",
            "optimal_design", "robust_design", "DesignResult", "RobustDesignResult",
