@@ -315,16 +315,23 @@ def auto_nt(nh: int, multiple: int = 1) -> int:
 def basis(nh, theta) -> np.ndarray:
     """Fourier basis at the phases theta in the layout's coefficient order: ``nh`` an int
     (harmonics 0..Nh: [1, cos th, sin th, ..., cos Nh th, sin Nh th]), a harmonic set or a
-    :class:`HarmonicLayout`."""
-    hs = harmonic_set(nh) if not isinstance(nh, numbers.Integral) else range(int(nh) + 1)
+    :class:`HarmonicLayout` (whose set is already checked: no validation per call)."""
+    if isinstance(nh, HarmonicLayout):
+        hs = nh.harmonics
+    elif isinstance(nh, numbers.Integral) and not isinstance(nh, bool):
+        hs = tuple(range(int(nh) + 1))
+    else:
+        hs = harmonic_set(nh)
     theta = np.atleast_1d(np.asarray(theta, dtype=float))
-    cols = []
-    for h in hs:
-        if h == 0:
-            cols.append(np.ones_like(theta))
-        else:
-            cols += [np.cos(h * theta), np.sin(h * theta)]
-    return np.column_stack(cols) if cols else np.empty((theta.size, 0))
+    m = int(hs[0] == 0)
+    h = np.array(hs[m:], dtype=float)
+    ht = theta[:, None] * h                      # h * theta per harmonic h >= 1 (contiguous)
+    out = np.empty((theta.size, m + 2 * h.size))
+    if m:
+        out[:, 0] = 1.0
+    out[:, m::2] = np.cos(ht)
+    out[:, m + 1::2] = np.sin(ht)
+    return out
 
 
 def linear_operator(layout: HarmonicLayout, K, C, M, harmonic_terms=()):

@@ -42,32 +42,46 @@ def max_amplitude(residual, group="tip", n_time=None, name="tip_amp_m", per_dof=
 
 def _max_record(residual, sel, n_time, name, per_dof):
     """max_t |x_j(t)| of the coordinates ``sel`` (DOF indices, or an (m, ndof) matrix whose
-    rows are relative coordinates b)."""
+    rows are relative coordinates b).  Everything that depends on the layout alone (the
+    sampled basis, the harmonic numbers and their columns) is built here, once per record: a
+    call is a few array operations (the refinement's basis rows come from one cos and one sin
+    of the (m, harmonics) phases, not from :func:`harmonics.basis`, the same numbers)."""
     lay = residual.layout
-    hs = lay.harmonics
+    hs = np.array(lay.harmonics)
     n_time = n_time or max(128, 16 * lay.nh)
-    E = basis(hs, 2 * np.pi * np.arange(n_time) / n_time)
-    pos = np.array(hs) > 0
+    E = basis(lay, 2 * np.pi * np.arange(n_time) / n_time)
+    pos = hs > 0
     ic, is_ = lay.cos_index[pos], lay.sin_index[pos]      # (cos, sin) columns of each h > 0
-    hh = np.array(hs)[pos]
+    hh = hs[pos].astype(float)
+    hh2 = hh ** 2
+    ncoef, mean = lay.ncoef, lay.has_mean
+
+    def rows(th):
+        """(c, s, B): cos and sin of h*th per harmonic h > 0, and the basis rows at th
+        (the coefficient order of the layout, as basis(hs, th))."""
+        ht = th[:, None] * hh
+        c, s_ = np.cos(ht), np.sin(ht)
+        B = np.zeros((th.size, ncoef))
+        if mean:
+            B[:, 0] = 1.0
+        B[:, ic], B[:, is_] = c, s_
+        return c, s_, B
 
     def fn(X, omega, p):
         Xd = _coords(residual, X, sel)
-        x = Xd @ E.T
-        k = np.abs(x).argmax(axis=1)
+        ax = np.abs(Xd @ E.T)
+        k = ax.argmax(axis=1)
         th = 2 * np.pi * k / n_time
+        d1 = np.zeros_like(Xd)
+        d2 = np.zeros_like(Xd)
         for _ in range(2):                       # Newton on x'(theta) = 0 per DOF
-            B = basis(hs, th)                    # (ndofs, ncoef) rows at each DOF's phase
-            c, s_ = B[:, ic], B[:, is_]
-            d1 = np.zeros_like(B)
-            d2 = np.zeros_like(B)
+            c, s_, _B = rows(th)
             d1[:, ic], d1[:, is_] = -hh * s_, hh * c
-            d2[:, ic], d2[:, is_] = -hh ** 2 * c, -hh ** 2 * s_
+            d2[:, ic], d2[:, is_] = -hh2 * c, -hh2 * s_
             g1 = np.einsum("ij,ij->i", Xd, d1)
             g2 = np.einsum("ij,ij->i", Xd, d2)
             th = th - np.where(g2 != 0, g1 / np.where(g2 != 0, g2, 1.0), 0.0)
-        refined = np.maximum(np.abs(np.einsum("ij,ij->i", Xd, basis(hs, th))),
-                             np.abs(x).max(axis=1))
+        refined = np.maximum(np.abs(np.einsum("ij,ij->i", Xd, rows(th)[2])), ax.max(axis=1))
         return refined if per_dof else float(refined.max())
 
     return Record(name, fn)

@@ -200,3 +200,20 @@ def test_basis_of_a_set():
     np.testing.assert_array_equal(basis((1, 3), [0.3]), [[np.cos(0.3), np.sin(0.3),
                                                            np.cos(3 * 0.3), np.sin(3 * 0.3)]])
     np.testing.assert_array_equal(basis(HarmonicLayout(3, 16), [0.2]), basis(3, [0.2]))
+
+
+@pytest.mark.parametrize("hs", [(0, 1, 2, 3, 4, 5, 6, 7), (1, 3, 5, 31), (0, 2, 25, 26)])
+def test_basis_columns_are_cos_and_sin_of_h_theta(hs):
+    """basis() fills the layout's columns from one cos and one sin of the (phase, harmonic)
+    products: bit for bit the columns cos(h th), sin(h th) (1 for h = 0), for an int, a set
+    and a layout alike."""
+    th = np.linspace(-3.0, 40.0, 37)
+    cols = []
+    for h in hs:
+        cols += [np.ones_like(th)] if h == 0 else [np.cos(h * th), np.sin(h * th)]
+    ref = np.column_stack(cols)
+    np.testing.assert_array_equal(basis(hs, th), ref)
+    np.testing.assert_array_equal(basis(HarmonicLayout(nt=64, harmonics=hs), th), ref)
+    if hs == tuple(range(len(hs))):
+        np.testing.assert_array_equal(basis(len(hs) - 1, th), ref)
+    assert basis(hs, 0.5).shape == (1, ref.shape[1])

@@ -63,3 +63,24 @@ def test_group_measure_is_the_disk_record(cyclic_small):
     m = ch.measure("max", group="tip")
     assert m.name == "tip_amp_m"
     assert m.bind(res)(X, 1.0, p) == ch.max_amplitude(res, "tip")(X, 1.0, p)
+
+
+@pytest.mark.parametrize("harmonics", [None, (1, 3, 5, 7)])
+def test_max_record_is_the_extremum_of_the_series(chain_res, harmonics):
+    """The max-amplitude record (its basis built once, the refinement's rows from one cos/sin
+    of the phases) is the exact extremum of the truncated series, per DOF: never below the
+    largest of 2^16 samples and above it by at most the grid's error; with and without the
+    mean (an odd harmonic set), and repeated calls give the same numbers."""
+    res = chain_res if harmonics is None else ch.HBMResidual(chain_res.system, nt=128,
+                                                             harmonics=harmonics)
+    p = res.system.p()
+    w = 2 * np.pi * 0.09
+    X = ch.solve_at(res, w, p).x
+    rec = ch.max_amplitude(res, [0, 1, 2], per_dof=True)
+    vals = rec(X, w, p)
+    from casadi_hbm.harmonics import basis
+    n = 1 << 16
+    grid = np.abs(basis(res.layout, 2 * np.pi * np.arange(n) / n) @ res.reshape(X).T).max(axis=0)
+    assert np.all(vals >= grid * (1 - 1e-15)) and np.all(vals <= grid * (1 + 1e-7))
+    assert np.array_equal(rec(X, w, p), vals)
+    assert ch.max_amplitude(res, [0, 1, 2])(X, w, p) == vals.max()
