@@ -443,9 +443,8 @@ class _ContactEngine:
         self.A = [sp.csr_matrix(a) for a in (res.A0, res.A1, res.A2)]
         self.dense = res.nx + 1 <= DENSE_UNKNOWNS    # tiny systems: dense arithmetic is cheaper
         if self.dense:
-            self.A = [a.toarray() for a in self.A]
-            self.Bhd = self.Bh.toarray()
-            self.BhTd = self.Bhd.T.copy()
+            self._dense_pattern()
+        self._fe = None                 # (p bytes, Fe) of the last p
         self.indptr = None              # sparse assembly pattern, built on the first sparse J
         self._rows = {}
 
@@ -456,6 +455,30 @@ class _ContactEngine:
         grp.single = BufferedCall(f)
         grp.last = None
         grp.lim = None
+
+    def _dense_pattern(self):
+        """The dense J's assembly, once: A(w) on the union pattern of A0, A1, A2 (flat
+        indices, one scatter of A0 + w A1 + w^2 A2 per call) and the contact part by DOF-pair
+        blocks.  Bh = kron(B, I) selects relative coordinates, so Bh^T blockdiag(dF_c) Bh has
+        the (ncoef x ncoef) block sum_c B[c, i] B[c, j] dF_c at DOF pair (i, j): added block
+        by block over the pairs some contact couples (no dense triple product; a weight of
+        +-1, a relative coordinate's, adds or subtracts dF_c as it is)."""
+        res, nx = self.res, self.res.nx
+        U = (abs(res.A0) + abs(res.A1) + abs(res.A2)).tocsr()
+        U.sum_duplicates()
+        r, c = np.repeat(np.arange(nx), np.diff(U.indptr)), U.indices
+        self.Aflat = r * nx + c                                  # row-major flat index
+        self.Avals = [np.asarray(a[r, c]).ravel() for a in (res.A0, res.A1, res.A2)]
+        B = res.system.contact_matrix().toarray()
+        pairs = {}
+        for ci in range(self.nc):
+            nz = np.flatnonzero(B[ci])
+            for i in nz:
+                for j in nz:
+                    pairs.setdefault((int(i), int(j)), []).append((ci, B[ci, i] * B[ci, j]))
+        m = self.ncoef
+        self.pairs = [(slice(i * m, (i + 1) * m), slice(j * m, (j + 1) * m), terms)
+                      for (i, j), terms in sorted(pairs.items())]
 
     def _pattern(self):
         res, nx, m = self.res, self.res.nx, self.ncoef
@@ -480,7 +503,8 @@ class _ContactEngine:
             assert np.all(lin[pos] == c * nx + r), "pattern lookup failed"
             return pos
 
-        self.indptr, self.indices = U.indptr, U.indices
+        self.indptr, self.indices = (np.asarray(a, dtype=np.int32) if U.nnz < 2 ** 31 - 1
+                                     else a for a in (U.indptr, U.indices))
         self.Smap = sp.csr_matrix((w, (where(rows, cols), src)), shape=(lin.size, self.nc * m * m))
         self.Adata = []
         for a in (res.A0, res.A1, res.A2):
@@ -551,23 +575,36 @@ class _ContactEngine:
             f, _ = grp.single(*args)
         return self.res.layout.idft @ rc, f[grp.order].copy()
 
+    def _excitation(self, p):
+        """Fe at p (the last one kept: a trace evaluates hundreds of times at one p)."""
+        key = p.tobytes()
+        if self._fe is None or self._fe[0] != key:
+            self._fe = (key, self.res.fe_matrix @ np.concatenate([[1.0], p]))
+        return self._fe[1]
+
     def rj(self, X, omega, p):
         F, dF = self.forces(X, p)
         A0, A1, A2 = self.A
         a1x, a2x = A1 @ X, A2 @ X
-        Fe = self.res.fe_matrix @ np.concatenate([[1.0], p])
+        R = A0 @ X + omega * a1x + omega ** 2 * a2x + self.BhT @ F.ravel() - self._excitation(p)
+        nx = self.res.nx
         if self.dense:
-            R = A0 @ X + omega * a1x + omega ** 2 * a2x + self.BhTd @ F.ravel() - Fe
-            m = self.ncoef
-            BD = np.zeros((self.nc * m, self.nc * m))
-            for c in range(self.nc):
-                BD[c * m:(c + 1) * m, c * m:(c + 1) * m] = dF[c]
-            J = A0 + omega * A1 + omega ** 2 * A2 + self.BhTd @ BD @ self.Bhd
+            v0, v1, v2 = self.Avals
+            J = np.zeros((nx, nx))
+            J.flat[self.Aflat] = v0 + omega * v1 + omega ** 2 * v2
+            for ri, cj, terms in self.pairs:           # sum_c B[c, i] B[c, j] dF_c per pair
+                for c, w in terms:
+                    if w == 1.0:
+                        J[ri, cj] += dF[c]
+                    elif w == -1.0:
+                        J[ri, cj] -= dF[c]
+                    else:
+                        J[ri, cj] += w * dF[c]
             return R, J, a1x + 2 * omega * a2x
-        R = A0 @ X + omega * a1x + omega ** 2 * a2x + self.BhT @ F.ravel() - Fe
         if self.indptr is None:
             self._pattern()             # (a condensed solve never needs it)
-        data = (self.Adata[0] + omega * self.Adata[1] + omega ** 2 * self.Adata[2]
-                + self.Smap @ dF.ravel())
-        J = sp.csc_matrix((data, self.indices, self.indptr), shape=(self.res.nx, self.res.nx))
+        data = self.Adata[0] + omega * self.Adata[1] + omega ** 2 * self.Adata[2]
+        data += self.Smap @ dF.ravel()
+        # int32 pattern arrays: the constructor then neither scans nor copies them
+        J = sp.csc_matrix((data, self.indices, self.indptr), shape=(nx, nx))
         return R, J, a1x + 2 * omega * a2x

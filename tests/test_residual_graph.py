@@ -117,3 +117,43 @@ def test_tangent_graph_derivatives_match_those_of_f_R(case):
         a, b = np.asarray(ca.densify(a)), np.asarray(ca.densify(b))
         assert np.linalg.norm(a - b) <= 1e-9 * np.linalg.norm(a)
         assert np.linalg.norm(a) > 0
+
+
+def weighted_contacts():
+    """3 DOFs, two Jenkins contacts that share DOF 1, with weights other than +-1."""
+    k = 1e4
+    K = np.array([[2 * k, -k, 0.0], [-k, 2 * k, -k], [0.0, -k, k]])
+    contacts = [ch.Contact(b=np.array([0.5, -1.0, 0.0]), kx=3e4, mu=0.3, n0=5.0, a0=2.0),
+                ch.Contact(b=np.array([0.0, 1.0, -0.7]), kx=2e4, mu=0.4, n0=3.0)]
+    return ch.MechanicalSystem(M=np.eye(3), C=1e-3 * K, K=K, contacts=contacts,
+                               forcing=[ch.Forcing(1, np.array([1.0, 0.0, 0.0]))])
+
+
+@pytest.mark.parametrize("which", ["cyclic", "weighted", "full"])
+def test_evaluate_assembles_the_kernel_jacobian(which, cyclic_small, full_small):
+    """evaluate's J_X (dense: A(w) scattered plus the contact blocks added DOF pair by DOF
+    pair; sparse: on its fixed pattern) is A(w) + Bh^T blockdiag(dF/dr) Bh with the dense
+    triple product, to rounding, and R is A(w) X + Bh^T F - Fe: on the one-sector disk
+    (dense), a system whose contacts share a DOF with weights 0.5 and -0.7 (dense) and the
+    full disk (sparse), at a point where the contacts stick and slip."""
+    res = {"cyclic": cyclic_small, "full": full_small,
+           "weighted": ch.HBMResidual(weighted_contacts(), nh=5, nt=64)}[which]
+    p = res.system.p()
+    w = 2 * np.pi * (550.0 if which != "weighted" else 12.0)
+    X = ch.solve_at(res, w, p).x
+    X = X + 0.2 * np.abs(X).max() * np.random.default_rng(3).standard_normal(X.size)
+    R, J, Jw = res.evaluate(X, w, p)
+    assert isinstance(J, np.ndarray) == (which != "full")
+    J = J if isinstance(J, np.ndarray) else J.toarray()
+    nc, m = len(res.system.contacts), res.layout.ncoef
+    F, dF = res.contact_forces(res.Bh @ X, p)
+    BD = np.zeros((nc * m, nc * m))
+    for c in range(nc):
+        BD[c * m:(c + 1) * m, c * m:(c + 1) * m] = dF[c]
+    assert np.abs(dF).max() > 0 and np.abs(BD - np.diag(np.diag(BD))).max() > 0   # not linear
+    Bh = res.Bh.toarray()
+    ref = res.A(w).toarray() + Bh.T @ BD @ Bh
+    assert np.abs(J - ref).max() <= 1e-13 * np.abs(ref).max()
+    Rref = res.A(w) @ X + Bh.T @ F.ravel() - res.excitation(p)
+    assert np.abs(R - Rref).max() <= 1e-13 * np.abs(Rref).max()
+    np.testing.assert_allclose(Jw, (res.A1 + 2 * w * res.A2) @ X, rtol=1e-13, atol=0)
