@@ -10,6 +10,7 @@ dR/dw and dR/dp are CasADi's derivatives of that same graph.  The design paramet
 """
 from __future__ import annotations
 
+import copy
 import time
 from functools import cached_property
 
@@ -441,6 +442,7 @@ class _ContactEngine:
         self.Bh = res.Bh.tocsr()
         self.BhT = sp.csr_matrix(res.Bh.T)
         self.A = [sp.csr_matrix(a) for a in (res.A0, res.A1, res.A2)]
+        self.Astack = sp.csr_matrix(sp.vstack(self.A))     # A0 X, A1 X, A2 X in one product
         self.dense = res.nx + 1 <= DENSE_UNKNOWNS    # tiny systems: dense arithmetic is cheaper
         if self.dense:
             self._dense_pattern()
@@ -503,8 +505,9 @@ class _ContactEngine:
             assert np.all(lin[pos] == c * nx + r), "pattern lookup failed"
             return pos
 
-        self.indptr, self.indices = (np.asarray(a, dtype=np.int32) if U.nnz < 2 ** 31 - 1
-                                     else a for a in (U.indptr, U.indices))
+        self.indptr, self.indices = U.indptr, U.indices
+        self.Jpattern = sp.csc_matrix((np.zeros(U.nnz), U.indices, U.indptr), shape=(nx, nx))
+        self.Jpattern.sum_duplicates()                   # canonical (flag kept by the copies)
         self.Smap = sp.csr_matrix((w, (where(rows, cols), src)), shape=(lin.size, self.nc * m * m))
         self.Adata = []
         for a in (res.A0, res.A1, res.A2):
@@ -584,10 +587,9 @@ class _ContactEngine:
 
     def rj(self, X, omega, p):
         F, dF = self.forces(X, p)
-        A0, A1, A2 = self.A
-        a1x, a2x = A1 @ X, A2 @ X
-        R = A0 @ X + omega * a1x + omega ** 2 * a2x + self.BhT @ F.ravel() - self._excitation(p)
         nx = self.res.nx
+        a0x, a1x, a2x = (self.Astack @ X).reshape(3, nx)
+        R = a0x + omega * a1x + omega ** 2 * a2x + self.BhT @ F.ravel() - self._excitation(p)
         if self.dense:
             v0, v1, v2 = self.Avals
             J = np.zeros((nx, nx))
@@ -605,6 +607,8 @@ class _ContactEngine:
             self._pattern()             # (a condensed solve never needs it)
         data = self.Adata[0] + omega * self.Adata[1] + omega ** 2 * self.Adata[2]
         data += self.Smap @ dF.ravel()
-        # int32 pattern arrays: the constructor then neither scans nor copies them
-        J = sp.csc_matrix((data, self.indices, self.indptr), shape=(nx, nx))
+        # a copy of the pattern's matrix with this data and its own index arrays (the caller's
+        # to keep or prune): no re-validation, 0.4x the cost of the csc constructor
+        J = copy.copy(self.Jpattern)
+        J.data, J.indices, J.indptr = data, self.indices.copy(), self.indptr.copy()
         return R, J, a1x + 2 * omega * a2x

@@ -144,7 +144,16 @@ def test_evaluate_assembles_the_kernel_jacobian(which, cyclic_small, full_small)
     X = X + 0.2 * np.abs(X).max() * np.random.default_rng(3).standard_normal(X.size)
     R, J, Jw = res.evaluate(X, w, p)
     assert isinstance(J, np.ndarray) == (which != "full")
+    J0 = J.copy()
+    J2 = res.evaluate(0.5 * X, 1.1 * w, p)[1]        # the arrays are the caller's
+    if which == "full":
+        assert J2.indices is not J.indices and J2.data is not J.data
+        J2.data[:] = 0.0
+        J2.eliminate_zeros()                            # pruning one leaves the next intact
+        assert res.evaluate(X, w, p)[1].nnz == J.nnz
     J = J if isinstance(J, np.ndarray) else J.toarray()
+    J0 = J0 if isinstance(J0, np.ndarray) else J0.toarray()
+    np.testing.assert_array_equal(J, J0)
     nc, m = len(res.system.contacts), res.layout.ncoef
     F, dF = res.contact_forces(res.Bh @ X, p)
     BD = np.zeros((nc * m, nc * m))
