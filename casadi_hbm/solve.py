@@ -36,15 +36,79 @@ def dense_lu(A):
     return solve
 
 
+SPARSE_PIVOT_THRESH = 0.1
+"""SuperLU's threshold for keeping the diagonal pivot in the natural ordering (the bordered
+continuation matrix's since it was measured there: strict partial pivoting, 1.0, grew the factor
+8x near resonance at 120 sectors and fills more)."""
+
+NATURAL_FILL_MAX = 1.5
+""":func:`sparse_lu` keeps the natural ordering of a pattern while its fill (nnz L + U) is at
+most this many times that of COLAMD's (SuperLU's default, strict pivoting)."""
+
+_ORDERING = {}
+"""Sparsity pattern key -> the ordering :func:`sparse_lu` chose for it (a few patterns kept)."""
+_ORDERING_MAX = 8
+
+
+def _pattern_key(A):
+    return (A.shape[0], A.indices.size, hash(A.indptr.tobytes()), hash(A.indices.tobytes()))
+
+
+def _natural(A):
+    return spla.splu(A, permc_spec="NATURAL", diag_pivot_thresh=SPARSE_PIVOT_THRESH)
+
+
+def _choose(A):
+    """(ordering, its factor of A) for A's pattern, chosen on the first matrix of a pattern."""
+    key = _pattern_key(A)
+    how = _ORDERING.get(key)
+    if how is not None:
+        return how, None
+    nat, col = _natural(A), spla.splu(A)
+    fill = lambda lu: lu.L.nnz + lu.U.nnz                       # noqa: E731
+    how = "NATURAL" if fill(nat) <= NATURAL_FILL_MAX * fill(col) else "COLAMD"
+    if len(_ORDERING) >= _ORDERING_MAX:
+        _ORDERING.pop(next(iter(_ORDERING)))
+    _ORDERING[key] = how
+    return how, (nat if how == "NATURAL" else col)
+
+
+def lu_ordering(A) -> str:
+    """The ordering :func:`sparse_lu` factors matrices of A's sparsity pattern with:
+    ``"NATURAL"`` (threshold pivoting) or ``"COLAMD"`` (chosen on the first one it sees)."""
+    return _choose(sp.csc_matrix(A))[0]
+
+
+def sparse_lu(A):
+    """LU of a square scipy sparse matrix by SuperLU (``splu``); returns the solve
+    ``b -> A^-1 b``.  The ordering is chosen once per sparsity pattern: the first
+    factorisation of a pattern factors it both in the natural ordering (threshold pivoting,
+    :data:`SPARSE_PIVOT_THRESH`) and by COLAMD (strict partial pivoting, splu's default) and
+    keeps the natural one unless its fill exceeds :data:`NATURAL_FILL_MAX` times COLAMD's;
+    later matrices of that pattern (every further Newton step of a solve) are factored the
+    chosen way only.  Why: the DOF-major unknowns (harmonics.py) make the HBM Jacobian
+    banded, and SuperLU's supernodes are then faster in the natural order than in any
+    fill-reducing one, even one with less fill (full bladed disk, interleaved, minimum of
+    repeats: Nh = 7, 1800 unknowns, natural 0.60x COLAMD's time at 0.77x its fill, minimum
+    degree on A^T + A 0.67x at 0.67x the fill; Nh = 31, 7560 unknowns, natural 0.91x at 0.92x,
+    minimum degree 3.2x at 1.6x), while a system numbered without locality keeps COLAMD.
+    Raises ``RuntimeError`` if A is singular."""
+    A = sp.csc_matrix(A)
+    how, lu = _choose(A)
+    if lu is None:
+        lu = _natural(A) if how == "NATURAL" else spla.splu(A)
+    return lu.solve
+
+
 def lin_solve(J, b):
-    """Solve J x = b for sparse J (dense LU when small, scipy splu/COLAMD otherwise).
+    """Solve J x = b for sparse J (dense LU when small, :func:`sparse_lu` otherwise).
 
     Returns None if J is singular."""
     try:
         if J.shape[0] <= DENSE_UNKNOWNS or not sp.issparse(J):
             Jd = J.toarray() if sp.issparse(J) else np.asarray(J, dtype=float)
             return dense_lu(Jd)(b)
-        return spla.splu(sp.csc_matrix(J)).solve(b)
+        return sparse_lu(J)(b)
     except (RuntimeError, np.linalg.LinAlgError, ValueError):
         return None
 

@@ -22,3 +22,31 @@ def test_newton_statuses_and_counters():
                    or nr > 0.5 * prev, decrease=0.0, max_backtracks=10)
     assert plain.success and floor.success and floor.iterations == plain.iterations + 1
     assert plain.residual_norm > 1e-8 and floor.residual_norm <= 1e-8
+
+
+def test_sparse_lu_orders_once_per_pattern(full_small):
+    """solve.sparse_lu on the full disk's Newton matrix (DOF-major, banded): the natural
+    ordering is kept for its pattern and solves to rounding; the same matrix with its unknowns
+    shuffled (no locality) keeps COLAMD and gives the same solution; lin_solve uses it."""
+    import scipy.sparse as sp
+
+    import casadi_hbm as ch
+    from casadi_hbm.solve import lin_solve, lu_ordering, sparse_lu
+    res = full_small
+    p = res.system.p()
+    w = 2 * np.pi * 550.0
+    X = ch.solve_at(res, w, p).x
+    _, J, _ = res.evaluate(X, w, p)
+    assert sp.issparse(J) and J.shape[0] > 400
+    b = np.random.default_rng(0).standard_normal(J.shape[0])
+    ref = np.linalg.solve(J.toarray(), b)
+    assert lu_ordering(J) == "NATURAL"
+    for _ in range(2):                     # the first (choosing) and a later factorisation
+        x = sparse_lu(J)(b)
+        assert np.linalg.norm(x - ref) <= 1e-9 * np.linalg.norm(ref)
+    np.testing.assert_allclose(lin_solve(J, b), x, rtol=0, atol=0)
+    q = np.random.default_rng(1).permutation(J.shape[0])
+    Jq = sp.csc_matrix(J[q][:, q])
+    assert lu_ordering(Jq) == "COLAMD"
+    xq = sparse_lu(Jq)(b[q])
+    assert np.linalg.norm(xq - ref[q]) <= 1e-9 * np.linalg.norm(ref)
