@@ -41,9 +41,15 @@ SPARSE_PIVOT_THRESH = 0.1
 continuation matrix's since it was measured there: strict partial pivoting, 1.0, grew the factor
 8x near resonance at 120 sectors and fills more)."""
 
+NATURAL_FILL_RATIO = 4.0
+""":func:`sparse_lu` keeps the natural ordering of a pattern at once if its factor holds at most
+this many times the non-zeros of the matrix (full bladed disk: 1.6x at Nh = 7, 2.2x at Nh = 31);
+otherwise it compares with COLAMD (:data:`NATURAL_FILL_MAX`)."""
+
 NATURAL_FILL_MAX = 1.5
-""":func:`sparse_lu` keeps the natural ordering of a pattern while its fill (nnz L + U) is at
-most this many times that of COLAMD's (SuperLU's default, strict pivoting)."""
+""":func:`sparse_lu` keeps the natural ordering of a pattern that fills more than
+:data:`NATURAL_FILL_RATIO` while its fill (nnz L + U) is at most this many times COLAMD's
+(SuperLU's default, strict pivoting)."""
 
 _ORDERING = {}
 """Sparsity pattern key -> the ordering :func:`sparse_lu` chose for it (a few patterns kept)."""
@@ -64,9 +70,11 @@ def _choose(A):
     how = _ORDERING.get(key)
     if how is not None:
         return how, None
-    nat, col = _natural(A), spla.splu(A)
     fill = lambda lu: lu.L.nnz + lu.U.nnz                       # noqa: E731
-    how = "NATURAL" if fill(nat) <= NATURAL_FILL_MAX * fill(col) else "COLAMD"
+    nat, col = _natural(A), None
+    if fill(nat) > NATURAL_FILL_RATIO * max(A.nnz, 1):
+        col = spla.splu(A)
+    how = "NATURAL" if col is None or fill(nat) <= NATURAL_FILL_MAX * fill(col) else "COLAMD"
     if len(_ORDERING) >= _ORDERING_MAX:
         _ORDERING.pop(next(iter(_ORDERING)))
     _ORDERING[key] = how
@@ -81,12 +89,12 @@ def lu_ordering(A) -> str:
 
 def sparse_lu(A):
     """LU of a square scipy sparse matrix by SuperLU (``splu``); returns the solve
-    ``b -> A^-1 b``.  The ordering is chosen once per sparsity pattern: the first
-    factorisation of a pattern factors it both in the natural ordering (threshold pivoting,
-    :data:`SPARSE_PIVOT_THRESH`) and by COLAMD (strict partial pivoting, splu's default) and
-    keeps the natural one unless its fill exceeds :data:`NATURAL_FILL_MAX` times COLAMD's;
-    later matrices of that pattern (every further Newton step of a solve) are factored the
-    chosen way only.  Why: the DOF-major unknowns (harmonics.py) make the HBM Jacobian
+    ``b -> A^-1 b``.  The ordering is chosen once per sparsity pattern, on the first matrix of
+    the pattern: the natural ordering (threshold pivoting, :data:`SPARSE_PIVOT_THRESH`) if its
+    factor is sparse (:data:`NATURAL_FILL_RATIO`), else the sparser of it and COLAMD (strict
+    partial pivoting, splu's default; natural kept within :data:`NATURAL_FILL_MAX`, both
+    factored that once); later matrices of that pattern (every further Newton step) are
+    factored the chosen way only.  Why: the DOF-major unknowns (harmonics.py) make the HBM Jacobian
     banded, and SuperLU's supernodes are then faster in the natural order than in any
     fill-reducing one, even one with less fill (full bladed disk, interleaved, minimum of
     repeats: Nh = 7, 1800 unknowns, natural 0.60x COLAMD's time at 0.77x its fill, minimum
