@@ -97,9 +97,11 @@ def sparse_lu(A):
     factored the chosen way only.  Why: the DOF-major unknowns (harmonics.py) make the HBM Jacobian
     banded, and SuperLU's supernodes are then faster in the natural order than in any
     fill-reducing one, even one with less fill (full bladed disk, interleaved, minimum of
-    repeats: Nh = 7, 1800 unknowns, natural 0.60x COLAMD's time at 0.77x its fill, minimum
-    degree on A^T + A 0.67x at 0.67x the fill; Nh = 31, 7560 unknowns, natural 0.91x at 0.92x,
-    minimum degree 3.2x at 1.6x), while a system numbered without locality keeps COLAMD.
+    repeats: Nh = 7, 1800 unknowns, natural 0.52x COLAMD's time at 0.77x its fill, minimum
+    degree on A^T + A 0.78x at 0.67x the fill; Nh = 31, 7560 unknowns, natural 0.91x at 0.92x,
+    minimum degree 3.2x at 1.6x; the bordered continuation matrix likewise: natural 1x, a
+    precomputed minimum-degree or COLAMD ordering 2.1x / 2.5x at 0.88x / 0.91x the fill at
+    Nh = 7, 3.9x / 2.2x at Nh = 31), while a system numbered without locality keeps COLAMD.
     Raises ``RuntimeError`` if A is singular."""
     A = sp.csc_matrix(A)
     how, lu = _choose(A)
