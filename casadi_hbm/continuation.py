@@ -235,14 +235,14 @@ def _bordered_csc(Jx, jw, row):
     pat = _BORDER_PATTERN.get(key)
     if pat is None:
         counts = np.diff(ip) + 1                       # every column gains the border row
-        nip = np.zeros(n + 2, dtype=np.int64)
+        nip = np.zeros(n + 2, dtype=np.int32)
         nip[1:n + 1] = np.cumsum(counts)
         nip[n + 1] = nip[n] + n + 1                    # the dense border column
         end = nip[1:n + 1] - 1
         keep = np.ones(nip[n], dtype=bool)
         keep[end] = False
         old = np.flatnonzero(keep)
-        nind = np.empty(nip[n + 1], dtype=np.int64)
+        nind = np.empty(nip[n + 1], dtype=np.int32)
         nind[old] = ix
         nind[end] = n
         nind[nip[n]:] = np.arange(n + 1)
