@@ -604,7 +604,8 @@ def section_rates(args, keep, cache_dir):
     margs = [march.Dm @ rc, np.asarray(march.loads(qv)).ravel()[march.n], qv]
     if march.uses_r:
         margs.append(march.Em @ rc)
-    call_vm = BufferedCall(march.function)
+    margs += [d.ravel(order="F") for d in march.data]
+    call_vm = BufferedCall(march.vm)
     t_vm_march = median_time(lambda: call_vm(*margs), repeats=args.rate_repeats)
     if res_c is not None:
         t_c = median_time(lambda: res_c.contact_forces(res_c.Bh @ X, p), repeats=args.rate_repeats)
@@ -614,13 +615,13 @@ def section_rates(args, keep, cache_dir):
         t_c_march = median_time(lambda: call_c(*margs), repeats=args.rate_repeats)
     f_t, G_t = (a.copy() for a in call_vm(*margs))
     f2 = f_t.reshape(1, lay.nt)
-    G2 = G_t.reshape(1, lay.ncoef, lay.nt)
+    G2 = G_t.reshape(1, lay.nt, lay.ncoef)
     Pp = march.Pp
-    F_m, dF_m = f2 @ Pp.T, np.matmul(G2, Pp.T).transpose(0, 2, 1)
+    F_m, dF_m = f2 @ Pp.T, np.matmul(Pp, G2)
     em = max(np.max(np.abs(F_m - F_ref[:1])) / np.max(np.abs(F_ref[0])),
              np.max(np.abs(dF_m - dF_ref[:1])) / np.max(np.abs(dF_ref[0])))
     print(f"  march_function + projection vs contact_forces: {em:.1e}")
-    t_proj = median_time(lambda: (f2 @ Pp.T, np.matmul(G2, Pp.T).transpose(0, 2, 1)),
+    t_proj = median_time(lambda: (f2 @ Pp.T, np.matmul(Pp, G2)),
                          repeats=args.rate_repeats)
     print(f"  multiply-adds per contact evaluation: inverse DFT Nt(2Nh+1) = {macs['idft']}, march "
           f"(2Nt+1)(2Nh+1)*2 = {macs['march']}, projection (2Nh+1)Nt(2Nh+2) = {macs['projection']}; "

@@ -132,3 +132,22 @@ class BufferedCall:
             a[...] = v
         self._trigger()
         return self.res
+
+
+class LazyCall:
+    """A :class:`BufferedCall` built by ``build()`` on the first call (e.g. the virtual
+    machine's march, whose SX expansion is not needed once the residual is compiled)."""
+
+    def __init__(self, build):
+        self._build = build
+        self._call = None
+
+    @property
+    def call(self) -> BufferedCall:
+        """The built call."""
+        if self._call is None:
+            self._call = self._build()
+        return self._call
+
+    def __call__(self, *args):
+        return self.call(*args)

@@ -20,8 +20,9 @@ From this one definition (:class:`ContactLaw`) the package derives
   dR/dp, Ipopt, the ``jacobian="ad"`` reference);
 - :func:`march_function` -- the march with its exact tangent ``df_n/dr`` carried forward
   (``g_n = df_n/df_{n-1} g_{n-1} + df_n/d(dr_n) dE_n + df_n/dr_n E_n``, the partial derivatives
-  are CasADi's derivatives of the step): the fast numeric path of the residual (CasADi's VM or
-  generated C, mapped over the contacts);
+  are CasADi's derivatives of the step), a small step block iterated by ``mapaccum`` with the
+  rows dE_n, E_n as data: the fast numeric path of the residual (CasADi's VM or generated C
+  that compiles in about a second at any Nh and Nt, mapped over the contacts);
 - :func:`kernel_function` -- ``(F, dF/dr) = law_fj(r, q)``: that march between the transforms,
   as one CasADi function (the ``f_RJ`` graph);
 - :func:`reference_march` -- force samples for prescribed displacement samples (numpy in,
@@ -288,33 +289,104 @@ def aft_function(law: ContactLaw, layout: HarmonicLayout, periods: int = 2) -> c
     return ca.Function(name, [r, *(q[n] for n in law.params)], [F], ["r", *law.params], ["F"])
 
 
+MARCH_BLOCK = 4
+"""Samples per call of the march's step block (:func:`march_function`): the block is unrolled
+(its code grows with ``MARCH_BLOCK * (2Nh+1)``), the blocks are iterated by ``mapaccum`` (a
+chain of calls whose length grows with log Nt).  4 measured best on a 2-core machine at Nh = 7
+and 31 (benchmarks/march.py): 1 pays a call per sample, 8 and more compile slower for the same
+speed."""
+
+
 class March:
     """The time march of one law with its tangent, for one layout (:func:`march_function`).
 
-    ``function(dr, w, q[, r]) -> (f, G)``: ``dr`` (nsteps) the increments r_n - r_{n-1} in march
-    order (the first from the mean), ``w`` (nsteps) the per-sample loads in march order, ``q``
-    the parameters, ``r`` (nsteps) the displacements in march order (an input only if the step
-    depends on r itself, :attr:`uses_r`); outputs the force ``f`` (Nt) and ``G = df/dr``
-    (Nt x 2Nh+1) over the last period in march order.  The constant matrices: ``Dm`` (nsteps x
-    2Nh+1, ``dr = Dm @ r``), ``Em`` (``r_march = Em @ r``), ``Pp`` (the DFT of the last period
-    in march order: ``F = Pp @ f``, ``dF/dr = Pp @ G``), and ``n`` the sample of each step."""
+    ``function(dr, w, q[, r], *data) -> (f, G)``: ``dr`` (nsteps) the increments r_n - r_{n-1}
+    in march order (the first from the mean), ``w`` (nsteps) the per-sample loads in march
+    order, ``q`` the parameters, ``r`` (nsteps) the displacements in march order (an input only
+    if the step depends on r itself, :attr:`uses_r`), ``data`` the constant matrices
+    :attr:`data` (the tangent's rows, passed as data so that the code does not hold them);
+    outputs the force ``f`` (Nt) and ``G`` ((2Nh+1) x Nt: column k is ``df_k/dr``, the
+    transpose of the Jacobian) over the last period in march order.  ``function`` is an MX
+    graph whose step block is iterated by ``mapaccum``: its generated C is a short chain of
+    calls whatever Nh and Nt (compile it); :attr:`vm` is the same graph expanded to SX, the
+    faster one on CasADi's virtual machine (the same operations in the same order: the same
+    numbers to the bit).
 
-    def __init__(self, function, Dm, Em, Pp, n, uses_r, loads):
+    The constant matrices: ``Dm`` (nsteps x 2Nh+1, ``dr = Dm @ r``), ``Em`` (``r_march = Em
+    @ r``), ``Pp`` (the DFT of the last period in march order: ``F = Pp @ f``, ``dF/dr = Pp @
+    G.T``), and ``n`` the sample of each step."""
+
+    def __init__(self, function, Dm, Em, Pp, n, uses_r, loads, data=()):
         self.function, self.Dm, self.Em, self.Pp, self.n = function, Dm, Em, Pp, n
         self.uses_r = uses_r
         self.loads = loads
         """``loads(q) -> w`` (Nt) of one contact on the AFT grid (a casadi.Function)."""
+        self.data = tuple(data)
+        """The data inputs of :attr:`function` (each (2Nh+1) x Nt: the increments' and the
+        displacements' rows ``E_n - E_{n-1}`` and ``E_n`` of one period in march order, the
+        ones the law's tangent uses)."""
+        self._vm = None
+
+    @property
+    def vm(self) -> ca.Function:
+        """:attr:`function` expanded to one SX graph (built on first use)."""
+        if self._vm is None:
+            self._vm = self.function.expand()
+        return self._vm
+
+    @property
+    def n_args(self) -> int:
+        """The inputs of :attr:`function` before the data (3, or 4 with ``r``)."""
+        return 3 + int(self.uses_r)
+
+    def evaluate(self, dr, w, q, r=None):
+        """``(f (Nt,), G (Nt, 2Nh+1))`` as numpy, ``G = df/dr`` (on :attr:`vm`)."""
+        args = [dr, w, q] + ([r] if self.uses_r else []) + list(self.data)
+        f, GT = self.vm(*args)
+        return np.asarray(f).ravel(), np.asarray(GT).T
+
+
+def _step_block(step, live, nc, nq, K) -> ca.Function:
+    """``K`` samples of the march with the tangent row, unrolled: ``(f, g, r, dr, w, q[, D][,
+    E]) -> (f, g, f_k (1 x K), g_k (nc x K))``, ``D`` and ``E`` (nc x K) the rows of the
+    samples (only those the tangent uses)."""
+    f0, g0 = ca.SX.sym("f"), ca.SX.sym("g", nc)
+    r, dr, w = ca.SX.sym("r", 1, K), ca.SX.sym("dr", 1, K), ca.SX.sym("w", 1, K)
+    q = ca.SX.sym("q", nq)
+    D, E = ca.SX.sym("D", nc, K), ca.SX.sym("E", nc, K)
+    f, g, fo, go = f0, g0, [], []
+    for j in range(K):
+        f, a, b, c = step(f, r[j], dr[j], w[j], q)
+        gk = ca.SX.zeros(nc)
+        if live[0]:
+            gk = a * g
+        if live[1]:
+            gk = gk + b * D[:, j]
+        if live[2]:
+            gk = gk + c * E[:, j]
+        g = gk
+        fo.append(f)
+        go.append(g)
+    ins = [f0, g0, r, dr, w, q] + [x for x, on in ((D, live[1]), (E, live[2])) if on]
+    return ca.Function(f"block{K}", ins, [f, g, ca.horzcat(*fo), ca.horzcat(*go)])
 
 
 def march_function(law: ContactLaw, layout: HarmonicLayout, periods: int = 2) -> March:
-    """The march of ``law`` with its exact tangent as one unrolled SX function (:class:`March`).
+    """The march of ``law`` with its exact tangent (:class:`March`).
 
     The tangent is carried forward: with the step's partial derivatives (CasADi's, of
     :meth:`ContactLaw.step`) ``a = df/df_prev``, ``b = df/d(dr)``, ``c = df/dr``, the row
     ``g_k = df_k/dr`` is ``a g_{k-1} + b Dm_k + c Em_k`` (a term whose derivative is
     structurally zero is left out).  For the Jenkins law that is ``m (g + kx dE)`` (m = 1 in
     stick, 0 in slip and separation): ~2(2Nh+1) operations per sample, where differentiating
-    the unrolled :func:`aft_function` costs ~10x more; the two agree to rounding (tested)."""
+    the unrolled :func:`aft_function` costs ~10x more; the two agree to rounding (tested).
+
+    Structure: a block of :data:`MARCH_BLOCK` samples (the step and the row update, unrolled)
+    iterated over each period by ``mapaccum``, the rows ``Dm_k`` and ``Em_k`` of one period
+    passed as data inputs (the same for every period).  The generated C therefore does not grow
+    with Nt (2Nh+1): it compiles in about a second at any layout, where the former fully
+    unrolled march with the rows as literals (~Nt (2Nh+1) statements) took minutes to hours at
+    Nh = 31, Nt = 1024 (benchmarks/march.py)."""
     _check_periods(periods)
     nt, nc = layout.nt, layout.ncoef
     nsteps = periods * nt + 1
@@ -333,34 +405,46 @@ def march_function(law: ContactLaw, layout: HarmonicLayout, periods: int = 2) ->
     live = [not p.is_zero() for p in parts]
     uses_r = bool(ca.depends_on(fn, rs))
     step = ca.Function("step", [fs, rs, drs, ws, qv], [fn, *parts])
-    dr = ca.SX.sym("dr", nsteps)
-    w = ca.SX.sym("w", nsteps)
-    qsym = ca.SX.sym("q", len(law.params))
-    rm = ca.SX.sym("r", nsteps) if uses_r else ca.SX.zeros(nsteps)
-    f = ca.SX(0)
-    g = ca.SX.zeros(1, nc)
-    F_rows, G_rows = [], []
-    for k in range(nsteps):
-        f, a, b, c = step(f, rm[k], dr[k], w[k], qsym)
-        gk = ca.SX.zeros(1, nc)
-        if live[0]:
-            gk = a * g
-        if live[1]:
-            gk = gk + b * ca.DM(Dm[k:k + 1, :])
-        if live[2]:
-            gk = gk + c * ca.DM(Em[k:k + 1, :])
-        g = gk
-        if k >= nsteps - nt:
-            F_rows.append(f)
-            G_rows.append(g)
+    nq = len(law.params)
+    # one period of rows in march order (steps 1 + p Nt ... (p + 1) Nt: samples 1..Nt-1, 0)
+    data = [np.ascontiguousarray(Dm[1:nt + 1].T), np.ascontiguousarray(Em[1:nt + 1].T)]
+    data = [d for d, on in zip(data, live[1:]) if on]
+    K = min(MARCH_BLOCK, nt)
+    nb, rest = divmod(nt, K)
+    blocks = [(_step_block(step, live, nc, nq, K).mapaccum(f"acc{K}", nb, [0, 1], [0, 1]),
+               0, nb * K, nb)]
+    if rest:
+        blocks.append((_step_block(step, live, nc, nq, 1).mapaccum("acc1", rest, [0, 1],
+                                                                   [0, 1]), nb * K, nt, rest))
+    dr = ca.MX.sym("dr", nsteps)
+    w = ca.MX.sym("w", nsteps)
+    qm = ca.MX.sym("q", nq)
+    rm = ca.MX.sym("r", nsteps) if uses_r else ca.MX.zeros(nsteps)
+    dsym = [ca.MX.sym(nm, nc, nt) for nm, on in zip(("D", "E"), live[1:]) if on]
+    f, a, b, c = step(0, rm[0], dr[0], w[0], qm)        # step 0: from f = 0, g = 0
+    g = ca.MX.zeros(nc)
+    if live[1]:
+        g = g + b * ca.DM(Dm[0])
+    if live[2]:
+        g = g + c * ca.DM(Em[0])
+    for p in range(periods):
+        fh, gh = [], []
+        for acc, lo, hi, m in blocks:
+            sl = slice(1 + p * nt + lo, 1 + p * nt + hi)
+            _, _, fk, gk = acc(f, g, rm[sl].T, dr[sl].T, w[sl].T, ca.repmat(qm, 1, m),
+                               *[d[:, lo:hi] for d in dsym])
+            f, g = fk[-1], gk[:, -1]
+            fh.append(fk)
+            gh.append(gk)
     name = f"{law.name}_march" if law.eps is None else f"{law.name}_smooth_march"
-    ins, names = [dr, w, qsym], ["dr", "w", "q"]
+    ins, names = [dr, w, qm], ["dr", "w", "q"]
     if uses_r:
         ins.append(rm)
         names.append("r")
-    function = ca.Function(name, ins, [ca.vertcat(*F_rows), ca.vertcat(*G_rows)], names,
-                           ["f", "G"])
-    return March(function, Dm, Em, Pp, n, uses_r, load_function(law, layout))
+    ins += dsym
+    names += [nm for nm, on in zip(("D", "E"), live[1:]) if on]
+    function = ca.Function(name, ins, [ca.horzcat(*fh).T, ca.horzcat(*gh)], names, ["f", "G"])
+    return March(function, Dm, Em, Pp, n, uses_r, load_function(law, layout), data)
 
 
 def load_function(law: ContactLaw, layout: HarmonicLayout) -> ca.Function:
@@ -382,10 +466,10 @@ def kernel_function(law: ContactLaw, layout: HarmonicLayout, periods: int = 2) -
     args = [ca.mtimes(ca.DM(m.Dm), r), w, q]
     if m.uses_r:
         args.append(ca.mtimes(ca.DM(m.Em), r))
-    fs, Gs = m.function(*args)
+    fs, GT = m.function(*args, *[ca.DM(d) for d in m.data])
     name = f"{law.name}_fj" if law.eps is None else f"{law.name}_smooth_fj"
     Pp = ca.DM(m.Pp)
-    return ca.Function(name, [r, q], [ca.mtimes(Pp, fs), ca.mtimes(Pp, Gs)], ["r", "q"],
+    return ca.Function(name, [r, q], [ca.mtimes(Pp, fs), ca.mtimes(Pp, GT.T)], ["r", "q"],
                        ["F", "dF_dr"])
 
 

@@ -450,10 +450,27 @@ class _ContactEngine:
         self._rows = {}
 
     def set_march(self, grp, f):
-        """Use ``f`` (the one-contact march of ``grp``'s law, VM or compiled) mapped over the
-        group's contacts: one compiled library serves any number of contacts."""
-        grp.call = BufferedCall(f.map(grp.idx.size))
-        grp.single = BufferedCall(f)
+        """Use ``f`` (the one-contact march of ``grp``'s law: ``grp.march.function`` for
+        CasADi's VM, which then evaluates its SX expansion, or the compiled library) mapped over
+        the group's contacts: one compiled library serves any number of contacts.  The march's
+        data (its rows) are set into the buffers once and shared by the contacts (map
+        ``reduce_in``); the calls pass the other inputs.  Built on first use."""
+        from .codegen import LazyCall
+        m = grp.march
+        nd = len(m.data)
+
+        def buffered(n):
+            g = m.vm if f is m.function else f
+            if n is not None:
+                g = g.map(f"{g.name()}_map", "serial", n,
+                          list(range(m.n_args, m.n_args + nd)), [])
+            call = BufferedCall(g)
+            for i, d in enumerate(m.data):
+                call.args[m.n_args + i][...] = d.ravel(order="F")
+            return call
+
+        grp.call = LazyCall(lambda: buffered(grp.idx.size))
+        grp.single = LazyCall(lambda: buffered(None))
         grp.last = None
         grp.lim = None
 
@@ -518,13 +535,12 @@ class _ContactEngine:
             args = [(rg @ m.Dm.T).ravel(), w, q]
             if m.uses_r:
                 args.append((rg @ m.Em.T).ravel())
-            f, G = grp.call(*args)
+            f, GT = grp.call(*args)
             ng = grp.idx.size
             f = f.reshape(ng, nt)
             grp.last = (rg.copy(), p.copy(), f)    # f stays valid until the next call
-            G = G.reshape(ng, self.ncoef, nt)
             F = f @ m.Pp.T
-            dF = np.matmul(G, m.Pp.T).transpose(0, 2, 1)
+            dF = np.matmul(m.Pp, GT.reshape(ng, nt, self.ncoef))   # G.T of each contact
             if self.whole:
                 return F, dF
             out[0][grp.idx], out[1][grp.idx] = F, dF

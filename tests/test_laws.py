@@ -103,8 +103,9 @@ def test_reference_march_is_the_engines_march_to_the_bit(law, q):
     Rm = r_t[m.n]
     dr = np.diff(Rm, prepend=rc[0])
     args = [dr, w_t[m.n], q] + ([Rm] if m.uses_r else [])
-    f, _ = m.function(*args)
+    f, _ = m.function(*args, *m.data)
     np.testing.assert_array_equal(ref[m.n[-lay.nt:]], np.asarray(f).ravel())
+    np.testing.assert_array_equal(m.evaluate(*args)[0], np.asarray(f).ravel())   # VM = MX
     assert np.ptp(ref) > 0 and (law.name != "jenkins" or np.any(np.abs(ref) == w_t))  # slips
     assert np.array_equal(w_t, np.asarray(m.loads(q)).ravel())
 
