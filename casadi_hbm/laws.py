@@ -297,6 +297,16 @@ and 31 (benchmarks/march.py): 1 pays a call per sample, 8 and more compile slowe
 speed."""
 
 
+SERIAL_MIN = 8400
+"""Coefficients x samples (``ncoef * nt``) above which the residual's engine marches a law's
+contacts one by one instead of the march mapped over them (residual._ContactEngine.forces_r):
+the tangent G of each is then projected while it is in cache."""
+
+MARCH_BASE = 10
+"""``mapaccum``'s "base" for the march: the chain of block calls is a tower of unrolled loops
+of at most this many calls."""
+
+
 class March:
     """The time march of one law with its tangent, for one layout (:func:`march_function`).
 
@@ -411,11 +421,12 @@ def march_function(law: ContactLaw, layout: HarmonicLayout, periods: int = 2) ->
     data = [d for d, on in zip(data, live[1:]) if on]
     K = min(MARCH_BLOCK, nt)
     nb, rest = divmod(nt, K)
-    blocks = [(_step_block(step, live, nc, nq, K).mapaccum(f"acc{K}", nb, [0, 1], [0, 1]),
+    opts = {"base": MARCH_BASE}
+    blocks = [(_step_block(step, live, nc, nq, K).mapaccum(f"acc{K}", nb, [0, 1], [0, 1], opts),
                0, nb * K, nb)]
     if rest:
-        blocks.append((_step_block(step, live, nc, nq, 1).mapaccum("acc1", rest, [0, 1],
-                                                                   [0, 1]), nb * K, nt, rest))
+        blocks.append((_step_block(step, live, nc, nq, 1).mapaccum("acc1", rest, [0, 1], [0, 1],
+                                                                   opts), nb * K, nt, rest))
     dr = ca.MX.sym("dr", nsteps)
     w = ca.MX.sym("w", nsteps)
     qm = ca.MX.sym("q", nq)

@@ -524,23 +524,39 @@ class _ContactEngine:
         return grp.lim[1], grp.lim[2]
 
     def forces_r(self, rc, p):
-        """The same from the relative-displacement coefficients ``rc`` (nc, 2Nh+1)."""
-        nt = self.res.layout.nt
-        out = None if self.whole else (np.empty((self.nc, self.ncoef)),
-                                       np.empty((self.nc, self.ncoef, self.ncoef)))
+        """The same from the relative-displacement coefficients ``rc`` (nc, 2Nh+1).  Each
+        contact's ``dF/dr = Pp @ G`` (BLAS); above ``laws.SERIAL_MIN`` coefficients x samples
+        the contacts are marched and projected one by one, so that each G (~0.5 MB at Nh = 31,
+        Nt = 1024) is projected while it is in cache (1.3x faster than the mapped march at
+        30 contacts, benchmarks/march.py)."""
+        from .laws import SERIAL_MIN
+        nt, m_ = self.res.layout.nt, self.ncoef
+        out = None if self.whole else (np.empty((self.nc, m_)), np.empty((self.nc, m_, m_)))
         for grp in self.groups:
             rg = rc if self.whole else rc[grp.idx]
             q, w = self._limits(grp, p)
             m = grp.march
-            args = [(rg @ m.Dm.T).ravel(), w, q]
-            if m.uses_r:
-                args.append((rg @ m.Em.T).ravel())
-            f, GT = grp.call(*args)
             ng = grp.idx.size
-            f = f.reshape(ng, nt)
+            dr = rg @ m.Dm.T
+            rr = rg @ m.Em.T if m.uses_r else None
+            if ng > 1 and nt * m_ > SERIAL_MIN:
+                F, dF, f = np.empty((ng, m_)), np.empty((ng, m_, m_)), np.empty((ng, nt))
+                nq, W = q.size // ng, w.reshape(ng, -1)
+                for j in range(ng):
+                    args = [dr[j], W[j], q[j * nq:(j + 1) * nq]]
+                    if rr is not None:
+                        args.append(rr[j])
+                    fj, GT = grp.single(*args)
+                    f[j] = fj
+                    dF[j] = m.Pp @ GT.reshape(nt, m_)
+                F = f @ m.Pp.T
+            else:
+                args = [dr.ravel(), w, q] + ([rr.ravel()] if rr is not None else [])
+                f, GT = grp.call(*args)
+                f = f.reshape(ng, nt)
+                F = f @ m.Pp.T
+                dF = np.matmul(m.Pp, GT.reshape(ng, nt, m_))   # G.T of each contact
             grp.last = (rg.copy(), p.copy(), f)    # f stays valid until the next call
-            F = f @ m.Pp.T
-            dF = np.matmul(m.Pp, GT.reshape(ng, nt, self.ncoef))   # G.T of each contact
             if self.whole:
                 return F, dF
             out[0][grp.idx], out[1][grp.idx] = F, dF

@@ -91,3 +91,53 @@ def test_cache_key_holds_the_harmonic_set():
     assert len(set(keys.values())) == 3
     assert keys[(0, 1, 2, 3)] == cache_key(march_function(law, HarmonicLayout(3, 64)).function,
                                            "cc", DEFAULT_FLAGS)
+
+
+def test_march_code_does_not_grow_with_the_layout(tmp_path):
+    """The march's generated C (laws.march_function: a step block iterated by mapaccum, the
+    tangent rows as data) grows with log Nt and 2Nh+1, not with Nt (2Nh+1): the former
+    unrolled march had ~Nt (2Nh+1) statements and did not compile within an hour at Nh = 31,
+    Nt = 1024."""
+    import casadi as ca
+    from casadi_hbm.harmonics import HarmonicLayout
+    from casadi_hbm.laws import Jenkins, march_function
+
+    def source_bytes(nh, nt):
+        m = march_function(Jenkins(), HarmonicLayout(nh, nt))
+        cg = ca.CodeGenerator(f"m{nh}_{nt}.c", {"with_header": False})
+        cg.add(m.function)
+        cg.generate(str(tmp_path) + "/")
+        return (tmp_path / f"m{nh}_{nt}.c").stat().st_size, m
+
+    small, m_small = source_bytes(3, 64)
+    more_t, _ = source_bytes(3, 1024)
+    big, m_big = source_bytes(31, 1024)
+    assert more_t < 2 * small                      # Nt x16: the chain of calls grows by log
+    assert big < 4 * small                         # Nt (2Nh+1) x144
+    # the rows are data, not literals: the data hold the Nt (2Nh+1) numbers
+    assert sum(d.size for d in m_big.data) == 1024 * 63
+    assert big < 8 * sum(d.size for d in m_big.data)
+
+
+@needs_cc
+def test_march_compiles_at_nh31_nt1024_to_the_vm_numbers(tmp_path):
+    """A layout the unrolled march could not compile: the compiled march gives the virtual
+    machine's numbers to the bit, force and tangent."""
+    from casadi_hbm.codegen import BufferedCall, compile_function
+    from casadi_hbm.harmonics import HarmonicLayout
+    from casadi_hbm.laws import Jenkins, march_function
+    lay = HarmonicLayout(31, 1024)
+    m = march_function(Jenkins(), lay)
+    g, info = compile_function(m.function, directory=tmp_path)
+    assert info["compiled"] and not info["cached"]
+    rc = np.random.default_rng(3).standard_normal(lay.ncoef) * 2e-6 / np.arange(1, 64)
+    rc[1] = 6e-6
+    q = np.array([2e8, 0.3, 1100.0, 700.0, 0.4])
+    dr, w = m.Dm @ rc, np.asarray(m.loads(q)).ravel()[m.n]
+    f_vm, G_vm = m.evaluate(dr, w, q)
+    call = BufferedCall(g)
+    f_c, GT_c = call(dr, w, q, *[d.ravel(order="F") for d in m.data])
+    np.testing.assert_array_equal(f_c, f_vm)
+    np.testing.assert_array_equal(GT_c.reshape(lay.nt, lay.ncoef), G_vm)
+    assert np.any(np.abs(f_vm) == w[-lay.nt:].max()) or np.ptp(f_vm) > 0    # it slips
+    assert np.any(G_vm == 0) and np.any(G_vm != 0)                          # stick and slip

@@ -148,8 +148,12 @@ def test_normal_load_slip_limit_and_cubic_spring_are_one_definition_for_numpy_an
         assert laws.cubic_force(kv, xv) == kv * xv ** 3
 
 
-def test_jenkins_march_tangent_matches_the_aft_graph_for_the_smoothed_law():
-    lay = HarmonicLayout(5, 64)
+@pytest.mark.parametrize("nt", [64, 67])
+def test_jenkins_march_tangent_matches_the_aft_graph_for_the_smoothed_law(nt):
+    """Nt = 67 is not a multiple of laws.MARCH_BLOCK: the march ends each period with the
+    remaining samples one by one."""
+    assert nt % laws.MARCH_BLOCK == (0 if nt == 64 else 3)
+    lay = HarmonicLayout(5, nt)
     law = laws.Jenkins(eps=1e-2)
     r = np.random.default_rng(4).standard_normal(lay.ncoef) * 3e-6
     q = [2e8, 0.3, 1100.0, 600.0, 0.3]
@@ -222,3 +226,30 @@ def test_added_law_compiles_to_the_same_numbers(tmp_path):
     R1, J1, _ = cc.evaluate(X, w, p)
     np.testing.assert_array_equal(R1, R0)
     np.testing.assert_array_equal(dense(J1), dense(J0))
+
+
+def test_engine_marches_contacts_one_by_one_above_serial_min(monkeypatch):
+    """Above laws.SERIAL_MIN the engine marches and projects the contacts one by one (each
+    tangent projected while in cache): the same forces and tangents as the mapped march, for
+    the Jenkins contacts of the full disk and for a law whose step uses r (the gap spring)."""
+    disk = ch.BladedDisk(n_sectors=3)
+    gaps = gap_oscillator(True)
+    gaps = ch.MechanicalSystem(M=gaps.M, C=gaps.C, K=gaps.K, forcing=gaps.forcing,
+                               params={"gap": GAP, "F": 2.0},
+                               contacts=list(gaps.contacts) + [ch.Contact(
+                                   b=np.array([1.0]), law="test_gap_spring",
+                                   law_params={"kn": 2 * KN, "gap": 0.5 * GAP})])
+    cases = [(disk.system("full"), disk.system("full").p(A0=700.0), 4e-6),
+             (gaps, gaps.p(), 2e-4)]
+    for system, p, scale in cases:
+        res = ch.HBMResidual(system, nh=3, nt=30)
+        X = np.random.default_rng(6).standard_normal(res.nx) * scale
+        rc = (res.Bh @ X).reshape(len(system.contacts), -1)
+        monkeypatch.setattr(laws, "SERIAL_MIN", 10 ** 9)
+        F0, dF0 = (a.copy() for a in res.contact_forces(rc, p))
+        monkeypatch.setattr(laws, "SERIAL_MIN", 0)
+        F1, dF1 = res.contact_forces(rc, p)
+        np.testing.assert_array_equal(F1, F0)
+        np.testing.assert_array_equal(dF1, dF0)
+        assert np.abs(dF0).max() > 0
+        assert max(sum(c.law == k.law for c in system.contacts) for k in system.contacts) > 1
