@@ -20,9 +20,10 @@ from pathlib import Path
 
 import casadi as ca
 
-DEFAULT_FLAGS = ("-O1",)
-"""-O1: the unrolled Jenkins march (~30k straight-line instructions at Nt = 256) compiles in
-~25 s and runs within ~20 % of -O2, whose compile takes minutes (docs/design-notes.md)."""
+DEFAULT_FLAGS = ("-O3",)
+"""-O3: the contact march (laws.march_function, a small step block iterated in a chain of
+calls) compiles in 1-4 s at any layout and runs ~1.2x faster than at -O1 (benchmarks/march.py);
+the former fully unrolled march needed -O1 (~25 s at Nh = 7, Nt = 256)."""
 
 _warned = set()
 

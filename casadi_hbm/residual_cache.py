@@ -29,25 +29,28 @@ COMPILE_CHOICES = (True, False, "auto")
 _local = threading.local()
 
 
-AUTO_COMPILE_MAX = 8400
-"""The largest per-DOF coefficients x Nt (``layout.ncoef * layout.nt``) that "auto" compiles:
-the generated C of the contact march grows with it and gcc's time faster (measured on a shared
-2-core machine: ~5-10 s at Nh = 7, Nt = 256; 52 s at Nh = 15, Nt = 270 (8370); not done after
-54 min at Nh = 31, Nt = 1024), so a larger layout runs on the virtual machine unless compile
-is True."""
+AUTO_COMPILE_ONE = 30000
+"""The smallest per-DOF coefficients x Nt (``layout.ncoef * layout.nt``) from which "auto"
+compiles a system with a single contact (the cyclic model): there the VM's march costs ~5x the
+compiled one per evaluation (Nh = 31, Nt = 1024: 12 ms vs 2 ms per R+J, a fresh compile ~3 s,
+benchmarks/march.py), below it the first compile costs more than a trace gains (Nh = 15,
+Nt = 512: 0.7 vs 0.45 ms).  The march's generated C no longer grows with Nt (2Nh+1), so there
+is no upper limit: the full model compiles at Nh = 31, Nt = 1024 in a few seconds (the former
+unrolled march had not compiled after 54 min)."""
 
 
 def compiles(system, compile, layout=None) -> bool:
     """The one "auto compile" rule: ``compile`` True (always), False (never) or "auto" =
-    generated C when the system has more than one contact (the full bladed disk: 1.7x faster;
-    the one-sector model gains 1.3x on a ~50 ms response, less than its first compile of ~5-10
-    s; benchmarks/bench.py) and the ``layout`` (if given) is at most :data:`AUTO_COMPILE_MAX`
-    coefficients x samples.  Compiling falls back to the virtual machine, with a warning, if no
-    C compiler works (``HBMResidual.compile``)."""
+    generated C when the system has more than one contact (the full bladed disk: ~2x faster
+    per evaluation) at any layout, or one contact with a ``layout`` of at least
+    :data:`AUTO_COMPILE_ONE` coefficients x samples.  Compiling falls back to the virtual
+    machine, with a warning, if no C compiler works (``HBMResidual.compile``)."""
     if compile not in COMPILE_CHOICES:
         raise ValueError(f"compile = {compile!r} is not allowed; allowed True, False or 'auto'")
-    small = layout is None or layout.ncoef * layout.nt <= AUTO_COMPILE_MAX
-    return compile is True or (compile == "auto" and len(system.contacts) > 1 and small)
+    if compile != "auto":
+        return compile is True
+    big = layout is not None and layout.ncoef * layout.nt >= AUTO_COMPILE_ONE
+    return len(system.contacts) > 1 or big
 
 
 def build_residual(system, nh: int | None, nt: int, eps=None, compile=False,

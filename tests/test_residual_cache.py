@@ -19,14 +19,18 @@ def test_shared_residual_cache_and_the_one_compile_rule():
         rc.compiles(full, "yes")
 
 
-def test_auto_compile_skips_a_layout_whose_c_would_take_too_long(disk):
-    """"auto" compiles the full model at the paper's layout but not at Nh = 31, Nt = 1024 (its
-    generated C took more than 54 minutes to compile); True still compiles any layout."""
+def test_auto_compile_covers_every_layout_of_the_full_model(disk):
+    """"auto" compiles the full model at every layout (the march's C compiles in seconds at
+    any Nh and Nt; the former unrolled march took more than 54 minutes at Nh = 31, Nt = 1024),
+    and the one-contact cyclic model from AUTO_COMPILE_ONE coefficients x samples (where the
+    VM's march costs several times the compiled one); True and False always win."""
     from casadi_hbm.harmonics import HarmonicLayout
-    from casadi_hbm.residual_cache import AUTO_COMPILE_MAX, compiles
-    full = disk.system("full")
-    small, big = HarmonicLayout(7, 270), HarmonicLayout(31, 1024)
-    assert small.ncoef * small.nt <= AUTO_COMPILE_MAX < big.ncoef * big.nt
-    assert compiles(full, "auto", small) and not compiles(full, "auto", big)
+    from casadi_hbm.residual_cache import AUTO_COMPILE_ONE, compiles
+    full, cyc = disk.system("full"), disk.system("cyclic")
+    small, big, huge = HarmonicLayout(7, 270), HarmonicLayout(31, 1024), HarmonicLayout(63, 2048)
+    assert small.ncoef * small.nt < AUTO_COMPILE_ONE <= big.ncoef * big.nt
+    assert all(compiles(full, "auto", lay) for lay in (small, big, huge, None))
+    assert compiles(cyc, "auto", big) and not compiles(cyc, "auto", small)
+    assert not compiles(cyc, "auto")
     assert compiles(full, True, big) and not compiles(full, False, small)
-    assert not compiles(disk.system("cyclic"), "auto", small)
+    assert not compiles(cyc, False, huge) and compiles(cyc, True, small)
