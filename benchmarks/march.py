@@ -2,7 +2,8 @@
 4-sample step block iterated by ``mapaccum``, the rows as data; laws.march_function).
 
     OPENBLAS_NUM_THREADS=1 python benchmarks/march.py [--sizes 7x256,15x512,31x1024,63x2048]
-        [--contacts 30] [--old-src /work/main] [--old-compile-max 8400] [--repeats 15] [--no-rj]
+        [--contacts 30] [--old-src /work/main] [--old-compile-max 8400] [--repeats 15]
+        [--rj-sizes 7x256,15x512,31x1024] [--no-rj]
 
 Part 1, in this process, per (Nh, Nt), old and new interleaved (the minimum over ``--repeats``
 rounds): the build, the per-call time on CasADi's VM and compiled, for one contact and mapped
@@ -218,6 +219,7 @@ def main(argv=None):
                     help="a checkout whose casadi_hbm has the old march (Part 2)")
     ap.add_argument("--old-compile-max", type=int, default=8400)
     ap.add_argument("--repeats", type=int, default=15)
+    ap.add_argument("--rj-sizes", default=None, help="the sizes of Part 2 (default --sizes)")
     ap.add_argument("--no-rj", action="store_true")
     a = ap.parse_args(argv)
     sizes = [tuple(int(v) for v in s.split("x")) for s in a.sizes.split(",")]
@@ -249,7 +251,9 @@ def main(argv=None):
         return
     print(f"\n# R+J HBMResidual.evaluate (ms, min of {a.repeats} x 2 alternated processes); "
           f"old = {a.old_src}")
-    rows = part2(sizes, a.old_src, a.old_compile_max, a.repeats)
+    rj_sizes = sizes if a.rj_sizes is None else [tuple(int(v) for v in s.split("x"))
+                                                 for s in a.rj_sizes.split(",")]
+    rows = part2(rj_sizes, a.old_src, a.old_compile_max, a.repeats)
     print(f"{'Nh':>3} {'Nt':>5} {'model':>6} {'mode':>4} | {'R+J old':>9} {'R+J new':>9} "
           f"{'x':>5} | {'build o':>7} {'build n':>7} | {'1st o':>7} {'1st n':>7} | {'comp o':>7} "
           f"{'comp n':>7}")

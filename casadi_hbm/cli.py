@@ -522,7 +522,7 @@ def _cmd_study(args):
 
 _SWITCH_HELP = {
     "compile": "generated C for the contact march, compiled once and cached on disk: auto = "
-               "for the full model up to (2 Nh + 1) Nt = 8400 (larger C takes gcc minutes to hours), "
+               "for the full model, and for the cyclic model from (2 Nh + 1) Nt = 30000, "
                "if a compiler works; on; off",
     "condense": "solve on the contact coordinates (exact condensation): auto = when it pays; "
                 "on; off",
