@@ -451,10 +451,27 @@ class _ContactEngine:
         self._rows = {}
 
     def set_march(self, grp, f):
-        """Use ``f`` (the one-contact march of ``grp``'s law, VM or compiled) mapped over the
-        group's contacts: one compiled library serves any number of contacts."""
-        grp.call = BufferedCall(f.map(grp.idx.size))
-        grp.single = BufferedCall(f)
+        """Use ``f`` (the one-contact march of ``grp``'s law: ``grp.march.function`` for
+        CasADi's VM, which then evaluates its SX expansion, or the compiled library) mapped over
+        the group's contacts: one compiled library serves any number of contacts.  The march's
+        data (its rows) are set into the buffers once and shared by the contacts (map
+        ``reduce_in``); the calls pass the other inputs.  Built on first use."""
+        from .codegen import LazyCall
+        m = grp.march
+        nd = len(m.data)
+
+        def buffered(n):
+            g = m.vm if f is m.function else f
+            if n is not None:
+                g = g.map(f"{g.name()}_map", "serial", n,
+                          list(range(m.n_args, m.n_args + nd)), [])
+            call = BufferedCall(g)
+            for i, d in enumerate(m.data):
+                call.args[m.n_args + i][...] = d.ravel(order="F")
+            return call
+
+        grp.call = LazyCall(lambda: buffered(grp.idx.size))
+        grp.single = LazyCall(lambda: buffered(None))
         grp.last = None
         grp.lim = None
 
@@ -534,24 +551,39 @@ class _ContactEngine:
         return grp.lim[1], grp.lim[2]
 
     def forces_r(self, rc, p):
-        """The same from the relative-displacement coefficients ``rc`` (nc, 2Nh+1)."""
-        nt = self.res.layout.nt
-        out = None if self.whole else (np.empty((self.nc, self.ncoef)),
-                                       np.empty((self.nc, self.ncoef, self.ncoef)))
+        """The same from the relative-displacement coefficients ``rc`` (nc, 2Nh+1).  Each
+        contact's ``dF/dr = Pp @ G`` (BLAS); above ``laws.SERIAL_MIN`` coefficients x samples
+        the contacts are marched and projected one by one, so that each G (~0.5 MB at Nh = 31,
+        Nt = 1024) is projected while it is in cache (1.3x faster than the mapped march at
+        30 contacts, benchmarks/march.py)."""
+        from .laws import SERIAL_MIN
+        nt, m_ = self.res.layout.nt, self.ncoef
+        out = None if self.whole else (np.empty((self.nc, m_)), np.empty((self.nc, m_, m_)))
         for grp in self.groups:
             rg = rc if self.whole else rc[grp.idx]
             q, w = self._limits(grp, p)
             m = grp.march
-            args = [(rg @ m.Dm.T).ravel(), w, q]
-            if m.uses_r:
-                args.append((rg @ m.Em.T).ravel())
-            f, G = grp.call(*args)
             ng = grp.idx.size
-            f = f.reshape(ng, nt)
+            dr = rg @ m.Dm.T
+            rr = rg @ m.Em.T if m.uses_r else None
+            if ng > 1 and nt * m_ > SERIAL_MIN:
+                F, dF, f = np.empty((ng, m_)), np.empty((ng, m_, m_)), np.empty((ng, nt))
+                nq, W = q.size // ng, w.reshape(ng, -1)
+                for j in range(ng):
+                    args = [dr[j], W[j], q[j * nq:(j + 1) * nq]]
+                    if rr is not None:
+                        args.append(rr[j])
+                    fj, GT = grp.single(*args)
+                    f[j] = fj
+                    dF[j] = m.Pp @ GT.reshape(nt, m_)
+                F = f @ m.Pp.T
+            else:
+                args = [dr.ravel(), w, q] + ([rr.ravel()] if rr is not None else [])
+                f, GT = grp.call(*args)
+                f = f.reshape(ng, nt)
+                F = f @ m.Pp.T
+                dF = np.matmul(m.Pp, GT.reshape(ng, nt, m_))   # G.T of each contact
             grp.last = (rg.copy(), p.copy(), f)    # f stays valid until the next call
-            G = G.reshape(ng, self.ncoef, nt)
-            F = f @ m.Pp.T
-            dF = np.matmul(G, m.Pp.T).transpose(0, 2, 1)
             if self.whole:
                 return F, dF
             out[0][grp.idx], out[1][grp.idx] = F, dF
