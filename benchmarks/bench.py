@@ -1171,7 +1171,7 @@ def build_timed(sysm, nh, nt, compile_mode, cache_dir):
     build = now() - t0
     fresh = cached = float("nan")
     mode = "VM"
-    if compiles(sysm, compile_mode):
+    if compiles(sysm, compile_mode, res.layout):
         t0 = now()
         res.compile(directory=cache_dir)
         t = now() - t0
@@ -1289,7 +1289,7 @@ def section_nh_cost(args, cache_dir, out):
             res, build, fresh, cached, mode = build_timed(sysm, nh, nt, cmode, cache_dir)
             row = dict(model=model, nh=nh, nt=nt, nx=res.nx, mode=mode, build_s=build,
                        compile_s=fresh, cached_s=cached)
-            if cmode is False and not args.no_compile and compiles(sysm, "auto"):
+            if cmode is False and not args.no_compile and compiles(sysm, "auto", res.layout):
                 row["mode"] = "VM*"
             # affordable? one R+J near resonance (the previous Nh's peak moved into this
             # layout, or the linear solution) times the R+J count of the previous Nh (or 250)
@@ -1356,9 +1356,8 @@ def section_nh_cost(args, cache_dir, out):
           "trace and peak: median of the runs)")
     if any(r["mode"] == "VM*" for r in rows):
         print(f"  VM*: the library would compile this case; its fresh compile is not affordable "
-              f"here (Nh > --compile-max-nh {args.compile_max_nh}: the unrolled march grows with "
-              f"(2Nh+1) Nt, and gcc's time faster), so it runs on the VM (a larger --compile-max-nh "
-              f"with --compile-cache DIR compiles it once)")
+              f"here (Nh > --compile-max-nh {args.compile_max_nh}), so it runs on the VM (a larger "
+              f"--compile-max-nh compiles it, 1-4 s)")
     for r in rows:
         if r.get("stab_note"):
             print(f"  [{r['model']} Nh={r['nh']}] stability: {r['stab_note']}")
@@ -1538,7 +1537,7 @@ def _trace_peak_target(sysm, nh, nt, cache_dir, repeats, prev_nh=None, compile_m
     the Nh table's (the library's own, else transferred from a trace at ``prev_nh``).  Above
     ``compile_max_nh`` the case runs on the VM (mode "VM*": its fresh compile not affordable)."""
     from casadi_hbm.residual_cache import compiles
-    vm_star = nh > compile_max_nh and compiles(sysm, "auto")
+    vm_star = nh > compile_max_nh and compiles(sysm, "auto", ch.HarmonicLayout(nh, nt))
     res, build, fresh, cached, mode = build_timed(sysm, nh, nt, False if vm_star else "auto",
                                                   cache_dir)
     if vm_star:
@@ -1781,8 +1780,8 @@ def main(argv=None):
                     help="repeats of each trace + peak in section 6 and the targets (default 3; "
                          "--quick 1); a run longer than 20 s is not repeated")
     ap.add_argument("--compile-max-nh", type=int, default=None,
-                    help="section 6: the full model is compiled up to this Nh, above it it runs on "
-                         "the VM (default 15; --quick 0)")
+                    help="section 6 and the targets: the library's compile rule applies up to this "
+                         "Nh, above it the case runs on the VM (default: no limit; --quick 0)")
     ap.add_argument("--which", default="1,2,3,4,5",
                     help="--targets: which of the five targets to measure (default 1,2,3,4,5)")
     ap.add_argument("--skip-full31", action="store_true",
@@ -1841,7 +1840,7 @@ def main(argv=None):
     if args.skip_full31:
         args.which.discard(3)
     if args.compile_max_nh is None:
-        args.compile_max_nh = 0 if args.quick and not args.targets else 15
+        args.compile_max_nh = 0 if args.quick and not args.targets else NH_MAX
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     t_all = now()
