@@ -672,7 +672,7 @@ def section_scaling(args, keep, cache_dir, out):
     mode = "compiled (--compile-scaling)" if comp else "CasADi VM"
     print("\n" + "=" * 100)
     print(f"3. SCALING ({mode}; " + ("" if comp else
-          "compiling a large Nt takes tens of seconds at -O1, so the tables use the VM unless "
+          "a fresh compile per configuration takes 1-4 s, so the tables use the VM unless "
           "--compile-scaling is given") + ")")
     print("=" * 100)
     Xc7 = keep[("cyclic", "VM")][2]["X_peak"]
