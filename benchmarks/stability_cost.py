@@ -37,7 +37,7 @@ import casadi_hbm as ch  # noqa: E402
 from casadi_hbm.bladed_disk import BladedDisk  # noqa: E402
 from casadi_hbm.records import Record, default_records  # noqa: E402
 from casadi_hbm.residual_cache import compiles  # noqa: E402
-from casadi_hbm.stability import (hill_matrices, stability_events,  # noqa: E402
+from casadi_hbm.stability import (hill_eigenvalues, stability_events,  # noqa: E402
                                   stability_record)
 
 CASES = {"full7": ("full", 7, 256), "cyclic7": ("cyclic", 7, 256),
@@ -71,26 +71,11 @@ def trace(res, p, records=None):
     return br, time.perf_counter() - t0
 
 
-def dense_eigenvalues(res, X, omega, p):
-    """Every eigenvalue of the dense companion matrix of the Hill pencil (the reference)."""
-    import scipy.linalg as sla
-    _, J, _ = res.evaluate(np.asarray(X, float), float(omega), np.asarray(p, float))
-    J = J.toarray() if hasattr(J, "toarray") else np.asarray(J)
-    D2, D1 = hill_matrices(res, omega)
-    n = J.shape[0]
-    L = sla.cho_factor(D2)
-    A = np.zeros((2 * n, 2 * n))
-    A[:n, n:] = np.eye(n)
-    A[n:, :n] = -sla.cho_solve(L, J)
-    A[n:, n:] = -sla.cho_solve(L, D1)
-    return sla.eigvals(A, check_finite=False)
-
-
 def run_case(tag, rounds, dense_points, cache_dir):
     model, nh, nt = CASES[tag]
     sysm = BladedDisk().system(model)
     res = ch.HBMResidual(sysm, nh=nh, nt=nt)
-    if compiles(sysm, "auto"):
+    if compiles(sysm, "auto", res.layout):
         res.compile(directory=cache_dir)
     p = sysm.p()
     print(f"[{tag}] {model} Nh = {nh}, Nt = {nt}: {res.nx} unknowns "
@@ -144,7 +129,7 @@ def run_case(tag, rounds, dense_points, cache_dir):
     dense = []
     for i in dict.fromkeys(picks):
         t0 = time.perf_counter()
-        lam = dense_eigenvalues(res, br_new.X[i], br_new.omega[i], p)
+        lam = hill_eigenvalues(res, br_new.X[i], br_new.omega[i], p)
         td = time.perf_counter() - t0
         w = br_new.omega[i]
         sel = lam[np.argsort(np.abs(lam.imag), kind="stable")[:2 * res.system.ndof]]

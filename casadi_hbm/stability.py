@@ -133,6 +133,16 @@ def floquet_exponents(residual, X, omega, p):
     return _dense_selection(residual, J, omega)
 
 
+def hill_eigenvalues(residual, X, omega, p) -> np.ndarray:
+    """Every eigenvalue of the dense companion linearisation of the whole Hill pencil at the
+    solution (X, omega): 2 x unknowns of them, the Floquet exponents repeated at + i k omega,
+    the reference the strip and sparse methods are checked against (dense: O(unknowns^3)).
+    Only those near the strip |Im| <= omega/2 approximate Floquet exponents: the truncated
+    pencil's far copies are inaccurate (on the Table 1 sector some have real parts of
+    thousands 1/s), so select before reading a verdict (:func:`hill_exponents`)."""
+    return _dense_all(residual, _jacobian(residual, X, omega, p), omega)
+
+
 def _dense_all(residual, J, omega):
     J = J.toarray() if sp.issparse(J) else np.asarray(J)
     D2, D1 = hill_matrices(residual, omega)
@@ -295,7 +305,7 @@ def is_time_invariant(residual, J) -> bool:
     no two different harmonics and commutes with a time shift (here by 1 rad/omega, which no
     harmonic's rotation h*1 rad leaves invariant).  Its Hill exponents are then exactly the
     modal exponents of each harmonic's block shifted by i*h*omega (:func:`lti_spectrum`)."""
-    lay, n = residual.layout, residual.system.ndof
+    lay = residual.layout
     Jc = sp.coo_matrix(J)
     v = np.abs(Jc.data)
     if not v.size:
