@@ -44,10 +44,11 @@ Two things make the record cheap along a trace (:func:`stability_record`):
   (:func:`is_time_invariant`, :func:`lti_spectrum`).  Every exponent of the strip, exactly,
   from one real 2 ndof companion eigenproblem per distinct harmonic block, remembered between
   points (the full disk: one 240 x 240 problem for the whole trace).
-- Stick-slip points: a full covering (above), then the rightmost exponents of its certified
-  set are followed from point to point by one small shift-invert run each, until det J changes
-  sign, the record turns unstable, or an exponent not followed could have overtaken (the
-  certificate of :func:`stability_record`); then the next full covering.
+- Stick-slip points: a full covering (above) at every point.  ``stability_record(...,
+  track=True)`` follows the rightmost exponents of a covering from point to point instead (one
+  small shift-invert run each) until det J changes sign, the record turns unstable, or the
+  followers' drift allows an unfollowed exponent to have overtaken: faster, but a heuristic,
+  not a certificate, and not the default (see :func:`stability_record`).
 
 What is selected.  The dense selection (the 2*ndof smallest |Im|) and the strip agree on the
 largest real part whenever each exponent has a copy in the strip: the strip holds one copy of
@@ -587,12 +588,6 @@ TRACK_K = 16
 Nh = 7, stick-slip points: k = 16 took 5-6 shifts and 1.3-1.6 s, k = 8 8 shifts and 2.2-2.5 s,
 k = 32 and 64 3-5 shifts and 1.7-2.6 s, on a loaded 2-core machine)."""
 
-TRACK_MIN_UNKNOWNS = 1000
-"""Tracked record: below this many unknowns every sparse point is covered (measured along the
-545-556 Hz traces: the cyclic sector at Nh = 31, 252 unknowns, whose coverings take a few
-cheap shifts, was slower followed, 25 s against 21 s; the full disk at Nh = 7, 1800 unknowns,
-37 s against 176 s)."""
-
 TRACK_MAX = 6
 """Tracked record: at most this many exponents (Im >= 0) are followed from point to point."""
 
@@ -625,8 +620,8 @@ class _Tracker:
     """The state of a tracked stability record (:func:`stability_record`): the certified set
     of the last full covering and the exponents followed since."""
 
-    def __init__(self, residual, method, lti, track="auto"):
-        self.residual, self.method, self.lti, self.track = residual, method, lti, track
+    def __init__(self, residual, method, lti):
+        self.residual, self.method, self.lti = residual, method, lti
         self.prev = None
         self.centres = None
         self.counts = {"dense": 0, "lti": 0, "full": 0, "tracked": 0}
@@ -644,11 +639,6 @@ class _Tracker:
             self.prev = None                     # the slipping stretch restarts with a covering
             self.counts["lti"] += 1
             return lti_spectrum(res, J, omega)
-        if self.track == "auto" and nx < TRACK_MIN_UNKNOWNS:
-            spec = _sparse_spectrum(res, J, omega, 8, None, 80, self.centres)
-            self.counts["full"] += 1
-            self.centres = spec.centres
-            return spec
         spec = self._follow(J, omega) if self.prev is not None else None
         if spec is not None:
             self.counts["tracked"] += 1
@@ -737,7 +727,7 @@ class _Tracker:
                             f"{pv['below']:.6g} 1/s)")
 
 
-def stability_record(residual, name="max_real_floquet", method="auto", track="auto",
+def stability_record(residual, name="max_real_floquet", method="auto", track=False,
                      lti=True) -> Record:
     """Record of the largest real part of the selected Floquet exponents (1/s): negative means
     stable (:func:`is_stable` reads it with its tolerance relative to omega); NaN where the
@@ -746,26 +736,31 @@ def stability_record(residual, name="max_real_floquet", method="auto", track="au
     :data:`DENSE_MAX` unknowns; each point starts from the previous point's shifts); ``lti``
     as there (stuck points exactly from the modal problems).
 
-    ``track`` (True; "auto": with :data:`TRACK_MIN_UNKNOWNS` or more unknowns; sparse points
-    only): after a full covering, whose band reaches
+    ``track=False`` (the default) covers every sparse point that is not time invariant.
+    ``track=True`` (sparse points only) is a faster **heuristic, not a certificate**: after a
+    full covering, whose band reaches
     :data:`TRACK_DEPTH` |max_real| below max_real, the rightmost exponents of that certified set
     (at most :data:`TRACK_MAX`, Im >= 0) are followed to the next points, one shift-invert run
     (k = 4, or 2 + 2 per follower for followers within omega/100 of each other) at their last
-    positions, the record being the largest real part found.  The
-    certificate that no other exponent came up: the best exponent not followed had the real
-    part b at the covering; none is assumed to move faster than the fastest follower, so while
-    b plus the followers' accumulated drift (the largest change of a follower's real part, summed
-    over the points) stays below the record, none can have overtaken.  A full covering is redone
+    positions, the record being the largest real part found.  It assumes that no exponent
+    came up from below: the best exponent not followed had the real part b at the covering, and
+    none is assumed to move faster than the fastest follower, so while b plus the followers'
+    accumulated drift (the largest change of a follower's real part, summed over the points)
+    stays below the record, none is taken to have overtaken.  That assumption can fail: a
+    review found 26 of 79 points of a converged trace reported stable while unstable (two
+    identical negatively damped Jenkins oscillators and a linear mode: the followed linear
+    exponent never drifts, and a double real pair crossing 0 together leaves sign det J
+    unchanged; the tuned disk has such double modes).  A full covering is redone
     when that fails, when det J changes sign (a real exponent crosses 0: folds, branch points;
     sparse LU of J), when a follower leaves the strip, at every unstable or unconverged point,
     at the first point after a time-invariant one, and when the record is not called at the next
-    point of a trace (omega jumped by more than 5 %).  ``track=False`` covers every point.
+    point of a trace (omega jumped by more than 5 %).
     ``record.counts`` counts the points by how they were computed ("dense", "lti", "full",
     "tracked")."""
     _check_method(method)
-    if track not in (True, False, "auto"):
-        raise ValueError(f"track = {track!r} is not allowed; allowed True, False or 'auto'")
-    tracker = _Tracker(residual, method, bool(lti), track)
+    if track not in (True, False):
+        raise ValueError(f"track = {track!r} is not allowed; allowed True or False")
+    tracker = _Tracker(residual, method, bool(lti))
     last = {}
 
     @limit_blas

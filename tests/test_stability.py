@@ -296,7 +296,7 @@ def test_sparse_equals_dense_at_nh31_where_the_stuck_modes_have_strip_copies():
 
 
 # -- time-invariant points exactly, and the tracked record (issue 14) -------------------------
-from casadi_hbm.stability import is_time_invariant, lti_spectrum  # noqa: E402
+from casadi_hbm.stability import hill_eigenvalues, is_time_invariant, lti_spectrum  # noqa: E402
 
 
 def _jac(res, X, w, p):
@@ -408,3 +408,35 @@ def test_tracked_record_equals_dense_on_the_cyclic_sector(cyclic7):
     rec = stability_record(res, method="sparse", track=True)
     _compare_tracked(res, b, p, rec)
     assert rec.counts["lti"] > 0 and rec.counts["full"] > 0 and rec.counts["tracked"] > 0
+
+
+def test_default_record_is_not_fooled_by_a_double_real_pair_crossing_zero():
+    """Two identical friction-stabilised oscillators with negative damping and a linear mode
+    (a review's counter-example to the tracked record): along a converged trace a double real
+    pair crosses 0 together, which leaves sign(det J) unchanged, while the followed linear
+    exponent never drifts.  The default record (a covering at every stick-slip point) gives the
+    dense strip's verdict at every point, and some points are unstable."""
+    wn = [130.0, 131, 129, 132, 128]
+    n = 2 + len(wn)
+    I = np.eye(n)
+    s = ch.MechanicalSystem(M=I, C=np.diag([-0.4, -0.4, 1.0] + [6.0] * (len(wn) - 1)),
+                            K=np.diag([1e4, 1e4] + [x * x for x in wn]),
+                            contacts=[ch.Contact(b=I[0], kx=5e4, mu=10.0, n0=1.0),
+                                      ch.Contact(b=I[1], kx=5e4, mu=10.0, n0=1.0)],
+                            forcing=[ch.Forcing(1, I[0] + I[1], scale="E0")],
+                            params={"E0": 1.0})
+    res = ch.HBMResidual(s, nh=3, nt=64)
+    p = s.p(E0=12.0)
+    rec = stability_record(res, name="rec", method="sparse")
+    b = ch.trace_frf(res, p, 15.0, 20.0, records=[rec],
+                     options=ch.ContinuationOptions(progress=False))
+    assert b.converged and rec.counts["tracked"] == 0
+    got = np.asarray(b.records["rec"])
+    ref = []
+    for X, w in zip(b.X, b.omega):
+        lam = hill_eigenvalues(res, X, w, p)
+        ref.append(lam[np.abs(lam.imag) <= w / 2 * (1 + 1e-9)].real.max())
+    ref = np.array(ref)
+    assert np.all((got < 0) == (ref < 0))
+    assert np.allclose(got, ref, rtol=1e-6, atol=1e-6)
+    assert (ref > 0).sum() > 5 and (ref < 0).sum() > 5
