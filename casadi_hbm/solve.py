@@ -3,6 +3,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
 
+import threading
 import weakref
 
 import numpy as np
@@ -54,6 +55,7 @@ NATURAL_FILL_MAX = 1.5
 _ORDERING = {}
 """Sparsity pattern key -> the ordering :func:`sparse_lu` chose for it (a few patterns kept)."""
 _ORDERING_MAX = 8
+_ORDERING_LOCK = threading.Lock()
 
 
 def _pattern_key(A):
@@ -75,9 +77,10 @@ def _choose(A):
     if fill(nat) > NATURAL_FILL_RATIO * max(A.nnz, 1):
         col = spla.splu(A)
     how = "NATURAL" if col is None or fill(nat) <= NATURAL_FILL_MAX * fill(col) else "COLAMD"
-    if len(_ORDERING) >= _ORDERING_MAX:
-        _ORDERING.pop(next(iter(_ORDERING)))
-    _ORDERING[key] = how
+    with _ORDERING_LOCK:                   # studies may solve in threads: one writer at a time
+        while len(_ORDERING) >= _ORDERING_MAX:
+            _ORDERING.pop(next(iter(_ORDERING)))
+        _ORDERING[key] = how
     return how, (nat if how == "NATURAL" else col)
 
 
