@@ -9,8 +9,8 @@ from .residual import HBMResidual
 from .condense import CondensedResidual, condense
 from .solve import solve_at
 from .results import Branch, Peak
-from .records import (Measure, Record, harmonic_amplitudes, hysteresis, max_amplitude,
-                      measure)
+from .records import (Measure, Record, contact_status, harmonic_amplitudes, hysteresis,
+                      max_amplitude, measure)
 from .continuation import (ArcLengthLagrange, ContinuationOptions, FRFProblem,
                            HermitePredictor, IterationStepRule, PseudoArclength,
                            SecantPredictor, TangentPredictor, Tracer, check_frequency_range,
@@ -31,7 +31,7 @@ __all__ = ["HarmonicLayout", "parse_harmonics", "Contact", "CubicSpring", "Forci
            "ContactLaw", "Jenkins", "register_law", "get_law", "jenkins_aft", "jenkins_time",
            "Residual", "HBMResidual", "CondensedResidual", "condense", "solve_at", "Branch",
            "Peak", "Record", "Measure", "measure", "max_amplitude",
-           "harmonic_amplitudes", "hysteresis", "ContinuationOptions", "IterationStepRule",
+           "harmonic_amplitudes", "hysteresis", "contact_status", "ContinuationOptions", "IterationStepRule",
            "HermitePredictor", "SecantPredictor", "TangentPredictor", "Tracer", "trace_frf", "check_frequency_range",
            "FRFProblem", "PseudoArclength", "ArcLengthLagrange", "refine_peak",
            "natural_frequencies_hz", "BladedDisk",

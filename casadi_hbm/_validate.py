@@ -39,14 +39,14 @@ def _range(name, v, lo, hi, hint, lo_open=False, hi_open=False):
         raise ValueError(msg + (f" ({hint})" if hint else ""))
 
 
-def check_array(name, value, shape=None, lo=None):
+def check_array(name, value, shape=None, lo=None, hint=""):
     """A finite float array, optionally with a given shape and lower bound."""
     try:
         a = np.asarray(value, dtype=float)
     except (TypeError, ValueError):
         raise ValueError(f"{name} must be a numeric array") from None
     if shape is not None and a.shape != tuple(shape):
-        raise ValueError(f"{name} must have shape {tuple(shape)}, got {a.shape}")
+        raise ValueError(f"{name} must have shape {tuple(shape)}, got {a.shape}{hint}")
     if not np.all(np.isfinite(a)):
         raise ValueError(f"{name} must be finite (it contains NaN or inf)")
     if lo is not None and np.any(a < lo):

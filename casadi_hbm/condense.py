@@ -132,11 +132,11 @@ class CondensedResidual:
         self.full = residual
         self.system, self.layout = sysm, lay = residual.system, residual.layout
         n, m = sysm.ndof, lay.ncoef
-        self.nc = nc = len(sysm.contacts)
+        self.nc = nc = sysm.n_coords                  # the contacts' relative coordinates
         B = sysm.contact_matrix().toarray()
         if np.linalg.matrix_rank(B) < nc:
             raise ValueError("condensation needs linearly independent contact directions b_c "
-                             f"(rank {np.linalg.matrix_rank(B)} < {nc} contacts)")
+                             f"(rank {np.linalg.matrix_rank(B)} < {nc} contact coordinates)")
         self.nx = nc * m
         self.B = B
         # one receptance per distinct (K_h, C_h): the full model shares one across harmonics
@@ -179,10 +179,13 @@ class CondensedResidual:
         self._im_t = np.concatenate([flat(zc, zs)[sin].ravel(), flat(zs, zc)[sin].ravel()])
         self._im_s = np.concatenate([src[sin].ravel(), src[sin].ravel()])
         self._im_g = np.concatenate([np.ones(src[sin].size), -np.ones(src[sin].size)])
-        # the contacts' diagonal blocks of the Z Jacobian (dF/dZ is block diagonal)
-        blk = np.arange(nc)[:, None, None] * m
-        self._dF_at = ((blk + np.arange(m)[None, :, None]) * self.nx
-                       + blk + np.arange(m)[None, None, :]).ravel()
+        # the contacts' diagonal blocks of the Z Jacobian (dF/dZ is block diagonal: one block
+        # of d m x d m per contact, its coordinates' rows contiguous in Z), in the order of
+        # the flattened blocks of contact_forces' dF
+        offs = np.cumsum((0,) + sysm.contact_ncoords) * m
+        self._dF_at = np.concatenate([
+            ((lo + np.arange(hi - lo))[:, None] * self.nx + lo + np.arange(hi - lo)[None, :])
+            .ravel() for lo, hi in zip(offs[:-1], offs[1:])])
         self._key = None
         self._lin = None
         self._last_F = (None, None, None)     # (Z, p, F) of the last evaluation, for expand
@@ -279,7 +282,8 @@ class CondensedResidual:
         F, dF = self.full.contact_forces(Z.reshape(self.nc, -1), p)
         self._last_F = (Z.copy(), p.copy(), F)
         J = D.copy()
-        J.flat[self._dF_at] += dF.ravel()
+        J.flat[self._dF_at] += dF.ravel() if isinstance(dF, np.ndarray) else np.concatenate(
+            [b.ravel() for b in dF])
         return F.ravel() + D @ Z - L, J, Dp @ Z - Lp
 
     def residual(self, Z, omega, p) -> np.ndarray:
@@ -338,7 +342,7 @@ def condense(residual, mode="auto"):
         return residual
     if mode != "auto":
         raise ValueError(f"condense = {mode!r} is not allowed; allowed True, False or 'auto'")
-    nz = len(residual.system.contacts) * residual.layout.ncoef
+    nz = residual.system.n_coords * residual.layout.ncoef
     if (not residual.local_contacts or 4 * nz > residual.nx
             or residual.nx + 1 <= DENSE_UNKNOWNS):
         return residual

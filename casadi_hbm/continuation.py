@@ -38,7 +38,8 @@ from ._validate import check_array, check_int, check_real
 from .condense import condense
 from .records import Record, default_records
 from .results import Branch, utc_now, versions
-from .solve import AUTO_STARTS, DENSE_UNKNOWNS, dense_lu, newton, solve_at
+from .solve import (AUTO_STARTS, DENSE_UNKNOWNS, coordinate_stiffnesses, dense_lu, newton,
+                    solve_at)
 
 
 @dataclass(frozen=True)
@@ -1020,7 +1021,7 @@ def _modes(system, p, h, bonded, near_hz=None, k=6):
     n = system.ndof
     K = system.K + sum(t[2](h) * t[0] for t in system.harmonic_terms)
     if bonded and system.contacts:
-        kx = system.contact_values(p)[:, 0]
+        kx = coordinate_stiffnesses(system, p)
         B = system.contact_matrix()
         K = K + B.T @ sp.diags(kx) @ B
     if n <= MODES_DENSE_LIMIT:
@@ -1055,7 +1056,7 @@ def _mode_bands(residual, p, lo, hi, rtol=1e-6):
     of a tuned disk are not), frictionless .. bonded, divided by h (cached on the residual
     per harmonic and contact stiffnesses)."""
     sysm = residual.system
-    kx = tuple(float(v) for v in sysm.contact_values(p)[:, 0]) if sysm.contacts else ()
+    kx = tuple(float(v) for v in coordinate_stiffnesses(sysm, p))
     cache = residual.__dict__.setdefault("_mode_band_cache", {})
     bands = []
     for h in sorted({int(f.harmonic) for f in sysm.forcing if f.harmonic >= 1}):

@@ -126,6 +126,13 @@ class ContactLaw:
     """Names of the per-contact parameters, in the order of the parameter vector q."""
     ranges: dict = {}
     """``name -> (lo, hi, lo_open)``: the allowed values of a parameter (None: unbounded)."""
+    ncoord: int = 1
+    """d: the relative coordinates the law acts on (the rows of its contact's ``b``, (d, ndof);
+    e.g. one tangential and one normal for a 2D friction contact)."""
+    nstate: int | None = None
+    """s >= d: the size of the law's state z (None: d).  ``z[:d]`` are the forces on the d
+    coordinates; ``z[d:]`` internal states the law carries from sample to sample (e.g. the
+    forces of an Iwan element's sliders)."""
 
     def __init__(self, eps: float | None = None):
         if eps is not None:
@@ -139,8 +146,23 @@ class ContactLaw:
 
     def step(self, f, r, dr, w, q):
         """The force at this sample from the previous force ``f``, the displacement ``r``, its
-        increment ``dr`` since the previous sample and the sample's ``w``."""
+        increment ``dr`` since the previous sample and the sample's ``w``.
+
+        For a law with one coordinate and one state these are scalars; otherwise ``f`` is the
+        previous state (an (s, 1) SX), ``r`` and ``dr`` are (d, 1) and ``w`` a scalar, and the
+        step returns the new state ((s, 1), or a list of s scalars)."""
         raise NotImplementedError(f"{type(self).__name__} must define step(f, r, dr, w, q)")
+
+    def status(self, f, r, dr, w, q):
+        """The contact status of a sample, from the same arguments as :meth:`step` (``f`` the
+        previous state): 0 stick, 1 slip, 2 open (separated).  None (the default): the law
+        reports none."""
+        return None
+
+    @property
+    def ns(self) -> int:
+        """The state size s (:attr:`nstate`, or d)."""
+        return self.ncoord if self.nstate is None else self.nstate
 
     @property
     def key(self) -> tuple:
@@ -202,6 +224,12 @@ class Jenkins(ContactLaw):
     def step(self, f, r, dr, w, q):
         return jenkins_step(f, dr, w, q["kx"], self.eps)
 
+    def status(self, f, r, dr, w, q):
+        """2 where the slip limit is 0 (separation), 1 where the stick trial exceeds it, else
+        0 (the exact law's states, also for the smoothed law)."""
+        ft = f + q["kx"] * dr
+        return ca.if_else(w <= 0, 2, ca.if_else(ca.fabs(ft) > w, 1, 0))
+
 
 _REGISTRY: dict[str, type] = {}
 
@@ -224,6 +252,14 @@ def register_law(cls):
                          "(not 'b', 'law' or 'law_params')")
     if cls.step is ContactLaw.step:
         raise ValueError(f"{cls.__name__} must define step(f, r, dr, w, q)")
+    d, s_ = cls.ncoord, cls.nstate
+    if not (isinstance(d, (int, np.integer)) and not isinstance(d, bool) and d >= 1):
+        raise ValueError(f"{cls.__name__}.ncoord = {d!r} is out of range; allowed an integer "
+                         "in [1, inf)")
+    if s_ is not None and not (isinstance(s_, (int, np.integer)) and not isinstance(s_, bool)
+                               and s_ >= d):
+        raise ValueError(f"{cls.__name__}.nstate = {s_!r} is out of range; allowed None or an "
+                         f"integer in [ncoord = {d}, inf)")
     old = _REGISTRY.get(name)
     if old is not None and (old.__module__, old.__qualname__) != (cls.__module__,
                                                                    cls.__qualname__):
@@ -264,27 +300,53 @@ def _symbols(law):
     return q, ca.vertcat(*[q[n] for n in law.params]) if q else ca.SX(0, 1)
 
 
+def _scalar(law) -> bool:
+    """One coordinate and one state: the step takes and returns scalars."""
+    return law.ncoord == 1 and law.ns == 1
+
+
+def _step(law, f, r, dr, w, q):
+    """``law.step`` as an SX column of the state size (its shape checked)."""
+    z = law.step(f, r, dr, w, q)
+    if isinstance(z, (list, tuple)):
+        z = ca.vertcat(*z)
+    z = ca.SX(z) if not isinstance(z, ca.SX) else z
+    if z.shape != (law.ns, 1):
+        raise ValueError(f"{type(law).__name__}.step returned shape {z.shape}; the law's state "
+                         f"has {law.ns} entries (nstate), so allowed ({law.ns}, 1)")
+    return z
+
+
+def _initial(law):
+    """The state the march starts from: 0."""
+    return 0 if _scalar(law) else ca.SX.zeros(law.ns)
+
+
 def aft_function(law: ContactLaw, layout: HarmonicLayout, periods: int = 2) -> ca.Function:
     """The per-contact AFT function ``F = <name>(r, *law.params)``: ``r`` and ``F`` the 2Nh+1
-    harmonic coefficients of the relative displacement and of the force.  Built once as a small
+    harmonic coefficients of the relative displacement and of the force, for each of the law's
+    d coordinates (coordinate-major: coordinate i at ``i (2Nh+1) ...``).  Built once as a small
     SX graph (the time loop unrolled ``periods`` periods); map it over the contacts, never unroll
     the whole model."""
     _check_periods(periods)
-    nt = layout.nt
-    r = ca.SX.sym("r", layout.ncoef)
+    nt, d = layout.nt, law.ncoord
+    r = ca.SX.sym("r", d * layout.ncoef)
     q, _ = _symbols(law)
-    rt = ca.mtimes(ca.DM(layout.idft), r)                 # r(theta_n)
+    Rc = ca.reshape(r, layout.ncoef, d)                   # column i: coordinate i
+    rt = ca.mtimes(ca.DM(layout.idft), Rc)                # r(theta_n), (Nt, d)
     th = layout.theta
     w = [law.load(q, th[n]) for n in range(nt)]
-    r_mean = r[0] if layout.has_mean else 0               # R_0 (0 if the set has no h = 0)
-    f = law.step(0, rt[0], rt[0] - r_mean, w[0], q)      # from the mean R_0
+    # R_0 (0 if the set has no h = 0)
+    r_mean = Rc[0, :].T if layout.has_mean else ca.SX.zeros(d)
+    at = [rt[n, :].T for n in range(nt)]
+    f = _step(law, _initial(law), at[0], at[0] - r_mean, w[0], q)      # from the mean R_0
     out = [None] * nt
     for k in range(1, periods * nt + 1):
         n = k % nt
-        f = law.step(f, rt[n], rt[n] - rt[n - 1], w[n], q)
+        f = _step(law, f, at[n], at[n] - at[n - 1], w[n], q)
         if k > (periods - 1) * nt:
-            out[n] = f
-    F = ca.mtimes(ca.DM(layout.dft), ca.vertcat(*out))
+            out[n] = f[:d]
+    F = ca.vec(ca.mtimes(ca.DM(layout.dft), ca.horzcat(*out).T))
     name = law.name if law.eps is None else f"{law.name}_smooth"
     return ca.Function(name, [r, *(q[n] for n in law.params)], [F], ["r", *law.params], ["F"])
 
@@ -326,8 +388,10 @@ class March:
     @ r``), ``Pp`` (the DFT of the last period in march order: ``F = Pp @ f``, ``dF/dr = Pp @
     G.T``), and ``n`` the sample of each step."""
 
-    def __init__(self, function, Dm, Em, Pp, n, uses_r, loads, data=()):
+    def __init__(self, function, Dm, Em, Pp, n, uses_r, loads, data=(), ncoord=1):
         self.function, self.Dm, self.Em, self.Pp, self.n = function, Dm, Em, Pp, n
+        self.ncoord = ncoord
+        """d, the law's coordinates."""
         self.uses_r = uses_r
         self.loads = loads
         """``loads(q) -> w`` (Nt) of one contact on the AFT grid (a casadi.Function)."""
@@ -350,33 +414,54 @@ class March:
         return 3 + int(self.uses_r)
 
     def evaluate(self, dr, w, q, r=None):
-        """``(f (Nt,), G (Nt, 2Nh+1))`` as numpy, ``G = df/dr`` (on :attr:`vm`)."""
+        """``(f, G)`` as numpy on :attr:`vm` (``dr``, ``r``: (nsteps,) or (nsteps, d)): for
+        one coordinate f (Nt,) and ``G = df/dr`` (Nt, 2Nh+1); for d coordinates f (Nt, d) and
+        G (Nt, d, d (2Nh+1)), ``G[k, i]`` the derivative of force i at sample k by the
+        coefficients of the d coordinates (coordinate-major)."""
         args = [dr, w, q] + ([r] if self.uses_r else []) + list(self.data)
         f, GT = self.vm(*args)
-        return np.asarray(f).ravel(), np.asarray(GT).T
+        f, GT = np.asarray(f), np.asarray(GT)
+        if self.ncoord == 1:
+            return f.ravel(), GT.T
+        nt, d = f.shape
+        return f, GT.T.reshape(nt, d, -1)
+
+    def project(self, GT, ng: int = 1) -> np.ndarray:
+        """``dF/dr`` ((ng,) d (2Nh+1) x d (2Nh+1)) from the flat tangent buffer of ``ng``
+        contacts (the march's G output, column-major, contact after contact): ``Pp`` applied
+        over the samples, by one BLAS product."""
+        nt, m, d = self.Pp.shape[1], self.Pp.shape[0], self.ncoord
+        if d == 1:
+            return np.matmul(self.Pp, GT.reshape(ng, nt, m))
+        P = np.matmul(self.Pp, GT.reshape(ng, nt, d * d * m))          # (ng, m, d * d m)
+        return P.reshape(ng, m, d, d * m).transpose(0, 2, 1, 3).reshape(ng, d * m, d * m)
 
 
-def _step_block(step, live, nc, nq, K) -> ca.Function:
-    """``K`` samples of the march with the tangent row, unrolled: ``(f, g, r, dr, w, q[, D][,
-    E]) -> (f, g, f_k (1 x K), g_k (nc x K))``, ``D`` and ``E`` (nc x K) the rows of the
-    samples (only those the tangent uses)."""
-    f0, g0 = ca.SX.sym("f"), ca.SX.sym("g", nc)
-    r, dr, w = ca.SX.sym("r", 1, K), ca.SX.sym("dr", 1, K), ca.SX.sym("w", 1, K)
+def _step_block(step, live, nc, nq, K, d=1, s=1) -> ca.Function:
+    """``K`` samples of the march with the tangent, unrolled: ``(z, g, r, dr, w, q[, D][, E])
+    -> (z, g, f_k (d x K), g_k (d nc x K d))``: the state z (s), its tangent g ((d nc) x s,
+    column i = dz_i/dr, r the d coordinates' coefficients), the samples' displacements and
+    increments r, dr (d x K), loads w (1 x K) and rows ``D`` and ``E`` (nc x K; only those the
+    tangent uses).  With ``a``, ``b``, ``c`` the step's partial derivatives by the state, the
+    increment and the displacement, ``g_k = g_{k-1} a^T + kron(b^T, D_k) + kron(c^T, E_k)``
+    (for one coordinate and one state: ``a g + b D_k + c E_k``)."""
+    f0, g0 = ca.SX.sym("f", s), ca.SX.sym("g", d * nc, s)
+    r, dr, w = ca.SX.sym("r", d, K), ca.SX.sym("dr", d, K), ca.SX.sym("w", 1, K)
     q = ca.SX.sym("q", nq)
     D, E = ca.SX.sym("D", nc, K), ca.SX.sym("E", nc, K)
     f, g, fo, go = f0, g0, [], []
     for j in range(K):
-        f, a, b, c = step(f, r[j], dr[j], w[j], q)
-        gk = ca.SX.zeros(nc)
+        f, a, b, c = step(f, r[:, j], dr[:, j], w[j], q)
+        gk = ca.SX.zeros(d * nc, s)
         if live[0]:
-            gk = a * g
+            gk = ca.mtimes(g, a.T)
         if live[1]:
-            gk = gk + b * D[:, j]
+            gk = gk + ca.kron(b.T, D[:, j])
         if live[2]:
-            gk = gk + c * E[:, j]
+            gk = gk + ca.kron(c.T, E[:, j])
         g = gk
-        fo.append(f)
-        go.append(g)
+        fo.append(f[:d])
+        go.append(g[:, :d])
     ins = [f0, g0, r, dr, w, q] + [x for x, on in ((D, live[1]), (E, live[2])) if on]
     return ca.Function(f"block{K}", ins, [f, g, ca.horzcat(*fo), ca.horzcat(*go)])
 
@@ -385,20 +470,23 @@ def march_function(law: ContactLaw, layout: HarmonicLayout, periods: int = 2) ->
     """The march of ``law`` with its exact tangent (:class:`March`).
 
     The tangent is carried forward: with the step's partial derivatives (CasADi's, of
-    :meth:`ContactLaw.step`) ``a = df/df_prev``, ``b = df/d(dr)``, ``c = df/dr``, the row
-    ``g_k = df_k/dr`` is ``a g_{k-1} + b Dm_k + c Em_k`` (a term whose derivative is
-    structurally zero is left out).  For the Jenkins law that is ``m (g + kx dE)`` (m = 1 in
-    stick, 0 in slip and separation): ~2(2Nh+1) operations per sample, where differentiating
-    the unrolled :func:`aft_function` costs ~10x more; the two agree to rounding (tested).
+    :meth:`ContactLaw.step`) ``a = dz/dz_prev`` (s x s), ``b = dz/d(dr)``, ``c = dz/dr`` (s x
+    d), the tangent ``g_k = dz_k/dr`` of the state by the coefficients of the d coordinates is
+    ``g_{k-1} a^T + kron(b^T, Dm_k) + kron(c^T, Em_k)`` (a term whose derivative is
+    structurally zero is left out; for one coordinate and one state ``a g + b Dm_k + c Em_k``).
+    For the Jenkins law that is ``m (g + kx dE)`` (m = 1 in stick, 0 in slip and separation):
+    ~2(2Nh+1) operations per sample, where differentiating the unrolled :func:`aft_function`
+    costs ~10x more; the two agree to rounding (tested).
 
-    Structure: a block of :data:`MARCH_BLOCK` samples (the step and the row update, unrolled)
-    iterated over each period by ``mapaccum``, the rows ``Dm_k`` and ``Em_k`` of one period
-    passed as data inputs (the same for every period).  The generated C therefore does not grow
-    with Nt (2Nh+1): it compiles in about a second at any layout, where the former fully
-    unrolled march with the rows as literals (~Nt (2Nh+1) statements) took minutes to hours at
-    Nh = 31, Nt = 1024 (benchmarks/march.py)."""
+    Structure: a block of :data:`MARCH_BLOCK` samples (the step and the tangent update,
+    unrolled) iterated over each period by ``mapaccum``, the rows ``Dm_k`` and ``Em_k`` of one
+    period passed as data inputs (the same for every period).  The generated C therefore does
+    not grow with Nt (2Nh+1): it compiles in about a second at any layout, where the former
+    fully unrolled march with the rows as literals (~Nt (2Nh+1) statements) took minutes to
+    hours at Nh = 31, Nt = 1024 (benchmarks/march.py)."""
     _check_periods(periods)
     nt, nc = layout.nt, layout.ncoef
+    d, ns = law.ncoord, law.ns
     nsteps = periods * nt + 1
     E = layout.idft
     n = np.arange(nsteps) % nt
@@ -407,10 +495,10 @@ def march_function(law: ContactLaw, layout: HarmonicLayout, periods: int = 2) ->
     Dm[0] = E[0] - layout.mean_row       # step 0 starts from the mean R_0
     Dm[1:] = E[n[1:]] - E[(n[1:] - 1) % nt]
     Pp = layout.dft[:, n[-nt:]]
-    # the step and its partial derivatives, as one SX function of scalars
-    fs, rs, drs, ws = (ca.SX.sym(s) for s in ("f", "r", "dr", "w"))
+    # the step and its partial derivatives, as one SX function
+    fs, rs, drs, ws = ca.SX.sym("f", ns), ca.SX.sym("r", d), ca.SX.sym("dr", d), ca.SX.sym("w")
     q, qv = _symbols(law)
-    fn = ca.SX(law.step(fs, rs, drs, ws, q))
+    fn = _step(law, fs, rs, drs, ws, q)
     parts = [ca.jacobian(fn, v) for v in (fs, drs, rs)]
     live = [not p.is_zero() for p in parts]
     uses_r = bool(ca.depends_on(fn, rs))
@@ -418,33 +506,33 @@ def march_function(law: ContactLaw, layout: HarmonicLayout, periods: int = 2) ->
     nq = len(law.params)
     # one period of rows in march order (steps 1 + p Nt ... (p + 1) Nt: samples 1..Nt-1, 0)
     data = [np.ascontiguousarray(Dm[1:nt + 1].T), np.ascontiguousarray(Em[1:nt + 1].T)]
-    data = [d for d, on in zip(data, live[1:]) if on]
+    data = [x for x, on in zip(data, live[1:]) if on]
     K = min(MARCH_BLOCK, nt)
     nb, rest = divmod(nt, K)
     opts = {"base": MARCH_BASE}
-    blocks = [(_step_block(step, live, nc, nq, K).mapaccum(f"acc{K}", nb, [0, 1], [0, 1], opts),
-               0, nb * K, nb)]
+    blocks = [(_step_block(step, live, nc, nq, K, d, ns).mapaccum(f"acc{K}", nb, [0, 1], [0, 1],
+                                                                  opts), 0, nb * K, nb)]
     if rest:
-        blocks.append((_step_block(step, live, nc, nq, 1).mapaccum("acc1", rest, [0, 1], [0, 1],
-                                                                   opts), nb * K, nt, rest))
-    dr = ca.MX.sym("dr", nsteps)
+        blocks.append((_step_block(step, live, nc, nq, 1, d, ns).mapaccum(
+            "acc1", rest, [0, 1], [0, 1], opts), nb * K, nt, rest))
+    dr = ca.MX.sym("dr", nsteps, d)
     w = ca.MX.sym("w", nsteps)
     qm = ca.MX.sym("q", nq)
-    rm = ca.MX.sym("r", nsteps) if uses_r else ca.MX.zeros(nsteps)
+    rm = ca.MX.sym("r", nsteps, d) if uses_r else ca.MX.zeros(nsteps, d)
     dsym = [ca.MX.sym(nm, nc, nt) for nm, on in zip(("D", "E"), live[1:]) if on]
-    f, a, b, c = step(0, rm[0], dr[0], w[0], qm)        # step 0: from f = 0, g = 0
-    g = ca.MX.zeros(nc)
+    f, a, b, c = step(ca.MX.zeros(ns), rm[0, :].T, dr[0, :].T, w[0], qm)   # step 0: from 0
+    g = ca.MX.zeros(d * nc, ns)
     if live[1]:
-        g = g + b * ca.DM(Dm[0])
+        g = g + ca.kron(b.T, ca.DM(Dm[0]))
     if live[2]:
-        g = g + c * ca.DM(Em[0])
+        g = g + ca.kron(c.T, ca.DM(Em[0]))
     for p in range(periods):
         fh, gh = [], []
         for acc, lo, hi, m in blocks:
             sl = slice(1 + p * nt + lo, 1 + p * nt + hi)
-            _, _, fk, gk = acc(f, g, rm[sl].T, dr[sl].T, w[sl].T, ca.repmat(qm, 1, m),
-                               *[d[:, lo:hi] for d in dsym])
-            f, g = fk[-1], gk[:, -1]
+            zk, tk, fk, gk = acc(f, g, rm[sl, :].T, dr[sl, :].T, w[sl].T, ca.repmat(qm, 1, m),
+                                 *[x[:, lo:hi] for x in dsym])
+            f, g = zk[:, -1], tk[:, -ns:]             # the state after the block's last call
             fh.append(fk)
             gh.append(gk)
     name = f"{law.name}_march" if law.eps is None else f"{law.name}_smooth_march"
@@ -455,7 +543,7 @@ def march_function(law: ContactLaw, layout: HarmonicLayout, periods: int = 2) ->
     ins += dsym
     names += [nm for nm, on in zip(("D", "E"), live[1:]) if on]
     function = ca.Function(name, ins, [ca.horzcat(*fh).T, ca.horzcat(*gh)], names, ["f", "G"])
-    return March(function, Dm, Em, Pp, n, uses_r, load_function(law, layout), data)
+    return March(function, Dm, Em, Pp, n, uses_r, load_function(law, layout), data, d)
 
 
 def load_function(law: ContactLaw, layout: HarmonicLayout) -> ca.Function:
@@ -471,16 +559,20 @@ def kernel_function(law: ContactLaw, layout: HarmonicLayout, periods: int = 2) -
     matrices around the SX march).  The same map as :func:`aft_function` with its exact
     derivative; the two agree to rounding (tested)."""
     m = march_function(law, layout, periods)
-    r = ca.MX.sym("r", layout.ncoef)
+    d, nc = law.ncoord, layout.ncoef
+    r = ca.MX.sym("r", d * nc)
+    Rc = ca.reshape(r, nc, d)
     q = ca.MX.sym("q", len(law.params))
     w = m.loads(q)[m.n.tolist()]
-    args = [ca.mtimes(ca.DM(m.Dm), r), w, q]
+    args = [ca.mtimes(ca.DM(m.Dm), Rc), w, q]
     if m.uses_r:
-        args.append(ca.mtimes(ca.DM(m.Em), r))
-    fs, GT = m.function(*args, *[ca.DM(d) for d in m.data])
+        args.append(ca.mtimes(ca.DM(m.Em), Rc))
+    fs, GT = m.function(*args, *[ca.DM(x) for x in m.data])
     name = f"{law.name}_fj" if law.eps is None else f"{law.name}_smooth_fj"
     Pp = ca.DM(m.Pp)
-    return ca.Function(name, [r, q], [ca.mtimes(Pp, fs), ca.mtimes(Pp, GT.T)], ["r", "q"],
+    # force i at sample k is column k d + i of G
+    dF = ca.vertcat(*[ca.mtimes(Pp, GT[:, i::d].T) for i in range(d)])
+    return ca.Function(name, [r, q], [ca.vec(ca.mtimes(Pp, fs)), dF], ["r", "q"],
                        ["F", "dF_dr"])
 
 
@@ -503,48 +595,94 @@ def sample_loads(law: ContactLaw, q, theta) -> np.ndarray:
 
 @lru_cache(maxsize=64)
 def _accumulated(law: ContactLaw, nsteps: int) -> ca.Function:
-    """The step accumulated over ``nsteps`` samples: ``f (1 x nsteps) = acc(f0, r, dr, w, q)``."""
-    fs, rs, drs, ws = (ca.SX.sym(s) for s in ("f", "r", "dr", "w"))
+    """The step accumulated over ``nsteps`` samples: ``z (s x nsteps) = acc(z0, r, dr, w, q)``
+    (r, dr: d x nsteps)."""
+    d, ns = law.ncoord, law.ns
+    fs, rs, drs, ws = ca.SX.sym("f", ns), ca.SX.sym("r", d), ca.SX.sym("dr", d), ca.SX.sym("w")
     q, qv = _symbols(law)
-    step = ca.Function("step", [fs, rs, drs, ws, qv], [ca.SX(law.step(fs, rs, drs, ws, q))])
+    step = ca.Function("step", [fs, rs, drs, ws, qv], [_step(law, fs, rs, drs, ws, q)])
     return step.mapaccum(f"{law.name}_reference", nsteps)
 
 
-def reference_march(law: ContactLaw, r_t, q, w_t, periods: int = 2, r_mean=None, f0=None):
-    """Steady force samples of ``law`` for prescribed relative-displacement samples ``r_t``
-    ((Ns,) or (Ns, nc)) over one period: the law's CasADi step evaluated sample by sample
-    (``mapaccum``, the same arithmetic as the residual's march) for ``periods`` periods.
+@lru_cache(maxsize=64)
+def _status_map(law: ContactLaw, n: int) -> ca.Function:
+    """:meth:`ContactLaw.status` mapped over ``n`` samples (an error if the law has none)."""
+    d, ns = law.ncoord, law.ns
+    fs, rs, drs, ws = ca.SX.sym("f", ns), ca.SX.sym("r", d), ca.SX.sym("dr", d), ca.SX.sym("w")
+    q, qv = _symbols(law)
+    st = law.status(fs, rs, drs, ws, q)
+    if st is None:
+        raise ValueError(f"law {law.name!r} reports no contact status ({type(law).__name__} "
+                         "defines no status method)")
+    return ca.Function("status", [fs, rs, drs, ws, qv], [ca.SX(st)]).map(n)
 
-    ``q``: the parameters in ``law.params`` order (each a number or an (nc,) array); ``w_t``:
-    the per-sample loads ((Ns,) or (Ns, nc), broadcastable; e.g. the slip limits).  The march
-    starts from ``f = 0`` with the previous displacement at ``r_mean`` (default the mean of
-    ``r_t``), or, with ``f0``, from the force ``f0`` at ``r_t[0]``.  Returns the last period
-    (the shape of ``r_t``)."""
+
+def reports_status(law: ContactLaw) -> bool:
+    """True if the law defines :meth:`ContactLaw.status`."""
+    try:
+        _status_map(law, 1)
+    except ValueError:
+        return False
+    return True
+
+
+def reference_march(law: ContactLaw, r_t, q, w_t, periods: int = 2, r_mean=None, f0=None,
+                    states: bool = False, status: bool = False):
+    """Steady force samples of ``law`` for prescribed relative-displacement samples ``r_t``
+    over one period: the law's CasADi step evaluated sample by sample (``mapaccum``, the same
+    arithmetic as the residual's march) for ``periods`` periods.
+
+    ``r_t``: a law with one coordinate (Ns,) for one contact or (Ns, nc) for several; with d
+    coordinates (Ns, d) or (Ns, nc, d).  ``q``: the parameters in ``law.params`` order (each a
+    number or an (nc,) array); ``w_t``: the per-sample loads ((Ns,) or (Ns, nc),
+    broadcastable; e.g. the slip limits).  The march starts from the state 0 with the previous
+    displacement at ``r_mean`` (default the mean of ``r_t``), or, with ``f0``, from the state
+    ``f0`` (a force for a one-state law; else (s,) or (nc, s)) at ``r_t[0]``.  Returns the
+    forces of the last period (the shape of ``r_t``), or with ``states=True`` the whole state
+    (a last axis of s), or with ``status=True`` the law's status code of each sample
+    (:meth:`ContactLaw.status`: 0 stick, 1 slip, 2 open; int, (Ns,) or (Ns, nc))."""
     _check_periods(periods)
+    d, s_ = law.ncoord, law.ns
     r_t = np.asarray(r_t, dtype=float)
-    one = r_t.ndim == 1
-    R = r_t[:, None] if one else r_t
-    ns, nc = R.shape
+    one = r_t.ndim == (1 if d == 1 else 2)
+    if r_t.ndim not in (1, 2, 3) or (d > 1 and r_t.shape[-1] != d) or (d == 1 and r_t.ndim > 2):
+        raise ValueError(f"r_t has shape {r_t.shape}; allowed (Ns,) or (Ns, nc) for a law with "
+                         f"one coordinate, (Ns, {d}) or (Ns, nc, {d}) for {d}")
+    R = r_t.reshape(r_t.shape[0], 1, d) if one else r_t.reshape(r_t.shape[0], -1, d)
+    ns, nc = R.shape[:2]
     w_t = np.asarray(w_t, dtype=float)
     W = np.broadcast_to(w_t.reshape(ns, -1) if w_t.ndim else w_t, (ns, nc))
     Q = np.array([np.broadcast_to(np.asarray(v, dtype=float), (nc,)) for v in q]).reshape(
         len(law.params), nc)
     if f0 is None:
         prev = R.mean(axis=0) if r_mean is None else np.broadcast_to(
-            np.asarray(r_mean, dtype=float), (nc,))
-        start = np.zeros(nc)
+            np.asarray(r_mean, dtype=float).reshape(-1, d), (nc, d))
+        start = np.zeros((nc, s_))
     else:
-        prev, start = R[0], np.broadcast_to(np.asarray(f0, dtype=float), (nc,))
+        prev = R[0]
+        start = np.broadcast_to(np.asarray(f0, dtype=float).reshape(-1, s_), (nc, s_))
     nsteps = periods * ns + 1
     idx = np.arange(nsteps) % ns
-    Rm = R[idx]                                           # (nsteps, nc) in march order
+    Rm = R[idx]                                           # (nsteps, nc, d) in march order
     DR = np.empty_like(Rm)
     DR[0] = Rm[0] - prev
     DR[1:] = Rm[1:] - Rm[:-1]
     acc = _accumulated(law, nsteps)
-    out = np.empty((ns, nc))
+    out = np.empty((ns, nc, s_))
+    code = np.empty((ns, nc), dtype=int) if status else None
     for j in range(nc):
-        f = np.asarray(acc(start[j], Rm[:, j], DR[:, j], W[idx, j],
-                           np.repeat(Q[:, j:j + 1], nsteps, axis=1))).ravel()
-        out[idx[-ns:], j] = f[-ns:]
+        Qj = np.repeat(Q[:, j:j + 1], nsteps, axis=1)
+        z = np.asarray(acc(start[j], Rm[:, j].T, DR[:, j].T, W[idx, j], Qj))   # (s, nsteps)
+        out[idx[-ns:], j] = z[:, -ns:].T
+        if status:         # each step of the last period from the state before it
+            k = np.arange(nsteps - ns, nsteps)
+            c = np.asarray(_status_map(law, ns)(z[:, k - 1], Rm[k, j].T, DR[k, j].T,
+                                                W[idx[k], j], Qj[:, k]))
+            code[idx[k], j] = np.rint(c).astype(int).ravel()
+    if status:
+        return code[:, 0] if one else code
+    if not states:
+        out = out[:, :, :d]
+        if d == 1:
+            out = out[:, :, 0]
     return out[:, 0] if one else out

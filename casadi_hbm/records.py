@@ -4,7 +4,7 @@ from __future__ import annotations
 import numpy as np
 
 from ._validate import check_array, check_int
-from .laws import get_law, reference_march, sample_loads
+from .laws import get_law, reference_march, reports_status, sample_loads
 from .harmonics import basis
 
 
@@ -240,11 +240,11 @@ def harmonic_amplitudes(residual, dof: int, name=None) -> Record:
 def hysteresis(residual, contact: int = 0, name="hysteresis") -> Record:
     """Relative displacement and contact force of one contact over one period on the AFT's
     Nt samples: an (Nt, 2) array [r(t), f(t)] per point (the exact law of the contact,
-    laws.py)."""
+    laws.py); for a law with d coordinates (Nt, 2d), [r_1..r_d, f_1..f_d]."""
     sysm = residual.system
     contact = check_int("contact", contact, lo=0, hi=len(sysm.contacts) - 1)
     lay = residual.layout
-    b = np.asarray(sysm.contacts[contact].b, dtype=float)
+    b = np.atleast_2d(np.asarray(sysm.contacts[contact].b, dtype=float))
 
     if residual.local_contacts and residual.eps is None:      # the residual's own (exact) march
         return Record(name, lambda X, omega, p: np.column_stack(
@@ -253,13 +253,49 @@ def hysteresis(residual, contact: int = 0, name="hysteresis") -> Record:
 
     def fn(X, omega, p):
         q = sysm.contact_law_values(p, contact)
-        rc = b @ residual.reshape(X)
-        r_t = lay.idft @ rc
+        rc = b @ residual.reshape(X)                          # (d, ncoef)
+        r_t = lay.idft @ rc.T                                 # (Nt, d)
+        if law.ncoord == 1:
+            r_t = r_t[:, 0]
         f_t = reference_march(law, r_t, q, sample_loads(law, q, lay.theta),
-                              r_mean=lay.mean_row @ rc)
+                              r_mean=rc @ lay.mean_row)
         return np.column_stack([r_t, f_t])
 
     return Record(name, fn)
+
+
+STATUS_NAMES = ("stick", "slip", "open")
+"""The contact status codes 0, 1, 2 (:meth:`casadi_hbm.ContactLaw.status`)."""
+
+
+def contact_status(residual, contact: int = 0, name=None) -> Record:
+    """The fraction of the period one contact spends in each status, ``[stick, slip, open]``
+    per point (the record's columns; default name ``contact<i>_status``), from its exact law's
+    status on the AFT's Nt samples of the steady period (:meth:`ContactLaw.status`, e.g. the
+    Jenkins law: open where the slip limit is 0, slip where the stick trial exceeds it).  An
+    error if the law reports no status."""
+    sysm = residual.system
+    if not sysm.contacts:
+        raise ValueError("contact_status needs a system with contacts")
+    contact = check_int("contact", contact, lo=0, hi=len(sysm.contacts) - 1)
+    lay = residual.layout
+    b = np.atleast_2d(np.asarray(sysm.contacts[contact].b, dtype=float))
+    law = get_law(sysm.contacts[contact].law)                 # the exact law
+    if not reports_status(law):
+        raise ValueError(f"contacts[{contact}] has law {law.name!r}, which reports no contact "
+                         "status (its class defines no status method)")
+
+    def fn(X, omega, p):
+        q = sysm.contact_law_values(p, contact)
+        rc = b @ residual.reshape(X)
+        r_t = lay.idft @ rc.T
+        if law.ncoord == 1:
+            r_t = r_t[:, 0]
+        code = reference_march(law, r_t, q, sample_loads(law, q, lay.theta),
+                               r_mean=rc @ lay.mean_row, status=True)
+        return np.bincount(code, minlength=3)[:3] / lay.nt
+
+    return Record(name or f"contact{contact}_status", fn, columns=STATUS_NAMES)
 
 
 def default_records(residual, group="tip"):

@@ -172,7 +172,7 @@ class HBMResidual:
         lay = self.layout
         for grp in self._groups:
             pair = _aft_tangent(grp.law, lay, self.periods)
-            vc = ca.reshape(ca.mtimes(to_dm(grp.Bh), V), lay.ncoef, grp.idx.size)
+            vc = ca.reshape(ca.mtimes(to_dm(grp.Bh), V), grp.d * lay.ncoef, grp.idx.size)
             F, Fv = pair.map(grp.idx.size)(self._rc(grp), vc,
                                            *ca.vertsplit(self._contact_q(grp)))
             BhT = to_dm(grp.Bh.T)
@@ -201,7 +201,9 @@ class HBMResidual:
                             for S, c0 in zip(grp.S, grp.c0)])
 
     def _rc(self, grp):
-        return ca.reshape(ca.mtimes(to_dm(grp.Bh), self._X), self.layout.ncoef, grp.idx.size)
+        """(d (2Nh+1), ncontacts): each column one contact's coordinates, coordinate-major."""
+        return ca.reshape(ca.mtimes(to_dm(grp.Bh), self._X), grp.d * self.layout.ncoef,
+                          grp.idx.size)
 
     def _tail(self, R):
         """Cubic springs and the excitation, common to both graphs."""
@@ -231,7 +233,7 @@ class HBMResidual:
             F, dF = kernel.map(grp.idx.size)(self._rc(grp), self._contact_q(grp))
             Bh = to_dm(grp.Bh)
             R = R + ca.mtimes(Bh.T, ca.vec(F))
-            BD = ca.diagcat(*ca.horzsplit(dF, lay.ncoef))
+            BD = ca.diagcat(*ca.horzsplit(dF, grp.d * lay.ncoef))
             J = J + ca.mtimes(Bh.T, ca.mtimes(BD, Bh))
         if self.system.cubic_springs:
             J = J + ca.jacobian(self._cubic_forces(X, self._p), X)
@@ -318,19 +320,23 @@ class HBMResidual:
         return self._engine is not None
 
     def contact_forces(self, rc, p):
-        """``(F, dF/dr)`` of every contact from its relative-displacement coefficients ``rc``
-        (ncontacts, 2Nh+1): F (ncontacts, 2Nh+1), dF/dr (ncontacts, 2Nh+1, 2Nh+1).  Only for
-        :attr:`local_contacts`."""
+        """``(F, dF/dr)`` of every contact from the relative-displacement coefficients ``rc``
+        (n_coords, 2Nh+1) of its coordinates (``system.contact_matrix()`` rows): F (n_coords,
+        2Nh+1) and dF/dr (ncontacts, d (2Nh+1), d (2Nh+1)) when every contact has d
+        coordinates (one block per contact, coordinate-major; a list of the blocks if the
+        contacts' d differ).  Only for :attr:`local_contacts`."""
         if self._engine is None:
             raise ValueError("contact_forces needs local contacts (jacobian='kernel', no cubic "
                              "springs)")
-        return self._engine.forces_r(np.asarray(rc, dtype=float).reshape(
-            len(self.system.contacts), self.layout.ncoef), np.asarray(p, dtype=float))
+        eng = self._engine
+        F, dF = eng.forces_r(np.asarray(rc, dtype=float).reshape(eng.ncoord, self.layout.ncoef),
+                             np.asarray(p, dtype=float))
+        return F, dF if eng.uniform else [eng.block(dF, c) for c in range(eng.nc)]
 
     def contact_time_series(self, X, p, contact: int):
         """``(r_t, f_t)``: relative displacement and contact force of one contact on the Nt
-        samples of the steady period, from the residual's own law (exact or smoothed).  Only
-        for :attr:`local_contacts`."""
+        samples of the steady period ((Nt,) each; (Nt, d) for a law with d coordinates), from
+        the residual's own law (exact or smoothed).  Only for :attr:`local_contacts`."""
         if self._engine is None:
             raise ValueError("contact_time_series needs local contacts (jacobian='kernel', no "
                              "cubic springs)")
@@ -379,7 +385,8 @@ def _aft_tangent(law, layout, periods):
     """``(F, dF/dr v) = <aft>_tangent(r, v, *law.params)``: the law's AFT function of one contact
     (laws.aft_function, inlined into one SX graph) and its forward derivative in direction v."""
     f = aft_function(law, layout, periods)
-    r, v = ca.SX.sym("r", layout.ncoef), ca.SX.sym("v", layout.ncoef)
+    n = law.ncoord * layout.ncoef
+    r, v = ca.SX.sym("r", n), ca.SX.sym("v", n)
     q = [ca.SX.sym(n) for n in law.params]
     F = f(r, *q)
     return ca.Function(f"{f.name()}_tangent", [r, v, *q], [F, ca.jtimes(F, r, v)],
@@ -392,8 +399,12 @@ class _LawGroup:
 
     def __init__(self, law, idx, system, ncoef):
         self.law, self.idx = law, idx
+        self.d = law.ncoord
         names = system.param_names
-        B = system.contact_matrix()[idx]
+        offs = np.cumsum((0,) + system.contact_ncoords)
+        self.rows = (offs[idx][:, None] + np.arange(self.d)[None, :]).ravel()
+        """The group's coordinate rows of the contact matrix, contact after contact."""
+        B = system.contact_matrix()[self.rows]
         self.Bh = sp.csc_matrix(sp.kron(B, sp.identity(ncoef)))
         self.S, self.c0 = [], []
         for pname in law.params:
@@ -430,8 +441,16 @@ class _ContactEngine:
         self.res = res
         lay, sysm = res.layout, res.system
         self.nc, self.ncoef = len(sysm.contacts), lay.ncoef
+        self.ncoord = sysm.n_coords
         self.groups = res._groups
         self.whole = len(self.groups) == 1          # one law: its contacts are all, in order
+        # dF/dr is one (d m x d m) block per contact, stored flat contact after contact
+        dims = np.array(sysm.contact_ncoords) * lay.ncoef
+        self.dims = dims
+        self.blk_off = np.concatenate([[0], np.cumsum(dims ** 2)])
+        self.row_off = np.concatenate([[0], np.cumsum(dims)])
+        self.uniform = bool(np.all(dims == dims[0]))
+        """Every contact has the same number of coordinates: dF is an (nc, dm, dm) array."""
         for grp in self.groups:
             grp.march = march_function(grp.law, lay, res.periods)
             grp.S_dense = [s_.toarray() for s_ in grp.S]
@@ -489,27 +508,34 @@ class _ContactEngine:
         self.Aflat = r * nx + c                                  # row-major flat index
         self.Avals = [np.asarray(a[r, c]).ravel() for a in (res.A0, res.A1, res.A2)]
         B = res.system.contact_matrix().toarray()
+        m = self.ncoef
         pairs = {}
         for ci in range(self.nc):
-            nz = np.flatnonzero(B[ci])
-            for i in nz:
-                for j in nz:
-                    pairs.setdefault((int(i), int(j)), []).append((ci, B[ci, i] * B[ci, j]))
-        m = self.ncoef
+            d = self.dims[ci] // m
+            rows = range(self.row_off[ci] // m, self.row_off[ci] // m + d)
+            for k, rk in enumerate(rows):
+                for l, rl in enumerate(rows):
+                    # the (k, l) coordinate block of contact ci's dF (all of it if d = 1)
+                    blk = (ci, slice(k * m, (k + 1) * m), slice(l * m, (l + 1) * m))
+                    for i in np.flatnonzero(B[rk]):
+                        for j in np.flatnonzero(B[rl]):
+                            pairs.setdefault((int(i), int(j)), []).append(
+                                (blk, B[rk, i] * B[rl, j]))
         self.pairs = [(slice(i * m, (i + 1) * m), slice(j * m, (j + 1) * m), terms)
                       for (i, j), terms in sorted(pairs.items())]
 
     def _pattern(self):
-        res, nx, m = self.res, self.res.nx, self.ncoef
+        res, nx = self.res, self.res.nx
         rows, cols, w, src = [], [], [], []
         Bh = self.Bh
         for c in range(self.nc):
-            blk = Bh[c * m:(c + 1) * m].tocoo()
+            blk = Bh[self.row_off[c]:self.row_off[c + 1]].tocoo()
             k, i, v = blk.row, blk.col, blk.data
+            n = self.dims[c]
             rows.append(np.repeat(i, k.size))
             cols.append(np.tile(i, k.size))
             w.append(np.outer(v, v).ravel())
-            src.append(c * m * m + (k[:, None] * m + k[None, :]).ravel())
+            src.append(self.blk_off[c] + (k[:, None] * n + k[None, :]).ravel())
         rows, cols = np.concatenate(rows), np.concatenate(cols)
         w, src = np.concatenate(w), np.concatenate(src)
         U = (abs(res.A0) + abs(res.A1) + abs(res.A2)
@@ -525,7 +551,7 @@ class _ContactEngine:
         self.indptr, self.indices = U.indptr, U.indices
         self.Jpattern = sp.csc_matrix((np.zeros(U.nnz), U.indices, U.indptr), shape=(nx, nx))
         self.Jpattern.sum_duplicates()                   # canonical (flag kept by the copies)
-        self.Smap = sp.csr_matrix((w, (where(rows, cols), src)), shape=(lin.size, self.nc * m * m))
+        self.Smap = sp.csr_matrix((w, (where(rows, cols), src)), shape=(lin.size, self.blk_off[-1]))
         self.Adata = []
         for a in (res.A0, res.A1, res.A2):
             a = sp.coo_matrix(a)
@@ -535,9 +561,16 @@ class _ContactEngine:
             np.add.at(d, where(a.row, a.col), a.data)
             self.Adata.append(d)
 
+    def block(self, dF, c):
+        """Contact c's (d m x d m) block of the forces' tangent ``dF`` (:meth:`forces_r`)."""
+        if self.uniform:
+            return dF[c]
+        n = self.dims[c]
+        return dF[self.blk_off[c]:self.blk_off[c + 1]].reshape(n, n)
+
     def forces(self, X, p):
-        """(F (nc, 2Nh+1), dF/dr (nc, 2Nh+1, 2Nh+1)) of all contacts at X."""
-        return self.forces_r((self.Bh @ X).reshape(self.nc, self.ncoef), p)
+        """(F (n_coords, 2Nh+1), dF/dr) of all contacts at X (:meth:`forces_r`)."""
+        return self.forces_r((self.Bh @ X).reshape(self.ncoord, self.ncoef), p)
 
     def _limits(self, grp, p):
         """(parameters q, per-sample loads w in march order) of a group's contacts, both
@@ -551,64 +584,78 @@ class _ContactEngine:
         return grp.lim[1], grp.lim[2]
 
     def forces_r(self, rc, p):
-        """The same from the relative-displacement coefficients ``rc`` (nc, 2Nh+1).  Each
-        contact's ``dF/dr = Pp @ G`` (BLAS); above ``laws.SERIAL_MIN`` coefficients x samples
-        the contacts are marched and projected one by one, so that each G (~0.5 MB at Nh = 31,
-        Nt = 1024) is projected while it is in cache (1.3x faster than the mapped march at
-        30 contacts, benchmarks/march.py)."""
+        """The same from the coordinates' coefficients ``rc`` (n_coords, 2Nh+1): F (n_coords,
+        2Nh+1) and dF/dr, one (d m x d m) block per contact (m = 2Nh+1): an (nc, dm, dm) array
+        when every contact has the same d (:attr:`uniform`), else the blocks flat, contact
+        after contact (:meth:`block`).  Each contact's ``dF/dr = Pp @ G`` (BLAS); above
+        ``laws.SERIAL_MIN`` coefficients x samples the contacts are marched and projected one
+        by one, so that each G (~0.5 MB at Nh = 31, Nt = 1024) is projected while it is in
+        cache (1.3x faster than the mapped march at 30 contacts, benchmarks/march.py)."""
         from .laws import SERIAL_MIN
         nt, m_ = self.res.layout.nt, self.ncoef
-        out = None if self.whole else (np.empty((self.nc, m_)), np.empty((self.nc, m_, m_)))
+        out = None
+        if not self.whole:
+            out = (np.empty((self.ncoord, m_)),
+                   np.empty((self.nc,) + (self.dims[0],) * 2) if self.uniform
+                   else np.empty(self.blk_off[-1]))
         for grp in self.groups:
-            rg = rc if self.whole else rc[grp.idx]
+            rg = rc if self.whole else rc[grp.rows]
             q, w = self._limits(grp, p)
             m = grp.march
-            ng = grp.idx.size
-            dr = rg @ m.Dm.T
+            ng, d = grp.idx.size, grp.d
+            dr = rg @ m.Dm.T                              # (ng d, nsteps)
             rr = rg @ m.Em.T if m.uses_r else None
             if ng > 1 and nt * m_ > SERIAL_MIN:
-                F, dF, f = np.empty((ng, m_)), np.empty((ng, m_, m_)), np.empty((ng, nt))
+                dF, f = np.empty((ng, d * m_, d * m_)), np.empty((ng, d, nt))
                 nq, W = q.size // ng, w.reshape(ng, -1)
                 for j in range(ng):
-                    args = [dr[j], W[j], q[j * nq:(j + 1) * nq]]
+                    sl = slice(j * d, (j + 1) * d)
+                    args = [dr[sl].ravel(), W[j], q[j * nq:(j + 1) * nq]]
                     if rr is not None:
-                        args.append(rr[j])
+                        args.append(rr[sl].ravel())
                     fj, GT = grp.single(*args)
-                    f[j] = fj
-                    dF[j] = m.Pp @ GT.reshape(nt, m_)
-                F = f @ m.Pp.T
+                    f[j] = fj.reshape(d, nt)
+                    dF[j] = m.project(GT)[0]
             else:
                 args = [dr.ravel(), w, q] + ([rr.ravel()] if rr is not None else [])
                 f, GT = grp.call(*args)
-                f = f.reshape(ng, nt)
-                F = f @ m.Pp.T
-                dF = np.matmul(m.Pp, GT.reshape(ng, nt, m_))   # G.T of each contact
+                f = f.reshape(ng, d, nt)
+                dF = m.project(GT, ng)
+            F = f.reshape(ng * d, nt) @ m.Pp.T               # one GEMM over the contacts
             grp.last = (rg.copy(), p.copy(), f)    # f stays valid until the next call
             if self.whole:
                 return F, dF
-            out[0][grp.idx], out[1][grp.idx] = F, dF
+            out[0][grp.rows] = F
+            if self.uniform:
+                out[1][grp.idx] = dF
+            else:
+                for j, c in enumerate(grp.idx):
+                    out[1][self.blk_off[c]:self.blk_off[c + 1]] = dF[j].ravel()
         return out
 
     def time_series(self, X, p, contact):
         """Relative displacement and force samples (Nt) of one contact over the steady period,
         from the same march as the residual."""
         if contact not in self._rows:               # sparse row slicing costs ~50 us: once
-            self._rows[contact] = self.Bh[contact * self.ncoef:(contact + 1) * self.ncoef]
-        rc = self._rows[contact] @ X
+            self._rows[contact] = self.Bh[self.row_off[contact]:self.row_off[contact + 1]]
         grp = next(g for g in self.groups if contact in g.where)
-        j = grp.where[contact]
+        j, d = grp.where[contact], grp.d
+        rc = (self._rows[contact] @ X).reshape(d, self.ncoef)
         last = grp.last
-        if last is not None and np.array_equal(last[0][j], rc) and np.array_equal(last[1], p):
+        if last is not None and np.array_equal(last[0][j * d:(j + 1) * d], rc) \
+                and np.array_equal(last[1], p):
             f = last[2][j]                # the residual's last march at this point: no re-march
         else:
             q, w = self._limits(grp, p)
             m = grp.march
             npar, nw = len(grp.law.params), w.size // grp.idx.size
-            args = [m.Dm @ rc, w[j * nw:(j + 1) * nw], q[j * npar:(j + 1) * npar]]
+            args = [(rc @ m.Dm.T).ravel(), w[j * nw:(j + 1) * nw], q[j * npar:(j + 1) * npar]]
             if m.uses_r:
-                args.append(m.Em @ rc)
+                args.append((rc @ m.Em.T).ravel())
             f, _ = grp.single(*args)
-        return self.res.layout.idft @ rc, f[grp.order].copy()
+            f = f.reshape(d, -1)
+        r_t, f_t = self.res.layout.idft @ rc.T, f[:, grp.order].T.copy()      # (Nt, d)
+        return (r_t[:, 0], f_t[:, 0].copy()) if d == 1 else (r_t, f_t)
 
     def _excitation(self, p):
         """Fe at p (the last one kept: a trace evaluates hundreds of times at one p)."""
@@ -626,14 +673,17 @@ class _ContactEngine:
             v0, v1, v2 = self.Avals
             J = np.zeros((nx, nx))
             J.flat[self.Aflat] = v0 + omega * v1 + omega ** 2 * v2
-            for ri, cj, terms in self.pairs:           # sum_c B[c, i] B[c, j] dF_c per pair
-                for c, w in terms:
+            for ri, cj, terms in self.pairs:   # sum_c,k,l B[ck, i] B[cl, j] dF_c[k, l] per pair
+                for (c, bk, bl), w in terms:
+                    blk = self.block(dF, c)
+                    if blk.shape[0] != self.ncoef:
+                        blk = blk[bk, bl]
                     if w == 1.0:
-                        J[ri, cj] += dF[c]
+                        J[ri, cj] += blk
                     elif w == -1.0:
-                        J[ri, cj] -= dF[c]
+                        J[ri, cj] -= blk
                     else:
-                        J[ri, cj] += w * dF[c]
+                        J[ri, cj] += w * blk
             return R, J, a1x + 2 * omega * a2x
         if self.indptr is None:
             self._pattern()             # (a condensed solve never needs it)

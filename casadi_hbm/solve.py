@@ -248,6 +248,23 @@ COARSE_NH_MAX = 7
 frictionless start Newton converges in at most 10 iterations up to Nh = 7 on the disk."""
 
 
+def coordinate_stiffnesses(system, p) -> np.ndarray:
+    """The stick stiffness of each contact coordinate (the rows of ``system.contact_matrix()``):
+    the law's ``bonded_stiffness(values)`` (a number, or one per coordinate) or its parameter
+    ``kx``, else 0 (a law with neither is taken as free, e.g. an open gap); for the bands in
+    which the linear resonances lie, frictionless .. bonded."""
+    from .laws import get_law
+    out = []
+    for i, c in enumerate(system.contacts):
+        law = get_law(c.law)
+        vals = dict(zip(law.params, system.contact_law_values(p, i)))
+        hook = getattr(law, "bonded_stiffness", None)
+        k = hook(vals) if callable(hook) else vals.get("kx", 0.0)
+        k = np.broadcast_to(np.asarray(0.0 if k is None else k, dtype=float), (law.ncoord,))
+        out.append(np.where(np.isfinite(k), k, 0.0))
+    return np.concatenate(out) if out else np.zeros(0)
+
+
 def bonded_stiffness(system, p) -> float | None:
     """The one stick stiffness of the bonded linear start: each contact's law gives it by a
     method ``bonded_stiffness(values)`` (values: the contact's parameters by name), or else its

@@ -47,7 +47,9 @@ class Contact:
     """
 
     b: np.ndarray
-    """Row vector (ndof,) giving r = b . x (e.g. +1 on the root DOF, -1 on the disk DOF)."""
+    """Row vector (ndof,) giving r = b . x (e.g. +1 on the root DOF, -1 on the disk DOF); for
+    a law with d relative coordinates (``ncoord``, e.g. tangential and normal) a (d, ndof)
+    matrix, one row per coordinate in the law's order."""
     kx: ParamRef = None
     """Tangential (stick) stiffness, N/m, >= 0."""
     mu: ParamRef = None
@@ -124,8 +126,11 @@ class MechanicalSystem:
         for i, c in enumerate(self.contacts):
             if not isinstance(c, Contact):
                 raise ValueError(f"contacts[{i}] must be a casadi_hbm.Contact")
-            check_array(f"contacts[{i}].b", c.b, shape=(n,))
             law = self._law(i, c)
+            check_array(f"contacts[{i}].b", c.b,
+                        shape=(n,) if law.ncoord == 1 else (law.ncoord, n),
+                        hint="" if law.ncoord == 1 else f" (law {c.law!r} has {law.ncoord} "
+                        "relative coordinates: one row of b each)")
             for pname in law.params:
                 if c.ref(pname) is None:
                     raise ValueError(f"contacts[{i}].{pname} is required by its law "
@@ -237,10 +242,28 @@ class MechanicalSystem:
                          for c in self.contacts]).reshape(len(self.contacts), len(CONTACT_PARAMS))
 
     def contact_matrix(self) -> sp.csr_matrix:
-        """(ncontacts, ndof) matrix B whose rows are the contacts' b."""
+        """(n_coords, ndof) matrix B whose rows are the contacts' relative coordinates: each
+        contact's b (one row, or d rows for a law with d coordinates) in contact order."""
         if not self.contacts:
             return sp.csr_matrix((0, self.ndof))
-        return sp.csr_matrix(np.vstack([np.asarray(c.b, float) for c in self.contacts]))
+        return sp.csr_matrix(np.vstack([np.atleast_2d(np.asarray(c.b, float))
+                                        for c in self.contacts]))
+
+    @property
+    def contact_ncoords(self) -> tuple[int, ...]:
+        """The number of relative coordinates of each contact (its law's ``ncoord``)."""
+        return tuple(get_law(c.law).ncoord for c in self.contacts)
+
+    @property
+    def n_coords(self) -> int:
+        """The contacts' relative coordinates in all (the rows of :meth:`contact_matrix`)."""
+        return sum(self.contact_ncoords)
+
+    def contact_rows(self, contact: int) -> slice:
+        """The rows of :meth:`contact_matrix` that are contact ``contact``'s coordinates."""
+        d = self.contact_ncoords
+        lo = sum(d[:contact])
+        return slice(lo, lo + d[contact])
 
     def dynamic_matrices(self, h: int, kx_bonded: float | None = None):
         """Dense (K_h, C_h, M) seen by harmonic h; with ``kx_bonded`` every contact is

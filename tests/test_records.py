@@ -84,3 +84,38 @@ def test_max_record_is_the_extremum_of_the_series(chain_res, harmonics):
     assert np.all(vals >= grid * (1 - 1e-15)) and np.all(vals <= grid * (1 + 1e-7))
     assert np.array_equal(rec(X, w, p), vals)
     assert ch.max_amplitude(res, [0, 1, 2])(X, w, p) == vals.max()
+
+
+def test_contact_status_fractions_against_the_law_by_hand():
+    """The stick / slip / open fractions of a Jenkins contact whose normal load drops below 0
+    for part of the period (A0 > N0): open exactly where N(theta_n) <= 0, slip where the
+    stick trial exceeds mu N, from a plain numpy march of the same discrete law."""
+    from conftest import jenkins_oscillator
+    sysm = jenkins_oscillator(n0=10.0, a0=14.0)
+    res = ch.HBMResidual(sysm, nh=5, nt=96)
+    p = sysm.p()
+    w = 2 * np.pi * 16.0
+    X = ch.solve_at(res, w, p).x
+    rec = ch.contact_status(res, 0)
+    assert rec.name == "contact0_status" and rec.columns == ("stick", "slip", "open")
+    frac = rec(X, w, p)
+    # by hand: march the law two periods from the mean, keep the last
+    lay = res.layout
+    kx, mu, n0, a0, ph = sysm.contact_values(p)[0]
+    r = lay.idft @ X
+    a = np.maximum(mu * (n0 + a0 * np.cos(lay.theta + ph)), 0.0)
+    f, prev, code = 0.0, X[0], np.zeros(lay.nt, int)
+    for k in range(2 * lay.nt + 1):
+        n = k % lay.nt
+        ft = f + kx * (r[n] - prev)
+        c = 2 if a[n] <= 0 else (1 if abs(ft) > a[n] else 0)
+        f = float(np.clip(ft, -a[n], a[n]))
+        prev = r[n]
+        if k > lay.nt:
+            code[n] = c
+    want = np.bincount(code, minlength=3) / lay.nt
+    np.testing.assert_array_equal(frac, want)
+    assert frac[2] == np.mean(n0 + a0 * np.cos(lay.theta + ph) <= 0) > 0    # the open part
+    assert frac[1] > 0 and frac[0] > 0
+    with pytest.raises(ValueError, match=r"contact = 1 is out of range"):
+        ch.contact_status(res, 1)
