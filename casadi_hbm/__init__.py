@@ -1,7 +1,7 @@
 """casadi_hbm: multi-harmonic balance of structures with dry-friction contacts on CasADi."""
 from ._threads import blas_threads, set_blas_threads
 from .harmonics import HarmonicLayout, parse_harmonics
-from .system import Contact, CubicSpring, Forcing, MechanicalSystem
+from .system import Contact, CubicSpring, Forcing, MechanicalSystem, contact_patch
 from .laws import ContactLaw, Jenkins, get_law, register_law
 from .friction import jenkins_aft, jenkins_time
 from .protocol import Residual
@@ -27,7 +27,7 @@ from .design import DesignResult, RobustDesignResult, optimal_design, robust_des
 from .optimize import (OptimalLoadResult, PeakSensitivity, RobustLoadResult, optimal_load,
                        peak_sensitivity, robust_load)
 
-__all__ = ["HarmonicLayout", "parse_harmonics", "Contact", "CubicSpring", "Forcing", "MechanicalSystem",
+__all__ = ["HarmonicLayout", "parse_harmonics", "Contact", "contact_patch", "CubicSpring", "Forcing", "MechanicalSystem",
            "ContactLaw", "Jenkins", "register_law", "get_law", "jenkins_aft", "jenkins_time",
            "Residual", "HBMResidual", "CondensedResidual", "condense", "solve_at", "Branch",
            "Peak", "Record", "Measure", "measure", "max_amplitude",

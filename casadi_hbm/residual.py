@@ -24,7 +24,7 @@ from .codegen import BufferedCall
 from .solve import DENSE_UNKNOWNS
 from .harmonics import HarmonicLayout, linear_operator
 from .laws import aft_function, cubic_force, get_law, kernel_function, march_function
-from .system import MechanicalSystem
+from .system import MechanicalSystem, split_ref
 
 
 def to_dm(A) -> ca.DM:
@@ -411,11 +411,11 @@ class _LawGroup:
             Sk = sp.lil_matrix((idx.size, len(names)))
             ck = np.zeros(idx.size)
             for i, c in enumerate(system.contacts[j] for j in idx):
-                v = c.ref(pname)
-                if isinstance(v, str):
-                    Sk[i, names.index(v)] = 1.0
+                name, factor, const = split_ref(c.ref(pname))
+                if name is not None:
+                    Sk[i, names.index(name)] = factor
                 else:
-                    ck[i] = float(v)
+                    ck[i] = const
             self.S.append(Sk.tocsc())
             self.c0.append(ck)
         self.march = None

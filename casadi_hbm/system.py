@@ -15,7 +15,27 @@ import scipy.sparse as sp
 from ._validate import check_array, check_int, check_real
 from .laws import Jenkins, get_law
 
-ParamRef = Union[float, str]
+ParamRef = Union[float, str, tuple]
+"""A contact or excitation parameter: a number, the name of a system parameter, or for a
+contact a scaled system parameter ``(name, factor)`` (the value ``factor * p[name]``; e.g. the
+share of one node of a contact patch in the patch's total preload, which stays one design
+parameter)."""
+
+
+def split_ref(ref) -> tuple:
+    """``(name, factor, constant)`` of a parameter reference: the value is ``factor * p[name]
+    + constant`` (name None for a number)."""
+    if isinstance(ref, str):
+        return ref, 1.0, 0.0
+    if isinstance(ref, tuple):
+        return ref[0], float(ref[1]), 0.0
+    return None, 0.0, float(ref)
+
+
+def resolve_ref(ref, values: Mapping[str, float]) -> float:
+    """The value of a parameter reference for the parameter values ``values`` (by name)."""
+    name, factor, const = split_ref(ref)
+    return const if name is None else factor * float(values[name])
 
 CONTACT_PARAMS = Jenkins.params
 """The parameters of a Jenkins contact (kx, mu, n0, a0, phase)."""
@@ -43,7 +63,8 @@ class Contact:
     (kx, mu, n0, a0, phase); ``law`` names another registered contact law
     (:func:`casadi_hbm.register_law`), whose parameters go in ``law_params``.
 
-    Each parameter is a number or the name of a system parameter.
+    Each parameter is a number, the name of a system parameter, or ``(name, factor)``: that
+    parameter scaled (:data:`ParamRef`).
     """
 
     b: np.ndarray
@@ -70,6 +91,48 @@ class Contact:
         if name in self.law_params:
             return self.law_params[name]
         return getattr(self, name, None)
+
+
+def contact_patch(b, law: str = "jenkins", **params) -> list:
+    """The contacts of a patch of contact nodes, one :class:`Contact` per node, all with the
+    same law (the residual maps the law over them in one call and assembles a sparse J: the
+    cost grows with the number of nodes, benchmarks/patch.py).
+
+    ``b``: the nodes' relative coordinates, (nnodes, ndof) for a one-coordinate law or
+    (nnodes, d, ndof).  Each keyword is a parameter of the law: a number, a system parameter
+    name or ``(name, factor)`` shared by every node, or a sequence of those, one per node
+    (e.g. ``n0=[("N0", w) for w in weights]``: node shares of one total preload ``N0``, which
+    stays one parameter of the residual and of the load optimisation)."""
+    lw = get_law(law)
+    b = np.asarray(b, dtype=float)
+    if b.ndim != (2 if lw.ncoord == 1 else 3) or (lw.ncoord > 1 and b.shape[1] != lw.ncoord):
+        raise ValueError(f"b has shape {b.shape}; allowed (nnodes, ndof) for a law with one "
+                         f"coordinate, (nnodes, d, ndof) for d (law {law!r} has "
+                         f"{lw.ncoord})")
+    n = b.shape[0]
+    unknown = sorted(set(params) - set(lw.params))
+    if unknown:
+        raise ValueError(f"contact_patch got {unknown}, which are not parameters of law "
+                         f"{law!r} (parameters {list(lw.params)})")
+
+    def per_node(name, v):
+        if isinstance(v, (str, tuple)) or np.ndim(v) == 0:
+            return [v] * n
+        v = list(v)
+        if len(v) != n:
+            raise ValueError(f"{name} has {len(v)} values for {n} nodes; allowed one value or "
+                             "one per node")
+        return v
+
+    cols = {k: per_node(k, v) for k, v in params.items()}
+    out = []
+    for i in range(n):
+        vals = {k: v[i] for k, v in cols.items()}
+        if law == Jenkins.name:
+            out.append(Contact(b=b[i], **vals))
+        else:
+            out.append(Contact(b=b[i], law=law, law_params=vals))
+    return out
 
 
 @dataclass(frozen=True)
@@ -178,7 +241,13 @@ class MechanicalSystem:
 
     def _check_ref(self, label, value, law=None, contact_param=None):
         """A number (in the range of ``contact_param`` of ``law``, if given), or the name of
-        one of ``params``."""
+        one of ``params``, or for a contact parameter ``(name, factor)``."""
+        if isinstance(value, tuple) and contact_param is not None:
+            if not (len(value) == 2 and isinstance(value[0], str)):
+                raise ValueError(f"{label} = {value!r} must be a number, a parameter name or "
+                                 "(parameter name, factor)")
+            check_real(f"{label} factor", value[1])
+            value = value[0]
         if isinstance(value, str):
             if value not in self.params:
                 raise ValueError(f"{label} names parameter {value!r}, which is not in params "
@@ -218,16 +287,20 @@ class MechanicalSystem:
         for i, c in enumerate(self.contacts):
             law = get_law(c.law)
             for pname in law.params:
-                ref = c.ref(pname)
-                if isinstance(ref, str):
-                    law.check(pname, vals[ref], ref, hint=f"used as {pname} of contact {i}")
+                name, factor, _ = split_ref(c.ref(pname))
+                if name is None:
+                    continue
+                if factor == 1.0:
+                    law.check(pname, vals[name], name, hint=f"used as {pname} of contact {i}")
+                else:
+                    law.check(pname, factor * vals[name], f"{factor:g} x {name}",
+                              hint=f"used as {pname} of contact {i}")
 
     def contact_law_values(self, p, contact: int) -> np.ndarray:
         """The numeric parameters of one contact for p, in its law's ``params`` order."""
         d = self.param_dict(p)
         c = self.contacts[contact]
-        return np.array([d[v] if isinstance(v, str) else float(v)
-                         for v in (c.ref(n) for n in get_law(c.law).params)])
+        return np.array([resolve_ref(c.ref(n), d) for n in get_law(c.law).params])
 
     def contact_values(self, p) -> np.ndarray:
         """(ncontacts, 5) numeric contact parameters (kx, mu, n0, a0, phase) for p (Jenkins
@@ -237,8 +310,7 @@ class MechanicalSystem:
             raise ValueError(f"contact_values gives the Jenkins parameters; contacts {other} "
                              "have another law (use contact_law_values)")
         d = self.param_dict(p)
-        return np.array([[d[v] if isinstance(v, str) else float(v)
-                          for v in (c.ref(n) for n in CONTACT_PARAMS)]
+        return np.array([[resolve_ref(c.ref(n), d) for n in CONTACT_PARAMS]
                          for c in self.contacts]).reshape(len(self.contacts), len(CONTACT_PARAMS))
 
     def contact_matrix(self) -> sp.csr_matrix:
