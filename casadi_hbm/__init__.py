@@ -3,6 +3,7 @@ from ._threads import blas_threads, set_blas_threads
 from .harmonics import HarmonicLayout, parse_harmonics
 from .system import Contact, CubicSpring, Forcing, MechanicalSystem
 from .laws import ContactLaw, Jenkins, get_law, register_law
+from .contact_laws import Friction2D, Friction3D
 from .friction import jenkins_aft, jenkins_time
 from .protocol import Residual
 from .residual import HBMResidual
@@ -28,7 +29,8 @@ from .optimize import (OptimalLoadResult, PeakSensitivity, RobustLoadResult, opt
                        peak_sensitivity, robust_load)
 
 __all__ = ["HarmonicLayout", "parse_harmonics", "Contact", "CubicSpring", "Forcing", "MechanicalSystem",
-           "ContactLaw", "Jenkins", "register_law", "get_law", "jenkins_aft", "jenkins_time",
+           "ContactLaw", "Jenkins", "Friction2D", "Friction3D", "register_law", "get_law",
+           "jenkins_aft", "jenkins_time",
            "Residual", "HBMResidual", "CondensedResidual", "condense", "solve_at", "Branch",
            "Peak", "Record", "Measure", "measure", "max_amplitude",
            "harmonic_amplitudes", "hysteresis", "ContinuationOptions", "IterationStepRule",

@@ -1,0 +1,323 @@
+"""The 2D and 3D friction contacts (contact_laws.py) against independent truths: the Jenkins law
+they reduce to (kn = 0; kn large without separation), the closed-form energy per cycle, a plain
+numpy march of the same discrete law with the contact opening, the closed-form steady slip on a
+circular orbit (3D), and CasADi's derivatives against central differences."""
+import casadi as ca
+import numpy as np
+import pytest
+
+import casadi_hbm as ch
+from casadi_hbm import contact_laws as cl
+from casadi_hbm import laws
+
+KT, MU, N0 = 2e5, 0.3, 100.0            # mu N0 / kt = 1.5e-4 m
+A_LIM = MU * N0 / KT
+NAMES = ("kt", "mu", "kn", "n0", "a0", "phase", "g0")
+
+
+def qvec(kt=KT, mu=MU, kn=0.0, n0=N0, a0=0.0, phase=0.0, g0=0.0):
+    return [kt, mu, kn, n0, a0, phase, g0]
+
+
+def step_function(law):
+    """The law's step and status as one casadi.Function of numbers (SX symbols inside)."""
+    d, s = law.ncoord, law.nstate
+    f, r, dr = ca.SX.sym("f", s), ca.SX.sym("r", d), ca.SX.sym("dr", d)
+    w = ca.SX.sym("w")
+    q = {n: ca.SX.sym(n) for n in law.params}
+    qv = ca.vertcat(*[q[n] for n in law.params])
+    z = ca.vertcat(law.step(f, r, dr, w, q))
+    return ca.Function("step", [f, r, dr, w, qv], [z, law.status(f, r, dr, w, q)])
+
+
+def march(law, R, q, theta, periods=2):
+    """State and status samples of the last period for the displacement samples R (Ns, d):
+    the law's CasADi step sample by sample, from z = 0 with the previous displacement at the
+    mean (the engine's start)."""
+    step = step_function(law)
+    ns = R.shape[0]
+    w = laws.sample_loads(law, q, theta)
+    z, prev = np.zeros(law.nstate), R.mean(axis=0)
+    Z, S = np.empty((ns, law.nstate)), np.empty(ns)
+    for k in range(periods * ns + 1):
+        n = k % ns
+        zn, st = step(z, R[n], R[n] - prev, w[n], q)
+        if k > (periods - 1) * ns:
+            S[n] = float(st)
+        z, prev = np.asarray(zn).ravel(), R[n]
+        if k > (periods - 1) * ns:
+            Z[n] = z
+    return Z, S
+
+
+def plain_march(R, kt, mu, kn, n0, a0, phase, g0, theta, periods=2):
+    """The same discrete law written out with numpy, sample by sample with if statements (2D
+    with R (Ns, 2), 3D with R (Ns, 3)): the independent reference."""
+    ns, d = R.shape
+    ft, prev = np.zeros(d - 1), R.mean(axis=0)
+    out = np.empty((ns, d))
+    for k in range(periods * ns + 1):
+        n = k % ns
+        N = max(n0 + a0 * np.cos(theta[n] + phase) + kn * (R[n, -1] - g0), 0.0)
+        t = ft + kt * (R[n, :-1] - prev[:-1])
+        norm = np.sqrt(np.sum(t * t))
+        ft = t * (mu * N / norm) if norm > mu * N else t
+        prev = R[n]
+        out[n, :-1], out[n, -1] = ft, N
+    return out
+
+
+def loop_work(r, f):
+    """The work of the force on its coordinate over one closed period of samples: the loop area
+    by the trapezoid rule, sum 0.5 (f_n + f_{n-1}) (r_n - r_{n-1})."""
+    return float(np.sum(0.5 * (f + np.roll(f, 1)) * (r - np.roll(r, 1))))
+
+
+def grid(nt):
+    return 2 * np.pi * np.arange(nt) / nt
+
+
+# -- 2D: the Jenkins law it contains --------------------------------------------------------------
+@pytest.mark.parametrize("eps", [None, 1e-2])
+def test_2d_with_kn_zero_is_the_jenkins_law_to_the_bit(eps):
+    """kn = 0: the paper's prescribed load; the tangential force is Jenkins (kx = kt) whatever
+    the normal motion, with A0 > N0 so that the load opens the contact part of the period."""
+    nt = 128
+    th = grid(nt)
+    rng = np.random.default_rng(1)
+    u = 4 * A_LIM * np.cos(th) + 1.5 * A_LIM * np.sin(3 * th + 0.2) + 3e-5
+    v = rng.standard_normal(nt) * 1e-3                      # arbitrary: kn = 0 ignores it
+    q = qvec(kn=0.0, a0=1.3 * N0, phase=0.4, g0=2e-4)
+    Z, S = march(cl.Friction2D(eps), np.column_stack([u, v]), q, th)
+    jen = laws.Jenkins(eps)
+    qj = [KT, MU, N0, 1.3 * N0, 0.4]
+    f1 = laws.reference_march(jen, u, qj, laws.sample_loads(jen, qj, th))
+    np.testing.assert_array_equal(Z[:, 0], f1)
+    N_t = laws.normal_load(N0, 1.3 * N0, 0.4, th)
+    if eps is None:
+        np.testing.assert_array_equal(Z[:, 1], np.maximum(N_t, 0))
+        assert set(np.unique(S)) == {0, 1, 2}              # stick, slip and open all occur
+        np.testing.assert_array_equal(S == 2, N_t <= 0)
+        assert np.all(Z[S == 2] == 0)                        # open: zero forces
+
+
+@pytest.mark.parametrize("kn", [1e6, 1e9, 1e12])
+def test_2d_with_stiff_normal_contact_and_no_separation_is_jenkins_at_constant_load(kn):
+    """The normal approach that carries the load N0 through a stiff kn against a gap g0
+    (v = g0 + N0 / kn): the forces are the 1D Jenkins law's at constant N0."""
+    nt = 96
+    th = grid(nt)
+    g0 = 5e-5
+    u = 3 * A_LIM * np.cos(th) + A_LIM * np.cos(2 * th + 1.0)
+    v = np.full(nt, g0 + N0 / kn)
+    Z, S = march(cl.Friction2D(), np.column_stack([u, v]), qvec(kn=kn, n0=0.0, g0=g0), th)
+    jen = laws.Jenkins()
+    qj = [KT, MU, N0, 0.0, 0.0]
+    f1 = laws.reference_march(jen, u, qj, laws.sample_loads(jen, qj, th))
+    np.testing.assert_allclose(Z[:, 1], N0, rtol=1e-9 * 1e12 / kn + 1e-12, atol=0)
+    np.testing.assert_allclose(Z[:, 0], f1, rtol=0, atol=1e-9 * MU * N0 * 1e12 / kn + 1e-12)
+    assert not np.any(S == 2) and np.any(S == 1) and np.any(S == 0)
+
+
+# -- 2D: energy per cycle -------------------------------------------------------------------------
+@pytest.mark.parametrize("ratio", [1.5, 4.0])
+def test_2d_energy_per_cycle_at_constant_load_is_4muN(ratio):
+    """u = a cos(theta) with the load N = n0 + kn v held constant: W = 4 mu N (a - mu N / kt),
+    the loop area of the force samples, converging with Nt."""
+    a = ratio * A_LIM
+    kn, v = 3e6, 0.6 * N0 / 3e6               # N = 0.4 N0 (preload) + 0.6 N0 (normal spring)
+    exact = 4 * MU * N0 * (a - MU * N0 / KT)
+    errs = []
+    for nt in (128, 512, 2048):
+        th = grid(nt)
+        u = a * np.cos(th)
+        Z, _ = march(cl.Friction2D(), np.column_stack([u, np.full(nt, v)]),
+                     qvec(kn=kn, n0=0.4 * N0), th)
+        np.testing.assert_allclose(Z[:, 1], N0, rtol=1e-14)
+        errs.append(abs(loop_work(u, Z[:, 0]) - exact) / exact)
+    assert errs[0] > errs[1] > errs[2]
+    assert errs[2] < 1e-3
+
+
+def test_2d_dissipation_with_the_contact_opening_equals_the_plain_numpy_loop():
+    """Imposed tangential and normal motion; the normal motion opens the contact for part of
+    the period.  The dissipation (the loop integral of both forces) and the samples equal the
+    plain numpy march; the open fraction is the closed form of the normal motion."""
+    nt = 512
+    th = grid(nt)
+    kn, n0, g0 = 1e6, 40.0, 2e-5
+    vm, vb = g0 + 2e-5, 1.2e-4                 # N = n0 + kn (v - g0) < 0 part of the period
+    u = 5 * A_LIM * np.cos(th)
+    v = vm + vb * np.cos(th + 0.9)
+    R = np.column_stack([u, v])
+    q = qvec(kn=kn, n0=n0, g0=g0)
+    Z, S = march(cl.Friction2D(), R, q, th)
+    ref = plain_march(R, *q, theta=th)
+    np.testing.assert_allclose(Z, ref, rtol=0, atol=1e-12 * np.abs(ref).max())
+    W = loop_work(u, Z[:, 0]) + loop_work(v, Z[:, 1])
+    W_ref = loop_work(u, ref[:, 0]) + loop_work(v, ref[:, 1])
+    assert W == pytest.approx(W_ref, rel=1e-12)
+    # the contact opens where n0 + kn (v - g0) <= 0, i.e. cos(theta + 0.9) <= c: a fraction
+    # 1 - arccos(c) / pi of the period
+    c = -(n0 + kn * (vm - g0)) / (kn * vb)
+    frac = 1 - np.arccos(c) / np.pi
+    assert abs(np.mean(S == 2) - frac) <= 2 / nt
+    assert 0.2 < frac < 0.8 and np.all(Z[S == 2] == 0)
+    # the normal force is elastic (a0 = 0): its loop encloses no area (to the quadrature's
+    # O(1/Nt^2)); the dissipation is the tangential slip's
+    Wn = loop_work(v, Z[:, 1])
+    assert W > 0 and abs(Wn) < 1e-3 * W
+    print(f"2D opening {frac:.3f} of the period: W = {W:.6e} J (numpy {W_ref:.6e}), "
+          f"normal loop {Wn:.1e} J")
+
+
+# -- 3D -------------------------------------------------------------------------------------------
+def orbit_fixed_point(a, nt):
+    """The discrete steady state of the radial return on u_n = a e^{i theta_n}, step d = 2 pi /
+    Nt: f_n = mu N e^{i (theta_n + psi)} with mu N cos(d/2) = kt a cos(d/2 + psi) (the trial
+    parallel to f_n), the trial's magnitude |t|, and the contraction of an angle error per
+    sample, kappa = mu N cos(d) / |t| (radial errors are projected out at once)."""
+    d = 2 * np.pi / nt
+    psi = np.arccos(MU * N0 * np.cos(d / 2) / (KT * a)) - d / 2
+    t = MU * N0 * np.cos(d) + KT * a * (np.cos(psi) - np.cos(d + psi))
+    return psi, MU * N0 * np.cos(d) / t
+
+
+@pytest.mark.parametrize("ratio", [1.2, 3.0])
+def test_3d_circular_orbit_slips_at_mu_n_in_the_closed_form_direction(ratio):
+    """u = a (cos theta, sin theta): in steady sliding |f| = mu N at every sample and f is
+    tangent to the slider's circle; f . u_hat = mu N cos(psi), continuous cos(psi) = mu N /
+    (kt a), discrete psi of :func:`orbit_fixed_point`.  Unlike the 1D clip, the radial return
+    keeps a memory of the start: the error of the direction decays by kappa^Nt per period, so
+    the march here runs 8 periods (not the engine's default 2; the next test)."""
+    a = ratio * A_LIM
+    errs = []
+    for nt in (256, 1024):
+        th = grid(nt)
+        R = np.column_stack([a * np.cos(th), a * np.sin(th), np.zeros(nt)])
+        Z, S = march(cl.Friction3D(), R, qvec(kn=1e7), th, periods=8)
+        f = Z[:, :2]
+        fm = np.hypot(f[:, 0], f[:, 1])
+        np.testing.assert_allclose(fm, MU * N0, rtol=1e-13)
+        np.testing.assert_allclose(Z[:, 2], N0, rtol=1e-14)
+        assert np.all(S == 1)
+        radial = np.column_stack([np.cos(th), np.sin(th)])
+        tangent = np.column_stack([-np.sin(th), np.cos(th)])
+        cos_r = np.sum(f * radial, axis=1) / fm
+        cos_t = np.sum(f * tangent, axis=1) / fm
+        psi, _ = orbit_fixed_point(a, nt)
+        np.testing.assert_allclose(cos_r, np.cos(psi), rtol=0, atol=1e-10)
+        np.testing.assert_allclose(cos_t, np.sin(psi), rtol=0, atol=1e-10)
+        slider = R[:, :2] - f / KT
+        tang = np.sum(f * slider, axis=1) / (fm * np.hypot(slider[:, 0], slider[:, 1]))
+        errs.append(max(np.abs(cos_r - MU * N0 / (KT * a)).max(), np.abs(tang).max()))
+        # the energy per cycle: mu N times the slider's path 2 pi rho
+        d = 2 * np.pi / nt
+        rho = np.sqrt(a ** 2 - (MU * N0 / KT) ** 2)
+        W = loop_work(R[:, 0], f[:, 0]) + loop_work(R[:, 1], f[:, 1])
+        assert W == pytest.approx(2 * np.pi * MU * N0 * rho, rel=10 * d)
+    assert errs[1] < errs[0] / 3 and errs[1] < 2e-2        # first order in 1/Nt
+
+
+def test_3d_circular_orbit_transient_decays_by_the_closed_form_factor():
+    """The start's memory after P periods: the direction error shrinks by kappa^Nt per period
+    (orbit_fixed_point); near the slip threshold that is slow: at a = 1.2 mu N / kt, Nt = 256,
+    two periods leave an error ~1e-2 in the direction cosine."""
+    nt, a = 256, 1.2 * A_LIM
+    th = grid(nt)
+    R = np.column_stack([a * np.cos(th), a * np.sin(th), np.zeros(nt)])
+    psi, kappa = orbit_fixed_point(a, nt)
+    err = []
+    for P in (2, 3, 4):
+        f = march(cl.Friction3D(), R, qvec(kn=1e7), th, periods=P)[0][:, :2]
+        err.append(np.abs(np.angle((f[:, 0] + 1j * f[:, 1]) * np.exp(-1j * (th + psi)))).max())
+    print(f"3D orbit at 1.2 mu N / kt: direction error after 2, 3, 4 periods {err}, "
+          f"kappa^Nt = {kappa ** nt:.4f}")
+    for e0, e1 in zip(err, err[1:]):
+        assert e1 / e0 == pytest.approx(kappa ** nt, rel=0.05)
+    assert err[0] > 1e-3
+
+
+def test_3d_along_one_direction_is_the_2d_contact():
+    """A tangential motion along a fixed direction e in the contact plane: the 3D force is the
+    2D contact's force along e (radial return = clip), with separation."""
+    nt = 160
+    th = grid(nt)
+    s = 4 * A_LIM * np.cos(th) + A_LIM * np.sin(2 * th)
+    v = 2e-5 + 1e-4 * np.cos(th + 2.0)
+    q = qvec(kn=1e6, n0=30.0, a0=20.0, phase=0.3)
+    Z2, S2 = march(cl.Friction2D(), np.column_stack([s, v]), q, th)
+    e = np.array([np.cos(0.7), np.sin(0.7)])
+    Z3, S3 = march(cl.Friction3D(), np.column_stack([s * e[0], s * e[1], v]), q, th)
+    np.testing.assert_allclose(Z3[:, :2], Z2[:, :1] * e, rtol=0, atol=1e-12 * MU * N0)
+    np.testing.assert_array_equal(Z3[:, 2], Z2[:, 1])
+    assert set(np.unique(S2)) == {0, 1, 2}
+    np.testing.assert_array_equal(S3, S2)
+    np.testing.assert_allclose(Z3, plain_march(np.column_stack([s * e[0], s * e[1], v]), *q,
+                                               theta=th), rtol=0, atol=1e-12 * MU * N0)
+
+
+# -- derivatives and the smoothed laws -------------------------------------------------------------
+STATES = {   # (f, r, dr, w) of one sample of the 3D law; the 2D law takes (u1, v)
+    "stick": ([3.0, -2.0, 50.0], [1e-5, 2e-5, 1e-4], [1e-5, -2e-5, 1e-6], 20.0),
+    "slip": ([25.0, -12.0, 50.0], [1e-5, 2e-5, 1e-4], [1e-4, -5e-5, 1e-6], 20.0),
+    "open": ([25.0, -12.0, 50.0], [1e-5, 2e-5, -1e-4], [1e-4, -5e-5, 1e-6], 20.0),
+    "zero": ([0.0, 0.0, 0.0], [0.0, 0.0, 0.0], [0.0, 0.0, 0.0], 0.0),
+}
+
+
+def as2d(f, r, dr):
+    return [f[0], f[2]], [r[0], r[2]], [dr[0], dr[2]]
+
+
+@pytest.mark.parametrize("eps", [None, 1e-2])
+@pytest.mark.parametrize("law_cls", [cl.Friction2D, cl.Friction3D])
+@pytest.mark.parametrize("state", list(STATES))
+def test_step_derivatives_against_central_differences(law_cls, eps, state):
+    law = law_cls(eps)
+    f, r, dr, w = STATES[state]
+    if law.ncoord == 2:
+        f, r, dr = as2d(f, r, dr)
+    d = law.ncoord
+    x = ca.SX.sym("x", 3 * d + 1)
+    q = {n: v for n, v in zip(NAMES, qvec(kn=1e6, n0=0.0))}
+    z = ca.vertcat(law.step(x[:d], x[d:2 * d], x[2 * d:3 * d], x[3 * d], q))
+    fun = ca.Function("z", [x], [z, ca.jacobian(z, x)])
+    x0 = np.array([*f, *r, *dr, w], dtype=float)
+    z0, J = (np.asarray(v) for v in fun(x0))
+    assert np.all(np.isfinite(J))
+    status = float(step_function(law)(f, r, dr, w, list(q.values()))[1])
+    assert status == {"stick": 0, "slip": 1, "open": 2, "zero": 2}[state]
+    if state == "zero":                   # a tie of every switch: only finiteness is asked
+        return
+    scale = np.maximum(np.abs(x0), [10.0] * d + [1e-5] * (2 * d) + [10.0])
+    h = 1e-6 * scale
+    Jfd = np.column_stack([(np.asarray(fun(x0 + h[j] * e)[0]) - np.asarray(fun(x0 - h[j] * e)[0]))
+                           .ravel() / (2 * h[j]) for j, e in enumerate(np.eye(x0.size))])
+    np.testing.assert_allclose(J, Jfd, rtol=1e-6, atol=1e-7 * np.abs(J).max())
+
+
+@pytest.mark.parametrize("law_cls", [cl.Friction2D, cl.Friction3D])
+def test_smoothed_law_tends_to_the_exact_law(law_cls):
+    nt = 128
+    th = grid(nt)
+    d = law_cls.ncoord
+    R = np.column_stack([3 * A_LIM * np.cos(th + k) for k in range(d - 1)]
+                        + [2e-5 + 1e-4 * np.cos(th + 2.0)])
+    q = qvec(kn=1e6, n0=30.0, a0=20.0, phase=0.3)
+    Z, _ = march(law_cls(), R, q, th)
+    errs = [np.abs(march(law_cls(eps), R, q, th)[0] - Z).max() for eps in (1e-1, 1e-2, 1e-3)]
+    assert errs[0] > errs[1] > errs[2] and errs[2] < 1e-2 * np.abs(Z).max()
+
+
+def test_registered_and_exported():
+    assert {"friction2d", "friction3d"} <= set(laws.law_names())
+    assert isinstance(ch.get_law("friction2d"), ch.Friction2D)
+    assert isinstance(ch.get_law("friction3d", eps=1e-3), ch.Friction3D)
+    for law in (ch.Friction2D(), ch.Friction3D()):
+        assert law.params == NAMES and law.nstate == law.ncoord
+        with pytest.raises(ValueError, match=r"kn = -1 is out of range"):
+            law.check("kn", -1.0)
+        with pytest.raises(ValueError, match=r"g0 = -0.001 is out of range"):
+            law.check("g0", -1e-3)
+        assert law.check("n0", 0.0) == 0.0                 # a gap contact has no preload
