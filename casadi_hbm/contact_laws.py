@@ -57,6 +57,12 @@ class _NormalContact(ContactLaw):
         """The prescribed normal load ``n0 + a0 cos(theta + phase)`` (Eq. 19)."""
         return normal_load(q["n0"], q["a0"], q["phase"], theta)
 
+    def bonded_stiffness(self, values):
+        """The stick stiffness of the bonded linear start (solve.bonded_stiffness): kt.  The
+        start bonds every coordinate of the contact with this one number (its interface), the
+        normal one too."""
+        return values["kt"]
+
     def _normal(self, v, w, q):
         """(N, mu N): the normal force and the slip limit (smoothed with eps)."""
         n_lin = w + q["kn"] * (v - q["g0"])
