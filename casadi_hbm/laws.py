@@ -542,7 +542,11 @@ def march_function(law: ContactLaw, layout: HarmonicLayout, periods: int = 2) ->
         names.append("r")
     ins += dsym
     names += [nm for nm, on in zip(("D", "E"), live[1:]) if on]
-    function = ca.Function(name, ins, [ca.horzcat(*fh).T, ca.horzcat(*gh)], names, ["f", "G"])
+    # G dense: the engine reads it as a flat buffer of (d nc) x (Nt d) numbers (a law whose
+    # force i does not depend on coordinate j, e.g. a normal force of v only, has structural
+    # zeros there and its nonzeros alone would not fill the buffer)
+    function = ca.Function(name, ins, [ca.horzcat(*fh).T, ca.densify(ca.horzcat(*gh))], names,
+                           ["f", "G"])
     return March(function, Dm, Em, Pp, n, uses_r, load_function(law, layout), data, d)
 
 
