@@ -9,6 +9,8 @@ import pytest
 import casadi_hbm as ch
 from casadi_hbm import contact_laws as cl
 from casadi_hbm import laws
+from casadi_hbm.harmonics import HarmonicLayout
+from conftest import QUIET
 
 KT, MU, N0 = 2e5, 0.3, 100.0            # mu N0 / kt = 1.5e-4 m
 A_LIM = MU * N0 / KT
@@ -32,22 +34,23 @@ def step_function(law):
 
 def march(law, R, q, theta, periods=2):
     """State and status samples of the last period for the displacement samples R (Ns, d):
-    the law's CasADi step sample by sample, from z = 0 with the previous displacement at the
-    mean (the engine's start)."""
-    step = step_function(law)
-    ns = R.shape[0]
+    :func:`laws.reference_march` (the law's CasADi step accumulated sample by sample, from z = 0
+    with the previous displacement at the mean, as the residual's march) and the law's status
+    of each sample from the previous sample's state."""
     w = laws.sample_loads(law, q, theta)
-    z, prev = np.zeros(law.nstate), R.mean(axis=0)
-    Z, S = np.empty((ns, law.nstate)), np.empty(ns)
-    for k in range(periods * ns + 1):
-        n = k % ns
-        zn, st = step(z, R[n], R[n] - prev, w[n], q)
-        if k > (periods - 1) * ns:
-            S[n] = float(st)
-        z, prev = np.asarray(zn).ravel(), R[n]
-        if k > (periods - 1) * ns:
-            Z[n] = z
-    return Z, S
+    Z = laws.reference_march(law, R, q, w, periods=periods, states=True)
+    return Z, statuses(law, R, Z, q, theta)
+
+
+def statuses(law, r_t, z_t, q, theta):
+    """The status of each sample of a period (0 stick, 1 slip, 2 open), the previous state
+    being the previous sample's (a steady period)."""
+    st = step_function(law).map(r_t.shape[0])
+    w = laws.sample_loads(law, q, theta)
+    prev = np.roll(z_t, 1, axis=0)
+    out = st(prev.T, r_t.T, (r_t - np.roll(r_t, 1, axis=0)).T, w[None, :],
+             np.repeat(np.asarray(q, dtype=float)[:, None], r_t.shape[0], axis=1))[1]
+    return np.asarray(out).ravel()
 
 
 def plain_march(R, kt, mu, kn, n0, a0, phase, g0, theta, periods=2):
@@ -321,3 +324,216 @@ def test_registered_and_exported():
         with pytest.raises(ValueError, match=r"g0 = -0.001 is out of range"):
             law.check("g0", -1e-3)
         assert law.check("n0", 0.0) == 0.0                 # a gap contact has no preload
+
+
+def fd_jacobian(res, X, w, p, h):
+    J = np.empty((res.nx, res.nx))
+    for j in range(res.nx):
+        e = np.zeros(res.nx)
+        e[j] = h
+        J[:, j] = (res.evaluate(X + e, w, p)[0] - res.evaluate(X - e, w, p)[0]) / (2 * h)
+    return J
+
+
+def dense(J):
+    return J.toarray() if hasattr(J, "toarray") else np.asarray(J)
+
+
+# -- in the residual: the Table 1 disk, the derivatives, closed-form HBM responses ---------------
+def with_contacts(system, contacts, **kw):
+    return ch.MechanicalSystem(M=system.M, C=system.C, K=system.K, contacts=contacts,
+                               forcing=kw.get("forcing", system.forcing),
+                               params=kw.get("params", system.params),
+                               harmonic_terms=system.harmonic_terms,
+                               dof_groups=system.dof_groups, name=system.name)
+
+
+def disk_2d(disk, normal_row):
+    """The cyclic Table 1 disk with its damper as a 2D contact of kn = 0: the 1D row tangential,
+    ``normal_row`` normal, the paper's prescribed load."""
+    s = disk.system("cyclic")
+    c = s.contacts[0]
+    contact = ch.Contact(b=np.vstack([c.b, normal_row]), law="friction2d", mu=c.mu, n0=c.n0,
+                         a0=c.a0, phase=c.phase, law_params={"kt": c.kx, "kn": 0.0, "g0": 0.0})
+    return with_contacts(s, [contact])
+
+
+def test_disk_with_a_2d_contact_of_kn_zero_is_the_paper_model(disk, cyclic_small):
+    """The Table 1 disk (cyclic, Nh = 3) with the damper a 2D contact of kn = 0 and a zero
+    normal row: the same residual and Jacobian to rounding, the same peak; with an
+    arbitrary normal row the same tangential force samples (kn = 0 ignores v; the prescribed
+    N(t) then acts on the normal row's DOFs, so the response is another one)."""
+    r1 = cyclic_small
+    r2 = ch.HBMResidual(disk_2d(disk, np.zeros(4)), nh=3, nt=60)
+    p = r1.system.p(A0=700.0)
+    assert np.array_equal(r2.system.p(A0=700.0), p)
+    X = np.random.default_rng(3).standard_normal(r1.nx) * 2e-6
+    w = 2 * np.pi * 550.0
+    R1, J1, Jw1 = r1.evaluate(X, w, p)
+    R2, J2, Jw2 = r2.evaluate(X, w, p)
+    # the same law (test_2d_with_kn_zero_is_the_jenkins_law_to_the_bit) on increments from
+    # one BLAS product over two coordinates instead of one: the last bit may differ
+    f1 = r1.contact_time_series(X, p, 0)[1]
+    np.testing.assert_allclose(r2.contact_time_series(X, p, 0)[1][:, 0], f1, rtol=0,
+                               atol=1e-14 * np.abs(f1).max())
+    np.testing.assert_allclose(R2, R1, rtol=0, atol=1e-14 * np.abs(R1).max())
+    np.testing.assert_allclose(dense(J2), dense(J1), rtol=0, atol=1e-14 * np.abs(dense(J1)).max())
+    np.testing.assert_allclose(Jw2, Jw1, rtol=0, atol=1e-14 * np.abs(Jw1).max())
+    b1 = ch.trace_frf(r1, p, 545, 556, options=QUIET)
+    b2 = ch.trace_frf(r2, p, 545, 556, options=QUIET)
+    pk1, pk2 = b1.peak(), b2.peak()
+    print(f"disk peak 1D {pk1.value:.9e} m at {pk1.f_hz:.6f} Hz, 2D kn = 0: relative "
+          f"differences {pk2.value / pk1.value - 1:.1e}, {pk2.f_hz / pk1.f_hz - 1:.1e}")
+    assert pk2.value == pytest.approx(pk1.value, rel=1e-10)
+    assert pk2.f_hz == pytest.approx(pk1.f_hz, rel=1e-10)
+    r3 = ch.HBMResidual(disk_2d(disk, np.random.default_rng(4).standard_normal(4)), nh=3, nt=60)
+    ft3 = r3.contact_time_series(X, p, 0)[1]
+    np.testing.assert_allclose(ft3[:, 0], f1, rtol=0, atol=1e-14 * np.abs(f1).max())
+    np.testing.assert_array_equal(ft3[:, 1], np.maximum(laws.normal_load(
+        *r1.system.contact_values(p)[0][2:], r1.layout.theta), 0))
+
+
+def pressed_oscillator(law="friction2d", kn=1e6, P=10.1, F=5.0, n0=0.0, periods=None):
+    """Tangential DOFs (1 for 2D, 2 for 3D) of mass 1 kg, spring 1e4 N/m, damper 1 N s/m, on a
+    normal DOF (1 kg, ky = 1e4 N/m) pressed by the static force P against the contact (kn, n0):
+    N = n0 + kn (P - n0) / (ky + kn).  Forcing F cos(w t) on u1 (and F sin(w t) on u2: a
+    circular orbit)."""
+    d = 2 if law == "friction2d" else 3
+    fc, fs, f0 = np.zeros(d), np.zeros(d), np.zeros(d)
+    fc[0], f0[-1] = 1.0, 1.0
+    if d == 3:
+        fs[1] = 1.0
+    return ch.MechanicalSystem(
+        M=np.eye(d), C=np.eye(d), K=1e4 * np.eye(d),
+        contacts=[ch.Contact(b=np.eye(d), law=law, mu=0.3, n0=n0,
+                             law_params={"kt": 5e4, "kn": "kn", "g0": 0.0})],
+        forcing=[ch.Forcing(1, fc, fs, scale="F"), ch.Forcing(0, f0, scale="P")],
+        params={"kn": kn, "F": F, "P": P})
+
+
+def normal_force(kn, P=10.1, n0=0.0, ky=1e4):
+    return n0 + kn * (P - n0) / (ky + kn)
+
+
+@pytest.mark.parametrize("kn", [1e5, 1e7, 1e9])
+def test_2d_pressed_oscillator_is_the_1d_jenkins_oscillator_at_its_normal_force(kn):
+    """The normal DOF carries the static load: N = kn P / (ky + kn) exactly (it tends to P as
+    kn -> inf), and the tangential response is the 1D Jenkins oscillator's at N0 = N."""
+    s2 = pressed_oscillator(kn=kn)
+    r2 = ch.HBMResidual(s2, nh=5, nt=64)
+    s1 = ch.MechanicalSystem(M=[[1.0]], C=[[1.0]], K=[[1e4]],
+                             contacts=[ch.Contact(b=np.array([1.0]), kx=5e4, mu=0.3,
+                                                  n0=normal_force(kn))],
+                             forcing=[ch.Forcing(1, np.array([1.0]), scale=5.0)])
+    r1 = ch.HBMResidual(s1, nh=5, nt=64)
+    for f_hz in (12.0, 20.0, 30.0):
+        w = 2 * np.pi * f_hz
+        x2 = ch.solve_at(r2, w, s2.p()).x.reshape(2, -1)
+        x1 = ch.solve_at(r1, w, s1.p()).x
+        np.testing.assert_allclose(x2[0], x1, rtol=0, atol=1e-8 * np.abs(x1).max())
+        np.testing.assert_allclose(x2[1, 1:], 0, atol=1e-12 * np.abs(x1).max())
+        _, f_t = r2.contact_time_series(x2.ravel(), s2.p(), 0)
+        np.testing.assert_allclose(f_t[:, 1], normal_force(kn), rtol=1e-9)
+    assert abs(normal_force(kn) - 10.1) < 1.01e5 / kn       # -> P as kn -> inf
+
+
+def orbit_amplitude(w, F=5.0, N=normal_force(1e6), nt=64):
+    """The 3D pressed oscillator's circular orbit u = a e^{i w t}: (k - m w^2 + i c w) a +
+    mu N e^{i psi_d(a)} = F e^{i alpha} (orbit_fixed_point), |.| = F solved for a."""
+    from scipy.optimize import brentq
+
+    kt, mu, k, m, c = 5e4, 0.3, 1e4, 1.0, 1.0
+    d = 2 * np.pi / nt
+
+    def g(a):
+        psi = np.arccos(mu * N * np.cos(d / 2) / (kt * a)) - d / 2
+        return abs((k - m * w ** 2 + 1j * c * w) * a + mu * N * np.exp(1j * psi)) - F
+
+    return brentq(g, mu * N * np.cos(d / 2) / kt * (1 + 1e-12), 1.0, xtol=1e-16, rtol=1e-14)
+
+
+@pytest.mark.parametrize("f_hz", [12.0, 20.0])
+def test_3d_pressed_oscillator_circular_orbit_is_the_closed_form(f_hz):
+    """Forcing F e^{i w t} on the isotropic tangential plane: the HBM solution is a pure first
+    harmonic circle of the closed-form radius (the discrete radial return's fixed point), with
+    |ft| = mu N at every sample (4 periods in the march: the start's memory decays by kappa^Nt
+    per period)."""
+    s = pressed_oscillator("friction3d")
+    res = ch.HBMResidual(s, nh=3, nt=64, periods=4)
+    w = 2 * np.pi * f_hz
+    sol = ch.solve_at(res, w, s.p())
+    assert sol.success
+    X = sol.x.reshape(3, -1)
+    a = orbit_amplitude(w)
+    print(f"3D orbit at {f_hz} Hz: HBM radius {np.hypot(*X[0, 1:3]):.12e}, closed form {a:.12e}")
+    for i in range(2):
+        assert np.hypot(*X[i, 1:3]) == pytest.approx(a, rel=1e-9)
+        np.testing.assert_allclose(X[i, 3:], 0, atol=1e-9 * a)
+    np.testing.assert_allclose(X[1, 1:3], [-X[0, 2], X[0, 1]], rtol=0, atol=1e-9 * a)  # u2 lags
+    _, f_t = res.contact_time_series(sol.x, s.p(), 0)
+    np.testing.assert_allclose(np.hypot(f_t[:, 0], f_t[:, 1]), 0.3 * normal_force(1e6),
+                               rtol=1e-9)
+
+
+JSTATES = {"stick": (2e-6, 1e-5), "slip": (3e-3, 1e-5), "open": (3e-3, -5e-3),
+           "mixed": (2e-4, 0.0)}
+
+
+@pytest.mark.parametrize("eps", [None, 1e-2])
+@pytest.mark.parametrize("law", ["friction2d", "friction3d"])
+@pytest.mark.parametrize("state", list(JSTATES))
+def test_residual_jacobian_against_central_differences(law, state, eps):
+    """dR/dX of the pressed oscillator against central differences with its contact sticking,
+    slipping, open, or all three over the period (the normal DOF moving)."""
+    s = pressed_oscillator(law, kn=1e6, n0=5.0)
+    res = ch.HBMResidual(s, nh=3, nt=48, eps=eps)
+    d = s.ndof
+    rng = np.random.default_rng(7)
+    ut, y0 = JSTATES[state]
+    X = np.zeros((d, res.layout.ncoef))
+    X[:-1, 1:] = rng.standard_normal((d - 1, res.layout.ncoef - 1)) * ut
+    X[-1, 0] = y0
+    if state == "mixed":
+        X[-1, 1:3] = [1.5e-5, 1e-5]                    # opens when y < -n0 / kn = -5e-6
+    X = X.ravel()
+    w, p = 2 * np.pi * 20.0, s.p()
+    _, J, _ = res.evaluate(X, w, p)
+    J = dense(J)
+    Jfd = fd_jacobian(res, X, w, p, h=1e-10)
+    np.testing.assert_allclose(J, Jfd, rtol=0, atol=2e-6 * np.abs(J).max())
+    if eps is None:
+        law_ = ch.get_law(law)
+        r_t, f_t = res.contact_time_series(X, p, 0)
+        S = statuses(law_, r_t, f_t, list(s.contact_law_values(p, 0)), res.layout.theta)
+        if state == "slip":
+            assert np.mean(S == 1) > 0.5 and not np.any(S == 2)
+        else:
+            assert set(np.unique(S)) == {"stick": {0}, "open": {2}, "mixed": {0, 1, 2}}[state]
+
+
+@pytest.mark.parametrize("eps", [None, 1e-2])
+@pytest.mark.parametrize("law_cls", [cl.Friction2D, cl.Friction3D])
+def test_kernel_tangent_is_the_ad_derivative_of_the_aft_graph(law_cls, eps):
+    """The march's carried tangent (kernel_function) against CasADi's derivative of the
+    unrolled AFT graph: two routes to dF/dr, in a period that sticks, slips and opens."""
+    law = law_cls(eps)
+    lay = HarmonicLayout(4, 40)
+    d = law.ncoord
+    rng = np.random.default_rng(8)
+    rc = rng.standard_normal((d, lay.ncoef)) * 3 * A_LIM / np.arange(1, lay.ncoef + 1)
+    rc[-1] = 0
+    rc[-1, 0], rc[-1, 1] = 2e-5, 6e-5                      # N = kn v opens part of the period
+    q = qvec(kn=1e6, n0=0.0, a0=0.0)
+    F, dF = (np.asarray(x) for x in laws.kernel_function(law, lay)(rc.ravel(), q))
+    rs = ca.SX.sym("r", d * lay.ncoef)
+    aft = laws.aft_function(law, lay)
+    Fa, Ja = (np.asarray(x) for x in ca.Function("J", [rs], [aft(rs, *q), ca.jacobian(
+        aft(rs, *q), rs)])(rc.ravel()))
+    np.testing.assert_allclose(F, Fa, rtol=0, atol=1e-12 * np.abs(Fa).max())
+    np.testing.assert_allclose(dF, Ja, rtol=0, atol=1e-12 * np.abs(Ja).max())
+    r_t = (lay.idft @ rc.T)
+    Z, S = march(law, r_t, q, lay.theta)
+    np.testing.assert_allclose((lay.dft @ Z[:, :d]).T.ravel(), F.ravel(), rtol=0,
+                               atol=1e-12 * np.abs(F).max())
+    if eps is None:
+        assert set(np.unique(S)) == {0, 1, 2}
