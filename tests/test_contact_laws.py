@@ -415,26 +415,40 @@ def normal_force(kn, P=10.1, n0=0.0, ky=1e4):
     return n0 + kn * (P - n0) / (ky + kn)
 
 
-@pytest.mark.parametrize("kn", [1e5, 1e7, 1e9])
-def test_2d_pressed_oscillator_is_the_1d_jenkins_oscillator_at_its_normal_force(kn):
-    """The normal DOF carries the static load: N = kn P / (ky + kn) exactly (it tends to P as
-    kn -> inf), and the tangential response is the 1D Jenkins oscillator's at N0 = N."""
-    s2 = pressed_oscillator(kn=kn)
-    r2 = ch.HBMResidual(s2, nh=5, nt=64)
-    s1 = ch.MechanicalSystem(M=[[1.0]], C=[[1.0]], K=[[1e4]],
-                             contacts=[ch.Contact(b=np.array([1.0]), kx=5e4, mu=0.3,
-                                                  n0=normal_force(kn))],
-                             forcing=[ch.Forcing(1, np.array([1.0]), scale=5.0)])
-    r1 = ch.HBMResidual(s1, nh=5, nt=64)
-    for f_hz in (12.0, 20.0, 30.0):
-        w = 2 * np.pi * f_hz
-        x2 = ch.solve_at(r2, w, s2.p()).x.reshape(2, -1)
-        x1 = ch.solve_at(r1, w, s1.p()).x
-        np.testing.assert_allclose(x2[0], x1, rtol=0, atol=1e-8 * np.abs(x1).max())
-        np.testing.assert_allclose(x2[1, 1:], 0, atol=1e-12 * np.abs(x1).max())
-        _, f_t = r2.contact_time_series(x2.ravel(), s2.p(), 0)
-        np.testing.assert_allclose(f_t[:, 1], normal_force(kn), rtol=1e-9)
-    assert abs(normal_force(kn) - 10.1) < 1.01e5 / kn       # -> P as kn -> inf
+def jenkins_1dof(n0):
+    """The tangential DOF alone with a 1D Jenkins contact at the constant load n0."""
+    return ch.MechanicalSystem(M=[[1.0]], C=[[1.0]], K=[[1e4]],
+                               contacts=[ch.Contact(b=np.array([1.0]), kx=5e4, mu=0.3, n0=n0)],
+                               forcing=[ch.Forcing(1, np.array([1.0]), scale=5.0)])
+
+
+def test_2d_pressed_oscillator_is_the_1d_jenkins_oscillator_and_tends_to_it_as_kn_grows():
+    """The normal DOF carries the static load P: N = kn P / (ky + kn) exactly, and the
+    tangential HBM response is the 1D Jenkins oscillator's at N0 = N (to the solver's
+    tolerance) for every kn; as kn -> inf, N -> P and the response tends to the 1D one at
+    N0 = P, the difference falling like 1 / kn."""
+    P, errs = 10.1, []
+    for kn in (1e5, 1e7, 1e9):
+        s2 = pressed_oscillator(kn=kn, P=P)
+        r2 = ch.HBMResidual(s2, nh=5, nt=64)
+        s1, sP = jenkins_1dof(normal_force(kn, P)), jenkins_1dof(P)
+        r1, rP = ch.HBMResidual(s1, nh=5, nt=64), ch.HBMResidual(sP, nh=5, nt=64)
+        err = 0.0
+        for f_hz in (12.0, 20.0, 30.0):
+            w = 2 * np.pi * f_hz
+            x2 = ch.solve_at(r2, w, s2.p()).x.reshape(2, -1)
+            x1 = ch.solve_at(r1, w, s1.p()).x
+            xP = ch.solve_at(rP, w, sP.p()).x
+            np.testing.assert_allclose(x2[0], x1, rtol=0, atol=1e-8 * np.abs(x1).max())
+            np.testing.assert_allclose(x2[1, 1:], 0, atol=1e-12 * np.abs(x1).max())
+            _, f_t = r2.contact_time_series(x2.ravel(), s2.p(), 0)
+            np.testing.assert_allclose(f_t[:, 1], normal_force(kn, P), rtol=1e-9)
+            err = max(err, np.abs(x2[0] - xP).max() / np.abs(xP).max())
+        errs.append(err)
+    print(f"pressed 2D oscillator against 1D Jenkins at N0 = P, kn = 1e5, 1e7, 1e9: {errs}")
+    for e0, e1 in zip(errs, errs[1:]):                    # first order in 1 / kn
+        assert 50 < e0 / e1 < 200
+    assert errs[2] < 1e-4
 
 
 def orbit_amplitude(w, F=5.0, N=normal_force(1e6), nt=64):
@@ -537,3 +551,54 @@ def test_kernel_tangent_is_the_ad_derivative_of_the_aft_graph(law_cls, eps):
                                atol=1e-12 * np.abs(F).max())
     if eps is None:
         assert set(np.unique(S)) == {0, 1, 2}
+
+
+def mixed_system():
+    """The 3D pressed oscillator with a 2D contact on (u2, v) and a 1D Jenkins contact on u1
+    as well: three laws of 3, 2 and 1 coordinates in one residual."""
+    s = pressed_oscillator("friction3d", kn=1e6, n0=5.0)
+    extra = [ch.Contact(b=np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]), law="friction2d",
+                        mu=0.2, n0=2.0, a0=1.0, law_params={"kt": 3e4, "kn": 5e5, "g0": 1e-6}),
+             ch.Contact(b=np.array([1.0, 0.0, 0.0]), kx=2e4, mu=0.3, n0=1.0)]
+    return with_contacts(s, list(s.contacts) + extra)
+
+
+def test_mixed_laws_jacobian_against_central_differences():
+    s = mixed_system()
+    res = ch.HBMResidual(s, nh=3, nt=48)
+    assert s.n_coords == 6
+    rng = np.random.default_rng(9)
+    X = (rng.standard_normal((3, res.layout.ncoef)) * [[2e-4], [2e-4], [1e-5]]).ravel()
+    w, p = 2 * np.pi * 20.0, s.p()
+    _, J, _ = res.evaluate(X, w, p)
+    Jfd = fd_jacobian(res, X, w, p, h=1e-10)
+    np.testing.assert_allclose(dense(J), Jfd, rtol=0, atol=2e-6 * np.abs(Jfd).max())
+    assert ch.solve_at(res, w, p).success
+
+
+@pytest.mark.parametrize("law", ["friction2d", "friction3d"])
+def test_condensed_onto_the_contact_coordinates_is_the_full_solution(law):
+    s = pressed_oscillator(law, kn=1e6, n0=5.0)
+    res = ch.HBMResidual(s, nh=3, nt=48)
+    cres = ch.condense(res, True)
+    for f_hz in (12.0, 20.0):
+        w, p = 2 * np.pi * f_hz, s.p()
+        sol, csol = ch.solve_at(res, w, p), ch.solve_at(cres, w, p)
+        assert sol.success and csol.success
+        np.testing.assert_allclose(cres.expand(csol.x, w, p), sol.x, rtol=0,
+                                   atol=1e-8 * np.abs(sol.x).max())
+
+
+@pytest.mark.skipif(ch.codegen.find_compiler() is None, reason="no C compiler")
+def test_mixed_laws_compile_to_the_same_numbers(tmp_path):
+    s = mixed_system()
+    vm = ch.HBMResidual(s, nh=3, nt=32)
+    cc = ch.HBMResidual(s, nh=3, nt=32).compile(directory=tmp_path)
+    assert cc.compiled
+    X = (np.random.default_rng(10).standard_normal((3, vm.layout.ncoef))
+         * [[2e-4], [2e-4], [1e-5]]).ravel()
+    w, p = 2 * np.pi * 20.0, s.p()
+    R0, J0, _ = vm.evaluate(X, w, p)
+    R1, J1, _ = cc.evaluate(X, w, p)
+    np.testing.assert_array_equal(R1, R0)
+    np.testing.assert_array_equal(dense(J1), dense(J0))
