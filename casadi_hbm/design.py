@@ -235,7 +235,7 @@ def _form(residual, m: Measure) -> _Form:
     elif s["b"] is not None:
         idx = [np.asarray(s["b"], dtype=float)]
     elif s["contact"] is not None:
-        idx = [np.asarray(sysm.contacts[s["contact"]].b, dtype=float)]
+        idx = list(np.atleast_2d(np.asarray(sysm.contacts[s["contact"]].b, dtype=float)))
     else:
         idx = list(range(n))
     rows = tuple(i if isinstance(i, int) else tuple(float(v) for v in i) for i in idx)

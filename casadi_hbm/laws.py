@@ -542,10 +542,11 @@ def march_function(law: ContactLaw, layout: HarmonicLayout, periods: int = 2) ->
         names.append("r")
     ins += dsym
     names += [nm for nm, on in zip(("D", "E"), live[1:]) if on]
-    # G dense: the engine reads it as a flat buffer of (d nc) x (Nt d) numbers (a law whose
-    # force i does not depend on coordinate j, e.g. a normal force of v only, has structural
-    # zeros there and its nonzeros alone would not fill the buffer)
-    function = ca.Function(name, ins, [ca.horzcat(*fh).T, ca.densify(ca.horzcat(*gh))], names,
+    # f and G dense: the engine reads them as flat buffers of Nt d and (d nc) x (Nt d) numbers
+    # (a law whose force i does not depend on coordinate j, e.g. a normal force of v only, has
+    # structural zeros in G, a step returning a literal 0 in f: their nonzeros alone would not
+    # fill the buffers)
+    function = ca.Function(name, ins, [ca.densify(ca.horzcat(*fh).T), ca.densify(ca.horzcat(*gh))], names,
                            ["f", "G"])
     return March(function, Dm, Em, Pp, n, uses_r, load_function(law, layout), data, d)
 
@@ -646,6 +647,9 @@ def reference_march(law: ContactLaw, r_t, q, w_t, periods: int = 2, r_mean=None,
     (a last axis of s), or with ``status=True`` the law's status code of each sample
     (:meth:`ContactLaw.status`: 0 stick, 1 slip, 2 open; int, (Ns,) or (Ns, nc))."""
     _check_periods(periods)
+    if states and status:
+        raise ValueError("reference_march: states=True and status=True are exclusive (one "
+                         "returns the states, the other the status codes)")
     d, s_ = law.ncoord, law.ns
     r_t = np.asarray(r_t, dtype=float)
     one = r_t.ndim == (1 if d == 1 else 2)

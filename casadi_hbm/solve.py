@@ -270,7 +270,8 @@ def bonded_stiffness(system, p) -> float | None:
     method ``bonded_stiffness(values)`` (values: the contact's parameters by name), or else its
     parameter ``kx``; None if a contact's law has neither (the bonded start is then skipped) or
     the system has no contacts.  The residual contract bonds every contact with one stiffness,
-    so contacts of different stiffness are bonded with their mean."""
+    so contacts of different stiffness are bonded with their mean (a hook may return one
+    stiffness per coordinate of its contact: each counts in the mean)."""
     from .laws import get_law
     if not system.contacts:
         return None
@@ -285,9 +286,12 @@ def bonded_stiffness(system, p) -> float | None:
             k = vals["kx"]
         else:
             return None
-        if k is None or not np.isfinite(k):
+        if k is None:
             return None
-        ks.append(float(k))
+        k = np.broadcast_to(np.asarray(k, dtype=float), (law.ncoord,))   # one per coordinate
+        if not np.all(np.isfinite(k)):
+            return None
+        ks.extend(float(v) for v in k)
     return float(np.mean(ks))
 
 

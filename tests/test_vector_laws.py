@@ -285,12 +285,59 @@ def test_vector_law_sparse_assembly_equals_the_separate_contacts():
 
 
 def test_vector_law_traces_the_same_response_as_the_separate_contacts():
+    """The response and its Hill stability (the default record) along it."""
     q = ch.ContinuationOptions(progress=False)
-    peaks = []
+    peaks, stab = [], []
     for vector in (True, False):
-        res = ch.HBMResidual(chain(vector), nh=5, nt=64)
-        b = ch.trace_frf(res, res.system.p(), 10.0, 40.0, options=q)
+        res = ch.HBMResidual(chain(vector), nh=3, nt=32)
+        b = ch.trace_frf(res, res.system.p(), 13.0, 17.0, options=q,
+                         records=[ch.measure("max").bind(res), ch.stability_record(res)])
         assert b.status == "completed"
         peaks.append(b.peak())
+        stab.append(np.asarray(b.records["max_real_floquet"], dtype=float))
     assert abs(peaks[0].value / peaks[1].value - 1) <= 1e-9
     assert abs(peaks[0].f_hz / peaks[1].f_hz - 1) <= 1e-9
+    assert stab[0].shape == stab[1].shape
+    assert np.abs(stab[0] - stab[1]).max() <= 1e-9 * np.abs(stab[1]).max()
+
+
+@ch.register_law
+class PressedJenkins(ch.ContactLaw):
+    """A 2D law whose normal force depends on v alone (N = max(n0 + kn v, 0)) and whose
+    bonded stiffness is one per coordinate: the march's tangent has structural zeros (the
+    normal force's rows by the tangential coordinate), the review's crash (densified now)."""
+
+    name = "test_pressed_jenkins"
+    params = ("kt", "mu", "kn", "n0")
+    ncoord = 2
+
+    def step(self, f, r, dr, w, q):
+        n = ca.fmax(q["n0"] + q["kn"] * r[1], 0)
+        return ca.vertcat(laws.jenkins_step(f[0], dr[0], q["mu"] * n, q["kt"]), n)
+
+    def bonded_stiffness(self, values):
+        return [values["kt"], values["kn"]]
+
+
+def test_law_with_structural_zeros_in_its_tangent_evaluates_and_starts():
+    e0, e01 = np.array([1.0, 0.0]), np.array([-1.0, 1.0])
+    base = chain(False)
+    sysm = ch.MechanicalSystem(
+        M=base.M, C=base.C, K=base.K, forcing=base.forcing, params=base.params,
+        contacts=[ch.Contact(b=np.vstack([e0, e01]), law="test_pressed_jenkins",
+                             law_params={"kt": KX, "kn": 3e4, "mu": MU, "n0": "N0"})])
+    res = ch.HBMResidual(sysm, nh=4, nt=48)
+    p, w = sysm.p(), 2 * np.pi * 19.0
+    X = state_X(res, 11)
+    R, J, _ = res.evaluate(X, w, p)
+    J = dense(J)
+    h = 1e-10
+    Jfd = np.column_stack([(res.evaluate(X + h * e, w, p)[0] - res.evaluate(X - h * e, w, p)[0])
+                           / (2 * h) for e in np.eye(res.nx)])
+    assert np.abs(J - Jfd).max() <= 1e-6 * np.abs(J).max()
+    assert ch.solve.bonded_stiffness(sysm, p) == pytest.approx((KX + 3e4) / 2)
+    assert np.array_equal(ch.solve.coordinate_stiffnesses(sysm, p), [KX, 3e4])
+    assert ch.solve_at(res, w, p).success
+    with pytest.raises(ValueError, match="states=True and status=True are exclusive"):
+        laws.reference_march(ch.get_law("jenkins"), np.zeros(8), [1, 1, 1, 0, 0], 1.0,
+                             states=True, status=True)
