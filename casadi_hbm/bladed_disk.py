@@ -35,6 +35,9 @@ from .system import Contact, Forcing, MechanicalSystem, check_contact_param
 TIP, MIDDLE, ROOT, DISK = range(4)
 DOF_NAMES = ("tip", "middle", "root", "disk")
 
+CONTACTS = ("jenkins", "friction2d")
+"""The root-joint contacts :class:`BladedDisk` builds (its field ``contact``)."""
+
 F_RANGE_HZ = (545.0, 556.0)
 """The default frequency range, Hz: the window of the paper's figures around the ND1 resonance
 of the Table 1 disk (its frictionless and bonded frequencies: ``BladedDisk().modes()``).  The
@@ -85,6 +88,19 @@ class BladedDisk:
     (None: tuned)."""
     blade_mass_dev: tuple | None = None
     """Mistuning: Nb fractions > -1 scaling blade j's m_tip, m_middle, m_root (None: tuned)."""
+    contact: str = "jenkins"
+    """The root-joint contact: ``"jenkins"`` (the paper's: the relative motion r = x_root -
+    x_disk slides against the prescribed normal load N0 + A0 cos) or ``"friction2d"`` (a 2D
+    contact whose plane is inclined by :attr:`contact_angle` to r: tangential u = r cos(angle),
+    normal approach v = r sin(angle), normal force max(N0 + A0 cos + kn v, 0); the static
+    preload N0 is in equilibrium with the static load that creates it, a harmonic-0 force
+    N0 sin(angle) on r, so the joint does not move at rest).  With angle 0 (or kn = 0 and
+    angle 0) the 2D contact is the paper's."""
+    kn: float = 0.0
+    """Normal contact stiffness of the 2D contact, N/m (0: the normal load is the prescribed
+    one alone)."""
+    contact_angle: float = 0.0
+    """Inclination of the 2D contact's plane to the relative motion, rad, in [0, pi/2)."""
 
     def __post_init__(self):
         check_int("n_sectors", self.n_sectors, lo=3, hi=100000)
@@ -104,6 +120,12 @@ class BladedDisk:
             elif f.name == "e0":
                 check_real(f.name, v)
         check_int("engine_order", self.engine_order, lo=0, hi=self.n_sectors - 1)
+        if self.contact not in CONTACTS:
+            raise ValueError(f"contact = {self.contact!r} is not allowed; allowed "
+                             f"{list(CONTACTS)}")
+        check_real("kn", self.kn, lo=0)
+        check_real("contact_angle", self.contact_angle, lo=0, hi=math.pi / 2, hi_open=True,
+                   hint=" (rad: the contact plane's inclination)")
 
     @classmethod
     def mistuned(cls, level: float = 0.02, seed: int = 0, mass_level: float = 0.0,
@@ -138,7 +160,10 @@ class BladedDisk:
     @property
     def params(self) -> dict:
         """Symbolic design parameters of the residual and their default values."""
-        return {"kx": self.kx, "mu": self.mu, "N0": self.n0, "A0": self.a0, "E0": self.e0}
+        out = {"kx": self.kx, "mu": self.mu, "N0": self.n0, "A0": self.a0, "E0": self.e0}
+        if self.contact == "friction2d":
+            out["kn"] = self.kn
+        return out
 
     def sector_phase(self, j: int) -> float:
         """Inter-blade phase 2 pi j EO / Nb of sector j."""
@@ -209,7 +234,20 @@ class BladedDisk:
         raise ValueError(f"model = {model!r} is not allowed; allowed 'cyclic' or 'full'")
 
     def _contact(self, b, j):
+        if self.contact == "friction2d":
+            c, s_ = math.cos(self.contact_angle), math.sin(self.contact_angle)
+            return Contact(b=np.vstack([c * b, s_ * b]), law="friction2d",
+                           law_params={"kt": "kx", "mu": "mu", "kn": "kn", "n0": "N0",
+                                       "a0": "A0", "phase": self.sector_phase(j), "g0": 0.0})
         return Contact(b=b, kx="kx", mu="mu", n0="N0", a0="A0", phase=self.sector_phase(j))
+
+    def _preload_forcing(self, b):
+        """The static load in equilibrium with the 2D contact's preload: N0 sin(angle) on the
+        relative coordinate b (none for the Jenkins contact or a zero angle)."""
+        s_ = math.sin(self.contact_angle)
+        if self.contact != "friction2d" or s_ == 0.0:
+            return []
+        return [Forcing(harmonic=0, cos_amp=s_ * np.asarray(b, float), scale="N0")]
 
     def _cyclic_system(self):
         K, C, M = self._sector_kc()
@@ -221,7 +259,8 @@ class BladedDisk:
         fc[MIDDLE] = 1.0
         return MechanicalSystem(
             M=M, C=C, K=K, contacts=[self._contact(b, 0)],
-            forcing=[Forcing(harmonic=1, cos_amp=fc, sin_amp=np.zeros(4), scale="E0")],
+            forcing=[Forcing(harmonic=1, cos_amp=fc, sin_amp=np.zeros(4), scale="E0")]
+            + self._preload_forcing(b),
             params=self.params,
             harmonic_terms=[(self.k_disk * e, self.c_disk * e, self._coupling_factor)],
             dof_groups={"tip": [TIP], "middle": [MIDDLE], "root": [ROOT], "disk": [DISK]},
@@ -243,16 +282,19 @@ class BladedDisk:
         n = 4 * nb
         contacts = []
         fc, fs = np.zeros(n), np.zeros(n)
+        rel = np.zeros(n)
         for j in range(nb):
             b = np.zeros(n)
             b[4 * j + ROOT], b[4 * j + DISK] = 1.0, -1.0
+            rel += b
             contacts.append(self._contact(b, j))
             ph = self.sector_phase(j)
             fc[4 * j + MIDDLE] = np.cos(ph)     # E0 cos(wt + ph) = E0 (cos ph cos wt - sin ph sin wt)
             fs[4 * j + MIDDLE] = -np.sin(ph)
         groups = {name: [4 * j + d for j in range(nb)] for d, name in enumerate(DOF_NAMES)}
         return MechanicalSystem(M=M, C=C.tocsr(), K=K.tocsr(), contacts=contacts,
-                                forcing=[Forcing(harmonic=1, cos_amp=fc, sin_amp=fs, scale="E0")],
+                                forcing=[Forcing(harmonic=1, cos_amp=fc, sin_amp=fs, scale="E0")]
+                                + self._preload_forcing(rel),
                                 params=self.params, dof_groups=groups, name="bladed_disk_full")
 
     def expand_cyclic(self, X_sector, nh) -> np.ndarray:
