@@ -160,7 +160,7 @@ def plot(path, cases, n0s, optima, angle):
     a.set_xscale("log")
     a.set_xlabel("static normal load N0 (N)")
     a.set_ylabel("resonance peak, tip (mm)")
-    a.set_title(f"peak vs N0 (x: the contact opens at the peak; o: optimum)")
+    a.set_title("peak vs N0 (x: the contact opens at the peak; o: optimum)")
     a.legend(fontsize=8)
     b.set_xlabel("t / T at the optimal N0's peak")
     b.set_ylabel("normal force N(t) (N)")
