@@ -58,10 +58,10 @@ class _NormalContact(ContactLaw):
         return normal_load(q["n0"], q["a0"], q["phase"], theta)
 
     def bonded_stiffness(self, values):
-        """The stick stiffness of the bonded linear start (solve.bonded_stiffness): kt.  The
-        start bonds every coordinate of the contact with this one number (its interface), the
-        normal one too."""
-        return values["kt"]
+        """The stick stiffness of each coordinate of the closed, sticking contact (the bonded
+        linear start and the frequency bands, solve.coordinate_stiffnesses): kt on the
+        tangential coordinates, kn on the normal one."""
+        return [values["kt"]] * (self.ncoord - 1) + [values["kn"]]
 
     def _normal(self, v, w, q):
         """(N, mu N): the normal force and the slip limit (smoothed with eps)."""

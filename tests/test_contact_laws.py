@@ -393,7 +393,7 @@ def test_disk_with_a_2d_contact_of_kn_zero_is_the_paper_model(disk, cyclic_small
         *r1.system.contact_values(p)[0][2:], r1.layout.theta), 0))
 
 
-def pressed_oscillator(law="friction2d", kn=1e6, P=10.1, F=5.0, n0=0.0, periods=None):
+def pressed_oscillator(law="friction2d", kn=1e6, P=10.1, F=5.0, n0=0.0):
     """Tangential DOFs (1 for 2D, 2 for 3D) of mass 1 kg, spring 1e4 N/m, damper 1 N s/m, on a
     normal DOF (1 kg, ky = 1e4 N/m) pressed by the static force P against the contact (kn, n0):
     N = n0 + kn (P - n0) / (ky + kn).  Forcing F cos(w t) on u1 (and F sin(w t) on u2: a
@@ -602,3 +602,16 @@ def test_mixed_laws_compile_to_the_same_numbers(tmp_path):
     R1, J1, _ = cc.evaluate(X, w, p)
     np.testing.assert_array_equal(R1, R0)
     np.testing.assert_array_equal(dense(J1), dense(J0))
+
+
+@pytest.mark.parametrize("law", ["friction2d", "friction3d"])
+def test_bonded_modes_have_kt_on_the_tangential_and_kn_on_the_normal_coordinates(law):
+    """The law's stick stiffnesses per coordinate (bonded_stiffness): the bonded linear
+X
+    s = pressed_oscillator(law, kn=1e6)
+    d = s.ndof
+    free = ch.natural_frequencies_hz(s, s.p(), 1)
+    bonded = ch.natural_frequencies_hz(s, s.p(), 1, bonded=True)
+    np.testing.assert_allclose(free, np.sqrt(1e4) / (2 * np.pi), rtol=1e-12)
+    want = np.sort([np.sqrt(1e4 + 5e4)] * (d - 1) + [np.sqrt(1e4 + 1e6)]) / (2 * np.pi)
+    np.testing.assert_allclose(bonded, want, rtol=1e-12)
