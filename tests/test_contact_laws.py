@@ -607,7 +607,8 @@ def test_mixed_laws_compile_to_the_same_numbers(tmp_path):
 @pytest.mark.parametrize("law", ["friction2d", "friction3d"])
 def test_bonded_modes_have_kt_on_the_tangential_and_kn_on_the_normal_coordinates(law):
     """The law's stick stiffnesses per coordinate (bonded_stiffness): the bonded linear
-X
+    system's natural frequencies are sqrt((k + kt) / m) / 2 pi (tangential) and
+    sqrt((ky + kn) / m) / 2 pi (normal); the frictionless ones sqrt(k / m) / 2 pi."""
     s = pressed_oscillator(law, kn=1e6)
     d = s.ndof
     free = ch.natural_frequencies_hz(s, s.p(), 1)
