@@ -616,3 +616,25 @@ def test_bonded_modes_have_kt_on_the_tangential_and_kn_on_the_normal_coordinates
     np.testing.assert_allclose(free, np.sqrt(1e4) / (2 * np.pi), rtol=1e-12)
     want = np.sort([np.sqrt(1e4 + 5e4)] * (d - 1) + [np.sqrt(1e4 + 1e6)]) / (2 * np.pi)
     np.testing.assert_allclose(bonded, want, rtol=1e-12)
+
+
+@pytest.mark.parametrize("law", ["friction2d", "friction3d"])
+def test_contact_status_record_fractions(law):
+    """records.contact_status on a period that sticks, slips and opens: the fractions of the
+    law's status samples, and the open fraction is the closed form of the normal motion y =
+    ya cos(theta) + yb sin(theta): open where n0 + kn y <= 0."""
+    s = pressed_oscillator(law, kn=1e6, n0=5.0)
+    res = ch.HBMResidual(s, nh=3, nt=240)
+    X = np.zeros((s.ndof, res.layout.ncoef))
+    X[:-1, 1:] = np.random.default_rng(7).standard_normal((s.ndof - 1, 6)) * 2e-4
+    ya, yb = 1.5e-5, 1e-5
+    X[-1, 1:3] = [ya, yb]
+    X = X.ravel()
+    p = s.p()
+    frac = ch.contact_status(res, 0)(X, 2 * np.pi * 20.0, p)
+    r_t, f_t = res.contact_time_series(X, p, 0)
+    S = statuses(ch.get_law(law), r_t, f_t, list(s.contact_law_values(p, 0)), res.layout.theta)
+    np.testing.assert_array_equal(frac, [np.mean(S == k) for k in range(3)])
+    c = -5.0 / (1e6 * np.hypot(ya, yb))
+    assert abs(frac[2] - (1 - np.arccos(c) / np.pi)) <= 1 / res.layout.nt
+    assert frac[0] > 0 and frac[1] > 0
