@@ -638,3 +638,18 @@ def test_contact_status_record_fractions(law):
     c = -5.0 / (1e6 * np.hypot(ya, yb))
     assert abs(frac[2] - (1 - np.arccos(c) / np.pi)) <= 1 / res.layout.nt
     assert frac[0] > 0 and frac[1] > 0
+
+
+@pytest.mark.parametrize("eps", [None, 1e-2])
+@pytest.mark.parametrize("law", ["friction2d", "friction3d"])
+def test_residual_at_rest_has_finite_derivatives(law, eps):
+    """X = 0 and no load (P = 0, n0 = 0): every increment, trial force and normal force is 0,
+    the ties of every switch (the 3D norm at t = 0): the Jacobian is finite and the forces 0
+    (the smoothed law: its softplus of width tiny, as n_ref = n0 + kn g0 = 0)."""
+    s = pressed_oscillator(law, kn=1e6, n0=0.0, P=0.0)
+    res = ch.HBMResidual(s, nh=2, nt=16, eps=eps)
+    X, w, p = np.zeros(res.nx), 2 * np.pi * 20.0, s.p()
+    R, J, Jw = res.evaluate(X, w, p)
+    assert np.all(np.isfinite(dense(J))) and np.all(np.isfinite(Jw))
+    _, f_t = res.contact_time_series(X, p, 0)
+    assert np.all(np.abs(f_t) <= (0.0 if eps is None else 1e-29))
