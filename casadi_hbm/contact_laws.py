@@ -120,6 +120,10 @@ class Friction3D(_NormalContact):
     name = "friction3d"
     ncoord = 3
     nstate = 3
+    periods = 4
+    """Radial return does not erase where the march started: the direction error shrinks by a
+    factor kappa^Nt per period (tests/test_contact_laws.py: 1.6e-2, 2.6e-4, 4.2e-6 rad after 2,
+    3, 4 periods on a circular orbit at 1.2 mu N / kt, Nt = 256), so the residual marches 4."""
 
     def step(self, f, r, dr, w, q):
         n, a = self._normal(r[2], w, q)

@@ -133,6 +133,11 @@ class ContactLaw:
     """s >= d: the size of the law's state z (None: d).  ``z[:d]`` are the forces on the d
     coordinates; ``z[d:]`` internal states the law carries from sample to sample (e.g. the
     forces of an Iwan element's sliders)."""
+    periods: int = 2
+    """The march periods the law needs for the kept last period to be its periodic loop: 2 for
+    a law whose slip erases its history (the Jenkins law: one slip event and the second period
+    is the loop); more for a law whose start fades only geometrically (the 3D radial return).
+    A residual marches ``max(periods)`` of its laws unless told otherwise."""
 
     def __init__(self, eps: float | None = None):
         if eps is not None:
@@ -253,6 +258,9 @@ def register_law(cls):
     if cls.step is ContactLaw.step:
         raise ValueError(f"{cls.__name__} must define step(f, r, dr, w, q)")
     d, s_ = cls.ncoord, cls.nstate
+    if not (isinstance(cls.periods, (int, np.integer)) and cls.periods >= 2):
+        raise ValueError(f"{cls.__name__}.periods = {cls.periods!r} is out of range; allowed an "
+                         "integer in [2, inf)")
     if not (isinstance(d, (int, np.integer)) and not isinstance(d, bool) and d >= 1):
         raise ValueError(f"{cls.__name__}.ncoord = {d!r} is out of range; allowed an integer "
                          "in [1, inf)")

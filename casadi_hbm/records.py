@@ -258,6 +258,7 @@ def hysteresis(residual, contact: int = 0, name="hysteresis") -> Record:
         if law.ncoord == 1:
             r_t = r_t[:, 0]
         f_t = reference_march(law, r_t, q, sample_loads(law, q, lay.theta),
+                              periods=getattr(residual, "periods", law.periods),
                               r_mean=rc @ lay.mean_row)
         return np.column_stack([r_t, f_t])
 
@@ -292,6 +293,7 @@ def contact_status(residual, contact: int = 0, name=None) -> Record:
         if law.ncoord == 1:
             r_t = r_t[:, 0]
         code = reference_march(law, r_t, q, sample_loads(law, q, lay.theta),
+                               periods=getattr(residual, "periods", law.periods),
                                r_mean=rc @ lay.mean_row, status=True)
         return np.bincount(code, minlength=3)[:3] / lay.nt
 

@@ -63,7 +63,7 @@ class HBMResidual:
     tol_scale = 1.0
 
     def __init__(self, system: MechanicalSystem, nh: int | None = None, nt: int = 256,
-                 eps: float | None = None, periods: int = 2, jacobian: str = "kernel",
+                 eps: float | None = None, periods: int | None = None, jacobian: str = "kernel",
                  harmonics=None):
         if not isinstance(system, MechanicalSystem):
             raise ValueError("system must be a casadi_hbm.MechanicalSystem")
@@ -80,7 +80,10 @@ class HBMResidual:
         self._groups = _law_groups(system, eps, lay.ncoef)
         self.fe_matrix = self._forcing_matrix()            # Fe = fe_matrix @ [1, p]
 
+        if periods is None:        # what the laws need (ContactLaw.periods; 2 for Jenkins)
+            periods = max([2] + [grp.law.periods for grp in self._groups])
         self.periods = periods
+        """Periods of the contact march (the last one kept)."""
         if jacobian not in ("kernel", "ad"):
             raise ValueError(f"jacobian = {jacobian!r} is not allowed; allowed 'kernel' or 'ad'")
         self.jacobian_mode = jacobian

@@ -653,3 +653,20 @@ def test_residual_at_rest_has_finite_derivatives(law, eps):
     assert np.all(np.isfinite(dense(J))) and np.all(np.isfinite(Jw))
     _, f_t = res.contact_time_series(X, p, 0)
     assert np.all(np.abs(f_t) <= (0.0 if eps is None else 1e-29))
+
+
+def test_a_residual_marches_the_periods_its_laws_need():
+    """friction3d needs 4 periods (its start fades geometrically), the Jenkins law 2: a
+    residual takes the largest of its laws' unless told."""
+    assert ch.get_law("jenkins").periods == 2 and cl.Friction3D.periods == 4
+    M = np.eye(3)
+    b3 = np.eye(3)
+    s3 = ch.MechanicalSystem(M=M, C=0.1 * M, K=1e4 * M, contacts=[ch.Contact(
+        b=b3, law="friction3d", law_params=dict(kt=1e4, mu=0.3, kn=1e4, n0=1.0, a0=0.0,
+                                                phase=0.0, g0=0.0))],
+        forcing=[ch.Forcing(1, np.array([1.0, 0.0, 0.0]))])
+    assert ch.HBMResidual(s3, nh=2, nt=16).periods == 4
+    assert ch.HBMResidual(s3, nh=2, nt=16, periods=3).periods == 3
+    s1 = ch.MechanicalSystem(M=M[:1, :1], C=M[:1, :1], K=M[:1, :1],
+                             contacts=[ch.Contact(b=np.ones(1), kx=1.0, mu=0.3, n0=1.0)])
+    assert ch.HBMResidual(s1, nh=2, nt=16).periods == 2
