@@ -368,13 +368,14 @@ class HBMResidual:
         """X as (ndof, layout.ncoef) (2Nh+1 for 0..Nh), one row per DOF."""
         return np.asarray(X).reshape(self.system.ndof, self.layout.ncoef)
 
-    def linear_solution(self, omega, p, kx_bonded: float | None = None) -> np.ndarray:
-        """Exact linear HBM solution with every contact removed (None) or replaced by a spring."""
+    def linear_solution(self, omega, p, kx_bonded=None) -> np.ndarray:
+        """Exact linear HBM solution with every contact removed (None) or replaced by springs:
+        ``kx_bonded`` one stiffness for every contact coordinate, or one per coordinate (the
+        rows of ``system.contact_matrix()``)."""
         Fe = self.excitation(p)
         A = self.A(omega)
         if kx_bonded is not None:
-            B = self.system.contact_matrix()
-            A = A + sp.kron(kx_bonded * (B.T @ B), sp.identity(self.layout.ncoef))
+            A = A + sp.kron(self.system.bonded_matrix(kx_bonded), sp.identity(self.layout.ncoef))
         return spla.spsolve(sp.csc_matrix(A), Fe)
 
 

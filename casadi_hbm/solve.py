@@ -269,9 +269,9 @@ def bonded_stiffness(system, p) -> float | None:
     """The one stick stiffness of the bonded linear start: each contact's law gives it by a
     method ``bonded_stiffness(values)`` (values: the contact's parameters by name), or else its
     parameter ``kx``; None if a contact's law has neither (the bonded start is then skipped) or
-    the system has no contacts.  The residual contract bonds every contact with one stiffness,
-    so contacts of different stiffness are bonded with their mean (a hook may return one
-    stiffness per coordinate of its contact: each counts in the mean)."""
+    the system has no contacts.  A hook may return one stiffness per coordinate of its
+    contact (each counts in the mean); the bonded start itself bonds each coordinate with its
+    own (:func:`coordinate_stiffnesses`)."""
     from .laws import get_law
     if not system.contacts:
         return None
@@ -390,9 +390,9 @@ def solve_at(residual, omega, p, x0=None, tol=1e-9, max_iter=50, starts=None) ->
         return residual.linear_solution(omega, p), _LABELS["linear"]
 
     def bonded():
-        k = bonded_stiffness(residual.system, p)
-        if k is None:
+        if bonded_stiffness(residual.system, p) is None:
             return None
+        k = coordinate_stiffnesses(residual.system, p)        # each coordinate its own
         return residual.linear_solution(omega, p, kx_bonded=k), _LABELS["bonded"]
 
     work = [0, 0, 0]                              # iterations, nfev, nfact of all starts

@@ -337,14 +337,22 @@ class MechanicalSystem:
         lo = sum(d[:contact])
         return slice(lo, lo + d[contact])
 
-    def dynamic_matrices(self, h: int, kx_bonded: float | None = None):
+    def bonded_matrix(self, k) -> sp.csr_matrix:
+        """``B^T diag(k) B``: the stiffness of the contacts replaced by linear springs, ``k``
+        one stiffness for every coordinate or one per coordinate (the rows of
+        :meth:`contact_matrix`)."""
+        B = self.contact_matrix()
+        k = np.broadcast_to(np.asarray(k, dtype=float), (B.shape[0],))
+        return sp.csr_matrix(B.T @ sp.diags(k) @ B)
+
+    def dynamic_matrices(self, h: int, kx_bonded=None):
         """Dense (K_h, C_h, M) seen by harmonic h; with ``kx_bonded`` every contact is
-        replaced by a linear spring of that stiffness (None: contacts removed)."""
+        replaced by linear springs of that stiffness (one for all coordinates or one per
+        coordinate; None: contacts removed)."""
         K = self.K.toarray() + sum(t[2](h) * t[0].toarray() for t in self.harmonic_terms)
         C = self.C.toarray() + sum(t[2](h) * t[1].toarray() for t in self.harmonic_terms)
         if kx_bonded is not None:
-            B = self.contact_matrix().toarray()
-            K = K + kx_bonded * B.T @ B
+            K = K + self.bonded_matrix(kx_bonded).toarray()
         return K, C, self.M.toarray()
 
 

@@ -59,7 +59,7 @@ import scipy.linalg as sla
 from ._validate import check_int, check_real
 from .harmonics import NH_MAX, auto_nt, transfer
 from .records import default_records
-from .solve import bonded_stiffness, solve_at
+from .solve import bonded_stiffness, coordinate_stiffnesses, solve_at
 
 REFERENCE_MARGIN = 1.15
 """The reference set reaches this factor beyond (highest bonded natural frequency) / (peak
@@ -86,7 +86,8 @@ def highest_bonded_hz(system, p, nh_max=NH_REFERENCE_CAP) -> float:
     depends on the harmonic (the cyclic model: nodal diameter h * EO)."""
     import scipy.sparse as sp
     import scipy.sparse.linalg as spla
-    kx = bonded_stiffness(system, p) or 0.0       # no stick stiffness: the frictionless system
+    # each contact coordinate bonded by its stick stiffness (0 where a law has none)
+    kx = coordinate_stiffnesses(system, p) if bonded_stiffness(system, p) is not None else 0.0
     hs = range(nh_max + 1) if system.harmonic_terms else (0,)
     lam = 0.0
     for h in hs:
@@ -95,8 +96,7 @@ def highest_bonded_hz(system, p, nh_max=NH_REFERENCE_CAP) -> float:
             lam = max(lam, float(sla.eigh(K, M, eigvals_only=True)[-1]))
         else:
             K = system.K + sum(t[2](h) * t[0] for t in system.harmonic_terms)
-            B = system.contact_matrix()
-            K = sp.csc_matrix(K + kx * (B.T @ B))
+            K = sp.csc_matrix(K + system.bonded_matrix(kx))
             lam = max(lam, float(spla.eigsh(K, k=1, M=sp.csc_matrix(system.M), which="LA",
                                             return_eigenvectors=False)[0]))
     return math.sqrt(max(lam, 0.0)) / (2 * math.pi)
