@@ -80,7 +80,10 @@ class Case:
         frac = ch.contact_status(res, 0)(pk.X, pk.omega, p)
         _, f_t = res.contact_time_series(pk.X, p, 0)
         row = {"kn_n_per_m": self.disk.kn, "n0_n": n0, "status": br.status,
-               "points": len(br.omega), "peak_amp_m": pk.value, "peak_freq_hz": pk.f_hz,
+               "complete": br.status == "completed", "message": br.message,
+               "points": len(br.omega), "f_reached_hz": [float(br.freq_hz.min()),
+                                                         float(br.freq_hz.max())],
+               "peak_amp_m": pk.value, "peak_freq_hz": pk.f_hz,
                "stick_frac": float(frac[0]), "slip_frac": float(frac[1]),
                "open_frac": float(frac[2]), "min_normal_force_n": float(f_t[:, 1].min()),
                "max_normal_force_n": float(f_t[:, 1].max()), "peak": pk, "p": p}
@@ -89,17 +92,28 @@ class Case:
 
 
 def optimum(case: Case, grid):
-    """The N0 of the smallest peak: bounded Brent on log N0 between the grid's neighbours of
-    its best point (the grid's best at an end of the grid is reported as it is)."""
+    """The N0 of the smallest peak over the responses traced over the whole range (a trace
+    that stopped early has no peak to compare: its largest point is a lower bound only):
+    bounded Brent on log N0 between the grid's neighbours of its best point (the grid's best
+    at an end of the grid, or next to an incomplete trace, is reported as it is).  None if no
+    trace of the grid completed."""
     from scipy.optimize import minimize_scalar
-    vals = [case.response(n)["peak_amp_m"] for n in grid]
-    k = int(np.argmin(vals))
-    if k in (0, len(grid) - 1):
-        return grid[k], "grid end"
+    rows = [case.response(n) for n in grid]
+    ok = [i for i, r in enumerate(rows) if r["complete"]]
+    if not ok:
+        return None, "no complete trace"
+    k = min(ok, key=lambda i: rows[i]["peak_amp_m"])
+    if k in (0, len(grid) - 1) or not (rows[k - 1]["complete"] and rows[k + 1]["complete"]):
+        return grid[k], "grid"
+    worst = max(rows[i]["peak_amp_m"] for i in ok)
+
+    def objective(t):
+        r = case.response(float(math.exp(t)))
+        return r["peak_amp_m"] if r["complete"] else 10.0 * worst     # never chosen
     lo, hi = math.log(grid[k - 1]), math.log(grid[k + 1])
-    r = minimize_scalar(lambda t: case.response(float(math.exp(t)))["peak_amp_m"],
-                        bounds=(lo, hi), method="bounded", options={"xatol": 2e-3})
-    return float(math.exp(r.x)), "brent"
+    r = minimize_scalar(objective, bounds=(lo, hi), method="bounded", options={"xatol": 2e-3})
+    n = float(math.exp(r.x))
+    return (n, "brent") if case.response(n)["complete"] else (grid[k], "grid")
 
 
 def run(out_dir, kns, n0s, angle, nh, quick=False):
@@ -113,17 +127,23 @@ def run(out_dir, kns, n0s, angle, nh, quick=False):
         for n0 in n0s:
             rows.append(case.response(n0))
         n_opt, how = optimum(case, n0s)
+        incomplete = [r["n0_n"] for r in case.cache.values() if not r["complete"]]
+        if n_opt is None:
+            optima.append({"kn_n_per_m": kn, "n0_opt_n": None, "how": how,
+                           "incomplete_n0_n": sorted(incomplete)})
+            continue
         best = case.response(n_opt)
         est = estimate_truncation(case.res, best["p"], best["peak"],
                                   nt_multiple=case.disk.nt_multiple()) if not quick else None
         optima.append({"kn_n_per_m": kn, "n0_opt_n": n_opt, "how": how,
+                       "incomplete_n0_n": sorted(incomplete),
                        "peak_amp_m": best["peak_amp_m"], "peak_freq_hz": best["peak_freq_hz"],
                        "open_frac": best["open_frac"], "slip_frac": best["slip_frac"],
                        "f_range_hz": list(case.f_range),
                        "truncation_error_est": None if est is None else est.rel_err,
                        "truncation_harmonic": None if est is None else est.harmonic,
                        "reference_nh": None if est is None else max(est.reference)})
-    keys = [k for k in rows[0] if k not in ("peak", "p")]
+    keys = [k for k in rows[0] if k not in ("peak", "p", "f_reached_hz")]
     with open(out / "contact_2d.csv", "w", newline="") as fh:
         w = csv.DictWriter(fh, fieldnames=keys)
         w.writeheader()
@@ -144,12 +164,19 @@ def plot(path, cases, n0s, optima, angle):
     import matplotlib.pyplot as plt
     fig, (a, b) = plt.subplots(1, 2, figsize=(11, 4.2))
     for (kn, case), opt in zip(cases.items(), optima):
-        pts = sorted(case.cache.values(), key=lambda r: r["n0_n"])
+        pts = sorted((r for r in case.cache.values() if r["complete"]),
+                     key=lambda r: r["n0_n"])
         n0 = np.array([r["n0_n"] for r in pts])
         amp = np.array([1e3 * r["peak_amp_m"] for r in pts])
-        sep = np.array([r["open_frac"] > 0 for r in pts])
+        sep = np.array([r["open_frac"] > 0 for r in pts], dtype=bool)
         (line,) = a.plot(n0, amp, "-", label=f"kn = {kn:.0e} N/m" if kn else "kn = 0 (paper)")
-        a.plot(n0[sep], amp[sep], "x", color=line.get_color(), ms=9)
+        if sep.any():
+            a.plot(n0[sep], amp[sep], "x", color=line.get_color(), ms=9)
+        bad = [r for r in case.cache.values() if not r["complete"]]
+        for r in bad:              # an incomplete trace: its largest point is a lower bound
+            a.plot(r["n0_n"], 1e3 * r["peak_amp_m"], "^", color=line.get_color(), ms=7)
+        if opt["n0_opt_n"] is None:
+            continue
         a.plot(opt["n0_opt_n"], 1e3 * opt["peak_amp_m"], "o", mfc="none", ms=9,
                color=line.get_color())
         r = case.response(opt["n0_opt_n"])
@@ -160,7 +187,8 @@ def plot(path, cases, n0s, optima, angle):
     a.set_xscale("log")
     a.set_xlabel("static normal load N0 (N)")
     a.set_ylabel("resonance peak, tip (mm)")
-    a.set_title("peak vs N0 (x: the contact opens at the peak; o: optimum)")
+    a.set_title("peak vs N0 (x: opens at the peak; o: optimum; ^: trace incomplete)",
+                fontsize=10)
     a.legend(fontsize=8)
     b.set_xlabel("t / T at the optimal N0's peak")
     b.set_ylabel("normal force N(t) (N)")
@@ -198,13 +226,20 @@ def main(argv=None) -> int:
     for r in sorted(s["rows"], key=lambda r: (r["kn_n_per_m"], r["n0_n"])):
         print(f"{r['kn_n_per_m']:>10.3g} {r['n0_n']:>8.1f} {1e3 * r['peak_amp_m']:>10.5f} "
               f"{r['peak_freq_hz']:>9.3f} {r['open_frac']:>6.3f} {r['slip_frac']:>6.3f} "
-              f"{r['min_normal_force_n']:>10.2f}  {r['status']}")
+              f"{r['min_normal_force_n']:>10.2f}  {r['status']}"
+              + ("" if r["complete"] else f" (reached {r['f_reached_hz'][0]:.2f}-"
+                 f"{r['f_reached_hz'][1]:.2f} Hz: the peak is a lower bound)"))
     for o in s["optima"]:
+        bad = (f"; incomplete traces (no peak) at N0 = {o['incomplete_n0_n']}"
+               if o["incomplete_n0_n"] else "")
+        if o["n0_opt_n"] is None:
+            print(f"kn = {o['kn_n_per_m']:.3g} N/m: no trace completed{bad}")
+            continue
         est = o["truncation_error_est"]
         est = "" if est is None else f", Nh truncation est. {100 * est:+.2f} % (h {o['truncation_harmonic']})"
         print(f"kn = {o['kn_n_per_m']:.3g} N/m: optimal N0 = {o['n0_opt_n']:.1f} N ({o['how']}), "
               f"peak {1e3 * o['peak_amp_m']:.5f} mm at {o['peak_freq_hz']:.3f} Hz, open "
-              f"{o['open_frac']:.3f} of the period{est}")
+              f"{o['open_frac']:.3f} of the period{est}{bad}")
     print(f"wrote {args.out} in {s['wall_s']:.1f} s")
     return 0 if all(r["status"] == "completed" for r in s["rows"]) else 1
 
