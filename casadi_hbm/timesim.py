@@ -2,7 +2,9 @@
 
     M x'' + C x' + K x + sum_c b_c f_c + sum_s b_s k3_s (b_s . x)^3 = fe(t)          (Eq. 1)
 
-with the Jenkins contacts (Eq. 17) carried as internal states, marched to steady state.
+with the contacts carried as internal states -- the Jenkins contacts (Eq. 17) by an exact
+contact QP per step, any other registered law by Newton on its own step -- marched to steady
+state.
 
 Scheme
 ------
@@ -47,6 +49,39 @@ tolerance.  Cubic springs (smooth) are the one exception: they are handled by Ne
 iterations on the cubic coordinates (to 1e-13 relative), each Newton iterate solving the
 contact QP exactly with the linearised cubic stiffness condensed in.
 
+Any other contact law (exact per step, Newton on the law's own step)
+---------------------------------------------------------------------
+Every registered law (:mod:`casadi_hbm.laws`) is integrated through its own CasADi step, the
+same discrete map as the HBM's AFT: per contact, with its state ``z`` (``nstate`` values, the
+first ``ncoord`` the forces on its coordinates), its displacements ``r`` (its rows of
+``system.contact_matrix()``) and its load ``w`` (``laws.sample_loads`` at the step-end phase),
+
+    z_{n+1} = law.step(z_n, r_{n+1}, r_{n+1} - r_n, w(theta_{n+1}), q),   f_{n+1} = z_{n+1}[:d]
+
+(a law with ``nstate > ncoord`` carries its internal states from step to step).  The
+contacts couple through the structure as above, so the step is the equation
+``r = r_lin - G f(r)`` on all nonlinear coordinates (the contacts' coordinates, then the cubic
+springs', whose force ``k3 s^3`` joins the same iteration).  It is solved by semi-smooth
+Newton with the exact derivative of the step, ``df/dr = d step/dr + d step/d(dr)`` (CasADi's
+jacobian; block diagonal over the contacts): ``(I + G df/dr) delta = -(r - r_lin + G f(r))``.
+A step is accepted only when ``max |r - r_lin + G f(r)| <= NEWTON_RTOL scale`` (a few hundred
+roundoffs of the largest term): a piecewise-linear law (Jenkins, a gap spring, sliders) is
+solved on its final piece exactly, so the answer is the exact solution to roundoff, like the
+QP's (tested: the Jenkins law under another name gives the QP path's answer within 100x the
+effect of one ulp of the seed).  First attempt: the predictor ``r_lin - G f_n`` (forces held)
+and ``FUSED_ITER`` plain Newton steps in one CasADi call (the laws' steps inlined and the
+Newton matrix solved symbolically, up to ``FUSED_MAX`` coordinates).  If its residual fails
+the test, the safeguarded iteration runs in numpy: Newton with a backtracking (Armijo) line
+search on ``|r - r_lin + G f(r)|^2``, up to ``NEWTON_MAX_ITER`` iterations from each of three
+starts (forces held, displacements held, free motion ``r_lin``).  If none passes, the run
+stops with a RuntimeError naming the laws and the residual reached (a discontinuous or
+non-monotone step, or too large a time step), never a silent wrong answer.
+``TimeOptions.contact_solver`` chooses the path: "auto" (the QP if every contact is a
+Jenkins contact, else Newton), "qp" or "newton" (also for Jenkins contacts).  The Newton path
+keeps every contact (also one with kx = 0) and costs ~25 us per step for one contact (~30x
+the scalar QP path).  A seed from HBM coefficients carries each law's state: the law marched
+over the seed's period (:func:`hbm_state`).
+
 Steady state
 ------------
 After every period the amplitude measure ``max over amp_dofs and over the period of |x|`` is
@@ -61,7 +96,9 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
+from functools import lru_cache
 
+import casadi as ca
 import numpy as np
 import scipy.linalg as sla
 import scipy.sparse as sp
@@ -70,15 +107,35 @@ from scipy.optimize import lsq_linear
 
 from ._threads import limit_blas
 from ._validate import check_array, check_int, check_real
+from .codegen import BufferedCall
 from .friction import jenkins_time
 from .harmonics import HarmonicLayout, basis, harmonic_set, transfer
-from .laws import Jenkins, cubic_force, cubic_stiffness, normal_load, slip_limit
+from .laws import (Jenkins, cubic_force, cubic_stiffness, get_law, normal_load, reference_march,
+                   sample_loads, slip_limit)
 from .system import MechanicalSystem
 
 DENSE_DOFS = 2000
 """Systems of up to this many DOFs use the dense inverse of Keff (formed once from its LU)."""
 
 STATUSES = ("steady", "max_periods", "not_finite")
+
+CONTACT_SOLVERS = ("auto", "qp", "newton")
+"""The values of :attr:`TimeOptions.contact_solver`."""
+
+NEWTON_RTOL = 1e-13
+"""The Newton path's acceptance test: ``max |r - r_lin + G f(r)| <= NEWTON_RTOL * scale``
+(``scale`` the largest of ``|r_lin|``, ``|r|`` and ``|G f|``: a few hundred roundoffs)."""
+
+NEWTON_MAX_ITER = 60
+"""Safeguarded Newton iterations per start of one step (module docstring); then the next
+start."""
+
+FUSED_ITER = 3
+"""Plain Newton steps of the fused first attempt of every step (one CasADi call)."""
+
+FUSED_MAX = 24
+"""Nonlinear coordinates up to which the fused attempt is built (its SX graph holds the
+symbolic solve of the n x n Newton matrix); above, every step takes the numpy iteration."""
 
 
 @dataclass(frozen=True)
@@ -95,6 +152,11 @@ class TimeOptions:
     """Periods always integrated."""
     max_periods: int = 3000
     """Most periods; reaching it ends the run with status max_periods."""
+    contact_solver: str = "auto"
+    """How each step's contact equations are solved: ``"qp"`` the exact box-constrained QP of
+    the Jenkins law (Jenkins contacts only), ``"newton"`` the exact semi-smooth Newton on the
+    laws' own CasADi steps (any registered law), ``"auto"`` the QP if every contact is a
+    Jenkins contact, else Newton (module docstring)."""
 
     def __post_init__(self):
         check_int("steps_per_period", self.steps_per_period, lo=8, hi=1 << 16)
@@ -103,15 +165,20 @@ class TimeOptions:
         check_int("min_periods", self.min_periods, lo=1)
         check_int("max_periods", self.max_periods, lo=self.min_periods,
                   hint="max_periods must be >= min_periods")
+        if self.contact_solver not in CONTACT_SOLVERS:
+            raise ValueError(f"contact_solver = {self.contact_solver!r} is not allowed; allowed "
+                             f"{list(CONTACT_SOLVERS)}")
 
 
 @dataclass
 class TimeState:
-    """State at a period boundary (phase 0): displacements, velocities and contact forces."""
+    """State at a period boundary (phase 0): displacements, velocities and contact states."""
 
     x: np.ndarray
     v: np.ndarray
     f: np.ndarray
+    """The contacts' law states stacked in contact order (``nstate`` per contact; the forces
+    for the laws without internal states, such as the Jenkins law: one per contact)."""
 
 
 @dataclass
@@ -137,15 +204,25 @@ class TimeResult:
     v: np.ndarray
     """(Ns, ndof) velocities."""
     r: np.ndarray
-    """(Ns, ncontacts) contact relative displacements b . x."""
+    """(Ns, ncoords) contact relative displacements B x, one column per contact coordinate
+    (the rows of ``system.contact_matrix()``: one per contact for 1D laws)."""
     f: np.ndarray
-    """(Ns, ncontacts) contact forces (opposing r; enter the equations as -b^T f)."""
+    """(Ns, ncoords) contact forces on those coordinates (opposing r; enter the equations as
+    -B^T f)."""
     fe: np.ndarray
     """(Ns, ndof) excitation."""
     final_state: TimeState
     wall_s: float
     stats: dict = field(default_factory=dict)
-    """Counters: qp_pattern_updates, qp_fallbacks, qp_patterns, newton_iterations (cubic)."""
+    """Counters: ``solver`` ("qp" or "newton"); qp_pattern_updates, qp_fallbacks,
+    qp_patterns, newton_iterations (the QP path: of the cubic springs; the Newton path: of the
+    steps' equations), and on the Newton path newton_evaluations (law evaluations),
+    line_search_cuts (step halvings) and newton_restarts (steps solved from a second start)."""
+    z: np.ndarray | None = None
+    """(Ns, nstates) the contacts' law states stacked in contact order (the forces for laws
+    without internal states)."""
+    coords: tuple = ()
+    """Per contact, the indices of its columns of ``r`` and ``f`` (empty: one column each)."""
 
     @property
     def converged(self) -> bool:
@@ -183,16 +260,25 @@ class TimeResult:
         x = self.x if dofs is None else self.x[:, np.atleast_1d(dofs)]
         return (lay.dft @ x).T
 
+    def _columns(self, contact: int):
+        if not self.coords:
+            return [contact]
+        return list(self.coords[contact])
+
     def loop(self, contact: int = 0) -> np.ndarray:
-        """Hysteresis loop (Ns, 2): [r(t), f(t)] of one contact over the last period."""
-        return np.column_stack([self.r[:, contact], self.f[:, contact]])
+        """Hysteresis loop of one contact over the last period: (Ns, 2) [r(t), f(t)] for a
+        one-coordinate contact, (Ns, 2d) [r_1..r_d, f_1..f_d] for d coordinates."""
+        c = self._columns(contact)
+        return np.column_stack([self.r[:, c], self.f[:, c]])
 
     def dissipated(self, contact: int = 0) -> float:
-        """Energy dissipated per period by one contact, the closed-loop integral of f dr
-        (trapezoidal on the samples, consistent with the scheme)."""
-        r, f = self.r[:, contact], self.f[:, contact]
-        dr = np.roll(r, -1) - r
-        return float(np.sum(0.5 * (f + np.roll(f, -1)) * dr))
+        """Energy dissipated per period by one contact, the closed-loop integral of f . dr
+        (trapezoidal on the samples, consistent with the scheme; summed over its
+        coordinates)."""
+        c = self._columns(contact)
+        r, f = (self.r[:, c[0]], self.f[:, c[0]]) if len(c) == 1 else (self.r[:, c], self.f[:, c])
+        dr = np.roll(r, -1, axis=0) - r
+        return float(np.sum(0.5 * (f + np.roll(f, -1, axis=0)) * dr))
 
 
 # -- the Jenkins law under prescribed motion -----------------------------------------------------
@@ -365,7 +451,7 @@ class _Model:
     ``p' = 4 c0 x - p - c1 q``, ``q' = 2 c2 x - q`` (an exact rewrite of the average-acceleration
     update that needs one matrix-vector product per step)."""
 
-    def __init__(self, system: MechanicalSystem, p, omega, ns):
+    def __init__(self, system: MechanicalSystem, p, omega, ns, general=False):
         d = system.param_dict(p)
         self.omega, self.ns = omega, ns
         self.h = h = 2 * np.pi / omega / ns
@@ -390,12 +476,18 @@ class _Model:
         self.Fq = np.column_stack(cols) if cols else np.zeros((n, 0))
         self.fh, self.fkind = np.array(hs, dtype=float), np.array(kinds, dtype=int)
         self.Qf = self.solve(self.Fq)
-        # contacts; a contact with kx = 0 carries no force from rest and is dropped
-        self.n_all = len(system.contacts)
-        cv = system.contact_values(p) if self.n_all else np.zeros((0, 5))
-        self.keep = np.flatnonzero(cv[:, 0] > 0)
-        self.kx, self.mu, self.n0, self.a0, self.phase = (cv[self.keep, i] for i in range(5))
         self.Ball = system.contact_matrix()
+        if general:
+            # the Newton path: every contact coordinate (a row of the contact matrix) kept
+            self.n_all = self.Ball.shape[0]
+            self.keep = np.arange(self.n_all)
+        else:
+            # Jenkins contacts; a contact with kx = 0 carries no force from rest and is dropped
+            self.n_all = len(system.contacts)
+            cv = system.contact_values(p) if self.n_all else np.zeros((0, 5))
+            self.keep = np.flatnonzero(cv[:, 0] > 0)
+            self.kx, self.mu, self.n0, self.a0, self.phase = (cv[self.keep, i]
+                                                              for i in range(5))
         self.B = self.Ball[self.keep]
         self.nc = nc = self.keep.size
         # cubic springs
@@ -410,6 +502,12 @@ class _Model:
         self.W = self.solve(Bnl.T.toarray())
         G = np.asarray(Bnl @ self.W)
         self.G = 0.5 * (G + G.T)
+        if general:
+            self.Bnl = Bnl
+            if self.dense:
+                KMC = self.solve(np.hstack([M.toarray(), C.toarray()]))
+                self.Zx = np.vstack([KMC, Bnl @ KMC])         # -> [x_lin; r_lin; s_lin]
+            return
         self.H = self.G[:nc, :nc] + np.diag(1.0 / self.kx)      # QP matrix of the contacts
         if self.dense:
             KMC = self.solve(np.hstack([M.toarray(), C.toarray()]))   # Keff^-1 [M, C]
@@ -445,9 +543,11 @@ class _Model:
 def hbm_state(system: MechanicalSystem, X, omega, p, ns: int = 1024,
               harmonics=None) -> TimeState:
     """Phase-0 state from HBM coefficients X (DOF-major, 2Nh+1 per DOF, or the coefficients
-    of the harmonic set ``harmonics``): x(0), x'(0) from the Fourier series and the contact
-    forces at theta = 0 from the steady Jenkins loop of r(theta) sampled at ``ns`` points
-    (:func:`jenkins_march`)."""
+    of the harmonic set ``harmonics``): x(0), x'(0) from the Fourier series and the contacts'
+    states at theta = 0 from their steady loops of r(theta) sampled at ``ns`` points: the
+    Jenkins loop (:func:`jenkins_march`) if every contact is a Jenkins contact, else each
+    contact's own law marched over the period (:func:`casadi_hbm.laws.reference_march`, its
+    whole state for a law with internal states)."""
     X = np.asarray(X, dtype=float).ravel()
     n = system.ndof
     if harmonics is not None:
@@ -470,7 +570,9 @@ def hbm_state(system: MechanicalSystem, X, omega, p, ns: int = 1024,
     v0 = omega * (Xr @ D.T) @ E0
     nc = len(system.contacts)
     f0 = np.zeros(nc)
-    if nc:
+    if nc and not _jenkins_only(system):
+        f0 = _seed_states(system, Xr, nh, p, ns)
+    elif nc:
         cv = system.contact_values(p)
         th = 2 * np.pi * np.arange(ns) / ns
         r_t = basis(nh, th) @ (system.contact_matrix() @ Xr).T           # (ns, nc)
@@ -489,7 +591,9 @@ def integrate(system: MechanicalSystem, p, omega, seed=None, options: TimeOption
     another harmonic set, its ``hbm_state(..., harmonics=)``) or a :class:`TimeState` at phase 0 (e.g. ``final_state`` of a coarser run).  ``amp_dofs``: a DOF
     group name or DOF indices for the amplitude measure (default the "tip" group if the system
     has one, else all DOFs).  A contact with kx = 0 carries no force (it cannot load from
-    rest) and is left out.  Returns a :class:`TimeResult`."""
+    rest) and is left out (on the QP path).  Every registered contact law is accepted: the
+    Jenkins contacts' steps are solved as an exact QP, any other law's by Newton on its own
+    step (``options.contact_solver``, module docstring).  Returns a :class:`TimeResult`."""
     t_wall = time.perf_counter()
     if not isinstance(system, MechanicalSystem):
         raise ValueError("system must be a casadi_hbm.MechanicalSystem")
@@ -497,18 +601,22 @@ def integrate(system: MechanicalSystem, p, omega, seed=None, options: TimeOption
         raise ValueError("the system has harmonic_terms (e.g. a cyclic one-sector reduction); "
                          "time integration needs a physical model such as "
                          "BladedDisk().system('full')")
-    other = [i for i, c in enumerate(system.contacts) if c.law != Jenkins.name]
-    if other:
-        raise ValueError(f"contacts {other} have law {system.contacts[other[0]].law!r}; the "
-                         "time integration solves the Jenkins law's step exactly (a contact QP) "
-                         "and supports only law = 'jenkins'")
     opt = options or TimeOptions()
     if not isinstance(opt, TimeOptions):
         raise ValueError("options must be a casadi_hbm.timesim.TimeOptions")
+    jenkins = _jenkins_only(system)
+    if opt.contact_solver == "qp" and not jenkins:
+        other = [i for i, c in enumerate(system.contacts) if c.law != Jenkins.name]
+        raise ValueError(f"contacts {other} have law {system.contacts[other[0]].law!r}; "
+                         "contact_solver = 'qp' solves the Jenkins law's step exactly (a "
+                         "contact QP) and supports only law = 'jenkins'; allowed for this "
+                         "system: contact_solver = 'auto' or 'newton'")
     omega = check_real("omega", omega, lo=0, lo_open=True)
     p = check_array("p", p, shape=(len(system.params),))
     system.check_params(system.param_dict(p))
     amp_dofs = _dof_set(system, amp_dofs)
+    if opt.contact_solver == "newton" or not jenkins:
+        return _integrate_newton(system, p, omega, seed, opt, amp_dofs, t_wall)
     ns = opt.steps_per_period
     mdl = _Model(system, p, omega, ns)
     n, nc = mdl.n, mdl.nc
@@ -591,7 +699,7 @@ def integrate(system: MechanicalSystem, p, omega, seed=None, options: TimeOption
     F_full = np.zeros((ns, mdl.n_all))
     F_full[:, mdl.keep] = F_buf
     fe_tab = mdl.g(theta) @ mdl.Fq.T if mdl.Fq.size else np.zeros((ns, n))
-    stats = {"qp_pattern_updates": qp.pattern_updates if qp else 0,
+    stats = {"solver": "qp", "qp_pattern_updates": qp.pattern_updates if qp else 0,
              "qp_fallbacks": qp.fallbacks if qp else 0,
              "qp_patterns": len(qp.cache) if qp else 0,
              "newton_iterations": newton_its, "steps": period * ns,
@@ -601,7 +709,7 @@ def integrate(system: MechanicalSystem, p, omega, seed=None, options: TimeOption
                       amp_dofs=amp_dofs, amp_history=np.array(hist), theta=theta,
                       x=X_buf, v=V_buf, r=R_full, f=F_full, fe=fe_tab,
                       final_state=TimeState(X_buf[0].copy(), V_buf[0].copy(), f_full),
-                      wall_s=time.perf_counter() - t_wall, stats=stats)
+                      wall_s=time.perf_counter() - t_wall, stats=stats, z=F_full)
 
 
 def _generic_period(mdl, w2, e, f, Qg, alim, any_fixed, gtol, qp, state, X_buf, Q_buf, F_buf):
@@ -730,6 +838,366 @@ def _cubic_step(mdl, xl, x_prev, f_prev, e, alim, qp, state, tol=1e-13, max_iter
     xn = xl - mdl.W[:, :nc] @ f - mdl.W[:, nc:] @ cubic_force(k3, s)
     e_new = mdl.B @ xn - inv_kx * f if nc else e
     return xn, f, e_new, it
+
+
+# -- any contact law: Newton on the laws' own steps ---------------------------------------------
+def _jenkins_only(system) -> bool:
+    return all(c.law == Jenkins.name for c in system.contacts)
+
+
+def _law_dims(law):
+    """(ncoord d, nstate s) of a law (the interface's defaults: d = 1, s = d)."""
+    d = int(getattr(law, "ncoord", 1))
+    s = getattr(law, "nstate", None)
+    return d, d if s is None else int(s)
+
+
+def _contact_coords(system):
+    """Per contact, the indices of its rows of ``system.contact_matrix()`` (its coordinates:
+    ``system.contact_rows(i)``; one row per contact where the system has no such method)."""
+    rows = getattr(system, "contact_rows", None)
+    out = []
+    for i in range(len(system.contacts)):
+        if rows is None:
+            out.append(np.array([i]))
+            continue
+        sl = rows(i)
+        out.append(np.arange(sl.start, sl.stop) if isinstance(sl, slice)
+                   else np.atleast_1d(np.asarray(sl, dtype=int)))
+    return out
+
+
+def _seed_states(system, Xr, harmonics, p, ns):
+    """Each contact's law state at theta = 0 from its law marched over the period of the
+    coefficients Xr (rows per DOF) sampled at ``ns`` points, stacked in contact order."""
+    th = 2 * np.pi * np.arange(ns) / ns
+    RC = basis(harmonics, th) @ np.asarray(system.contact_matrix() @ Xr).T     # (ns, ncoords)
+    coords = _contact_coords(system)
+    out = []
+    for i, c in enumerate(system.contacts):
+        law = get_law(c.law)
+        d, s = _law_dims(law)
+        q = system.contact_law_values(p, i)
+        w = sample_loads(law, q, th)
+        r_i = RC[:, coords[i]]
+        if d == 1 and s == 1:
+            out.append(reference_march(law, r_i[:, 0], q, w)[:1])
+        else:
+            z = reference_march(law, r_i if d > 1 else r_i[:, 0], q, w, states=True)
+            out.append(np.asarray(z, dtype=float)[0].reshape(s))
+    return np.concatenate(out) if out else np.zeros(0)
+
+
+@lru_cache(maxsize=64)
+def _step_function(law) -> ca.Function:
+    """``(z_new, J) = step(z, r, dr, w, q)`` of one contact: the law's own step (the AFT's
+    discrete map) and ``J = d z_new[:d] / dr_end``, the exact derivative of its forces with
+    respect to the displacement at the step end (which moves r and dr = r - r_prev together:
+    CasADi's ``jacobian`` w.r.t. r plus w.r.t. dr)."""
+    d, s = _law_dims(law)
+    z, r, dr, w = ca.SX.sym("z", s), ca.SX.sym("r", d), ca.SX.sym("dr", d), ca.SX.sym("w")
+    q = {nm: ca.SX.sym(nm) for nm in law.params}
+    qv = ca.vertcat(*q.values()) if q else ca.SX(0, 1)
+    if d == 1 and s == 1:
+        out = law.step(z[0], r[0], dr[0], w, q)
+    else:
+        out = law.step(z, r, dr, w, q)
+    if isinstance(out, (list, tuple)):
+        out = ca.vertcat(*out)
+    zn = ca.SX(out)
+    if zn.numel() != s:
+        raise ValueError(f"{type(law).__name__}.step returns {zn.numel()} values; the law has "
+                         f"nstate = {s}")
+    zn = ca.densify(ca.reshape(zn, s, 1))
+    J = ca.densify(ca.jacobian(zn[:d], r) + ca.jacobian(zn[:d], dr))   # dense: buffered call
+    return ca.Function(f"{law.name}_time_step", [z, r, dr, w, qv], [zn, J],
+                       ["z", "r", "dr", "w", "q"], ["z_new", "dF_dr"])
+
+
+class _LawGroup:
+    """The contacts of one law on the Newton path: the law's step (:func:`_step_function`)
+    mapped over them as a buffered call, their coordinates ``cidx`` and states ``sidx``
+    (contact-major), their parameters ``Q`` (nparams x nc) and loads ``W`` (ns x nc) at the
+    step ends, and where each entry of the derivative goes in the block-diagonal dF/dr
+    (``Dr``, ``Dc``, in the column-major order of the mapped output)."""
+
+    def __init__(self, law, contacts, coords, soff, Q, W):
+        self.law = law
+        self.d, self.s = d, s = _law_dims(law)
+        self.nc = nc = len(contacts)
+        self.contacts = list(contacts)
+        self.cidx = np.concatenate([coords[i] for i in contacts])
+        self.sidx = np.concatenate([soff[i] + np.arange(s) for i in contacts])
+        self.Q, self.W = Q, W
+        fn = _step_function(law)
+        self.call = BufferedCall(fn.map(nc) if nc > 1 else fn)
+        self.call.args[4][...] = Q.ravel(order="F")
+        blk = self.cidx.reshape(nc, d)
+        self.Dr = np.broadcast_to(blk[:, None, :], (nc, d, d)).ravel()   # (j, b, a) -> a
+        self.Dc = np.broadcast_to(blk[:, :, None], (nc, d, d)).ravel()   # ... -> b
+
+
+class _NewtonStep:
+    """The coupled equations of one step on the Newton path, ``r = r_lin - G f(r)`` on every
+    nonlinear coordinate (the contacts' coordinates, then the cubic springs'), solved by
+    semi-smooth Newton (module docstring): first :data:`FUSED_ITER` plain Newton steps in one
+    CasADi call, accepted if the residual test passes; else the safeguarded iteration
+    (line search, three starts) in numpy around the laws' buffered steps."""
+
+    def __init__(self, system, p, mdl, th_end):
+        coords = _contact_coords(system)
+        self.nco, self.ncub = mdl.nc, mdl.ncub
+        self.n = self.nco + self.ncub
+        self.G, self.k3 = mdl.G, mdl.k3
+        self.eye = np.eye(self.n)
+        laws = [get_law(c.law) for c in system.contacts]
+        sizes = [_law_dims(law)[1] for law in laws]
+        soff = np.concatenate([[0], np.cumsum(sizes)]).astype(int)
+        self.nstate = int(soff[-1])
+        self.fidx = np.zeros(self.nco, dtype=int)               # the forces among the states
+        for i, law in enumerate(laws):
+            self.fidx[coords[i]] = soff[i] + np.arange(_law_dims(law)[0])
+        order = {}
+        for i, c in enumerate(system.contacts):
+            order.setdefault(c.law, []).append(i)
+        self.groups = []
+        self.W = np.zeros((len(th_end), len(system.contacts)))   # loads per contact
+        for name, idx in order.items():
+            law = laws[idx[0]]
+            Q = np.array([system.contact_law_values(p, i) for i in idx]).reshape(
+                len(idx), len(law.params)).T
+            W = np.column_stack([sample_loads(law, Q[:, j], th_end) for j in range(len(idx))])
+            self.W[:, idx] = W
+            self.groups.append(_LawGroup(law, idx, coords, soff, Q, W))
+        self.names = sorted(order)
+        self.fused = self._fused(coords, soff) if 0 < self.n <= FUSED_MAX else None
+        self.iterations = self.evaluations = self.cuts = self.restarts = 0
+        self.fused_steps = self.safeguarded_steps = 0
+
+    def _fused(self, coords, soff):
+        """``(r, F, z, res, scale) = f(r_lin, r_prev, z_prev, F_prev, w)``: the predictor
+        ``r_lin - G F_prev`` and FUSED_ITER Newton steps, then the forces, states and the
+        residual ``max |r - r_lin + G F(r)|`` at the last iterate, as one SX function (the
+        laws' steps inlined, the Newton matrix solved symbolically)."""
+        n, G = self.n, ca.DM(self.G)
+        rl, rp, Fp = ca.SX.sym("rl", n), ca.SX.sym("rp", n), ca.SX.sym("Fp", n)
+        zp, w = ca.SX.sym("zp", self.nstate), ca.SX.sym("w", self.W.shape[1])
+
+        def forces(r):
+            F, D, z = [None] * n, ca.SX(n, n), [None] * self.nstate
+            for g in self.groups:
+                fn = _step_function(g.law)
+                for j, i in enumerate(g.contacts):
+                    c, sl = coords[i], soff[i] + np.arange(g.s)
+                    ri = ca.vertcat(*[r[int(m)] for m in c])
+                    dri = ca.vertcat(*[r[int(m)] - rp[int(m)] for m in c])
+                    zi, Ji = fn(ca.vertcat(*[zp[int(m)] for m in sl]), ri, dri, w[i],
+                                ca.DM(g.Q[:, j]))
+                    for a, m in enumerate(sl):
+                        z[int(m)] = zi[a]
+                    for a, ma in enumerate(c):
+                        F[int(ma)] = zi[a]
+                        for b, mb in enumerate(c):
+                            D[int(ma), int(mb)] = Ji[a, b]
+            for j in range(self.ncub):
+                m = self.nco + j
+                F[m] = cubic_force(self.k3[j], r[m])
+                D[m, m] = cubic_stiffness(self.k3[j], r[m])
+            return ca.vertcat(*F), D, ca.vertcat(*z) if z else ca.SX(0, 1)
+
+        r = rl - ca.mtimes(G, Fp)
+        for _ in range(FUSED_ITER):
+            F, D, _z = forces(r)
+            phi = r - rl + ca.mtimes(G, F)
+            r = r - ca.solve(ca.DM.eye(n) + ca.mtimes(G, D), phi)
+        F, _D, z = forces(r)
+        GF = ca.mtimes(G, F)
+        res = ca.mmax(ca.fabs(r - rl + GF))
+        scale = ca.fmax(ca.fmax(ca.mmax(ca.fabs(rl)), ca.mmax(ca.fabs(r))), ca.mmax(ca.fabs(GF)))
+        f = ca.Function("newton_step", [rl, rp, zp, Fp, w], [r, F, z, res, scale])
+        return BufferedCall(f)
+
+    def forces(self, z, s_cub):
+        """The forces on the nonlinear coordinates from the states z and the cubic
+        coordinates s."""
+        return np.concatenate([z[self.fidx], cubic_force(self.k3, s_cub)])
+
+    def evaluate(self, r, r_prev, z_prev, k):
+        """(F, dF/dr, z) at the end-of-step displacements r of step k (z_prev, r_prev: the
+        states and displacements at its start)."""
+        self.evaluations += 1
+        F = np.empty(self.n)
+        D = np.zeros((self.n, self.n))
+        z = np.empty(self.nstate)
+        for g in self.groups:
+            R = r[g.cidx]
+            zn, J = g.call(z_prev[g.sidx], R, R - r_prev[g.cidx], g.W[k])
+            z[g.sidx] = zn
+            D[g.Dr, g.Dc] = J
+        F[:self.nco] = z[self.fidx]
+        if self.ncub:
+            s = r[self.nco:]
+            F[self.nco:] = cubic_force(self.k3, s)
+            j = np.arange(self.nco, self.n)
+            D[j, j] = cubic_stiffness(self.k3, s)
+        return F, D, z
+
+    def solve(self, r_lin, r_prev, z_prev, k, F_prev):
+        """``(r, F, z)`` of step k: the solution of ``r = r_lin - G F(r)`` with its forces and
+        the contacts' new states.  The fused Newton steps first; then the safeguarded
+        iteration from the forces held (``r_lin - G F_prev``), the displacements held
+        (``r_prev``) and the free motion ``r_lin``; a RuntimeError if none converges."""
+        if self.fused is not None:
+            r, F, z, res, scl = self.fused(r_lin, r_prev, z_prev, F_prev, self.W[k])
+            if res[0] <= NEWTON_RTOL * (scl[0] + 1e-300):
+                self.fused_steps += 1
+                return r.copy(), F.copy(), z.copy()
+        self.safeguarded_steps += 1
+        best = np.inf
+        for attempt, r0 in enumerate((r_lin - self.G @ F_prev, r_prev, r_lin)):
+            out, res = self._newton(r0, r_lin, r_prev, z_prev, k)
+            if out is not None:
+                self.restarts += attempt > 0
+                return out
+            best = min(best, res)
+        raise _StepFailure(best, self.names)
+
+    def _newton(self, r, r_lin, r_prev, z_prev, k):
+        G = self.G
+        F, D, z = self.evaluate(r, r_prev, z_prev, k)
+        phi = r - r_lin + G @ F
+        scl = float(max(np.abs(r_lin).max(), np.abs(r).max(), np.abs(G @ F).max())) + 1e-300
+        for _ in range(NEWTON_MAX_ITER):
+            try:
+                delta = np.linalg.solve(self.eye + G @ D, -phi)
+            except np.linalg.LinAlgError:
+                delta = np.linalg.lstsq(self.eye + G @ D, -phi, rcond=None)[0]
+            m0 = float(phi @ phi)
+            t = 1.0
+            while True:                                           # backtracking (Armijo)
+                rt = r + t * delta
+                Ft, Dt, zt = self.evaluate(rt, r_prev, z_prev, k)
+                GF = G @ Ft
+                phit = rt - r_lin + GF
+                scl = float(max(np.abs(r_lin).max(), np.abs(rt).max(),
+                                np.abs(GF).max())) + 1e-300
+                done = np.abs(phit).max() <= NEWTON_RTOL * scl
+                if done or float(phit @ phit) <= (1 - 1e-4 * t) * m0:
+                    break
+                t *= 0.5
+                self.cuts += 1
+                if t < 2.0 ** -30:
+                    return None, np.abs(phi).max() / scl
+            self.iterations += 1
+            r, F, D, z, phi = rt, Ft, Dt, zt, phit
+            if done:
+                return (r, F, z), 0.0
+        return None, np.abs(phi).max() / scl
+
+
+class _StepFailure(RuntimeError):
+    def __init__(self, best, names):
+        super().__init__(best, names)
+        self.best, self.names = best, names
+
+
+def _newton_period(mdl, nst, w2, r_prev, z, F, Qgx, X_buf, Q_buf, F_buf, Z_buf):
+    """One period of steps on the Newton path (module docstring)."""
+    n, nco, ns = mdl.n, mdl.nc, mdl.ns
+    cvec = np.array([[4 * mdl.c0], [2 * mdl.c2]])
+    A2 = np.array([[1.0, mdl.c1], [0.0, 1.0]])
+    G, W, nl = mdl.G, mdl.W, nst.n
+    for k in range(ns):
+        if mdl.dense:
+            y1 = mdl.Zx @ w2.ravel() + Qgx[k]                    # [x_lin; r_lin]
+            xl, rl = y1[:n], y1[n:]
+        else:
+            xl = mdl.solve(mdl.M @ w2[0] + mdl.C @ w2[1]) + Qgx[k]
+            rl = mdl.Bnl @ xl
+        if nl:
+            r, F, z = nst.solve(rl, r_prev, z, k, F)
+            xn = xl - W @ F
+            r_prev = rl - G @ F                                  # = [B; Bc] x_{n+1}
+        else:
+            xn = xl
+        w2 = cvec * xn - A2 @ w2
+        j = (k + 1) % ns
+        X_buf[j] = xn
+        Q_buf[j] = w2[1]
+        F_buf[j] = F[:nco]
+        Z_buf[j] = z
+    return w2, r_prev, z, F
+
+
+def _integrate_newton(system, p, omega, seed, opt, amp_dofs, t_wall):
+    """:func:`integrate` on the Newton path (every law, module docstring)."""
+    ns = opt.steps_per_period
+    mdl = _Model(system, p, omega, ns, general=True)
+    n, nco = mdl.n, mdl.nc
+    th_end = 2 * np.pi * np.arange(1, ns + 1) / ns            # phase at the end of step k
+    nst = _NewtonStep(system, p, mdl, th_end)
+    if seed is None:
+        st = TimeState(np.zeros(n), np.zeros(n), np.zeros(nst.nstate))
+    elif isinstance(seed, TimeState):
+        st = seed
+    else:
+        st = hbm_state(system, seed, omega, p, ns=max(ns, 256))
+    x = check_array("seed.x", st.x, shape=(n,)).copy()
+    v = check_array("seed.v", st.v, shape=(n,)).copy()
+    z = check_array("seed.f", st.f, shape=(nst.nstate,)).copy()
+    r_prev = np.asarray(mdl.Bnl @ x)
+    F = nst.forces(z, r_prev[nco:])
+    a = mdl.acceleration(x, v, F[:nco], 0.0)
+    w2 = np.vstack([mdl.c0 * x + mdl.c1 * v + a, mdl.c2 * x + v])
+    Qg = mdl.g(th_end) @ mdl.Qf.T if mdl.Qf.size else np.zeros((ns, n))   # Keff^-1 fe(t_k+1)
+    Qgx = list(np.hstack([Qg, Qg @ mdl.Bnl.T.toarray()]) if mdl.dense else Qg)
+    X_buf, Q_buf = np.empty((ns, n)), np.empty((ns, n))
+    F_buf, Z_buf = np.empty((ns, nco)), np.empty((ns, nst.nstate))
+    hist, count = [], 0
+    status, message = "max_periods", f"stopped at max_periods = {opt.max_periods}"
+    period = 0
+    for period in range(1, opt.max_periods + 1):
+        try:
+            w2, r_prev, z, F = _newton_period(mdl, nst, w2, r_prev, z, F, Qgx, X_buf, Q_buf,
+                                              F_buf, Z_buf)
+        except _StepFailure as exc:
+            raise RuntimeError(
+                f"time integration, period {period}: the contact equations of one step "
+                f"(r = r_lin - G f(r), laws {exc.names}) did not converge by Newton from any "
+                f"of its 3 starts (best relative residual {exc.best:.3g}, tolerance "
+                f"{NEWTON_RTOL:g}); the law's step is discontinuous or not monotone there, or "
+                "steps_per_period is too small") from None
+        A = peak_measure(X_buf[:, amp_dofs])
+        if not np.isfinite(A):
+            status, message = "not_finite", f"the solution is not finite in period {period}"
+            break
+        hist.append(A)
+        if len(hist) >= 2 and abs(hist[-1] - hist[-2]) <= opt.tol * max(abs(A), 1e-300):
+            count += 1
+        else:
+            count = 0
+        if period >= opt.min_periods and count >= opt.n_consecutive:
+            status = "steady"
+            message = (f"steady after {period} periods (relative amplitude change "
+                       f"{abs(hist[-1] - hist[-2]) / max(abs(A), 1e-300):.2e} <= {opt.tol:g} "
+                       f"for {opt.n_consecutive} periods)")
+            break
+    theta = 2 * np.pi * np.arange(ns) / ns
+    V_buf = Q_buf - mdl.c2 * X_buf
+    R = np.asarray((mdl.B @ X_buf.T).T) if nco else np.zeros((ns, 0))
+    fe_tab = mdl.g(theta) @ mdl.Fq.T if mdl.Fq.size else np.zeros((ns, n))
+    stats = {"solver": "newton", "qp_pattern_updates": 0, "qp_fallbacks": 0, "qp_patterns": 0,
+             "newton_iterations": nst.iterations, "newton_evaluations": nst.evaluations,
+             "line_search_cuts": nst.cuts, "newton_restarts": nst.restarts,
+             "fused_steps": nst.fused_steps, "safeguarded_steps": nst.safeguarded_steps,
+             "steps": period * ns, "h_s": mdl.h}
+    return TimeResult(omega=omega, steps_per_period=ns, status=status, message=message,
+                      periods=period, amplitude=float(hist[-1]) if hist else np.nan,
+                      amp_dofs=amp_dofs, amp_history=np.array(hist), theta=theta,
+                      x=X_buf, v=V_buf, r=R, f=F_buf.copy(), fe=fe_tab,
+                      final_state=TimeState(X_buf[0].copy(), V_buf[0].copy(), Z_buf[0].copy()),
+                      wall_s=time.perf_counter() - t_wall, stats=stats, z=Z_buf,
+                      coords=tuple(tuple(int(j) for j in c) for c in _contact_coords(system)))
 
 
 # -- HBM against time integration ---------------------------------------------------------------

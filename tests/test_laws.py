@@ -197,7 +197,8 @@ def test_registry_and_contact_errors_name_the_field():
     with pytest.raises(ValueError, match="gap = -1 is out of range"):
         s.p(gap=-1.0)
     with pytest.raises(ValueError, match="supports only law = 'jenkins'"):
-        ch.integrate(s, s.p(), 2 * np.pi * 15.0)
+        ch.integrate(s, s.p(), 2 * np.pi * 15.0,
+                     options=ch.TimeOptions(contact_solver="qp"))
 
 
 def test_hysteresis_of_a_smoothed_residual_is_the_exact_law(cyclic7):

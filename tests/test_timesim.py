@@ -6,11 +6,14 @@ import subprocess
 import sys
 from pathlib import Path
 
+import casadi as ca
 import numpy as np
 import pytest
 from scipy.optimize import lsq_linear
 
 import casadi_hbm as ch
+from casadi_hbm import timesim
+from casadi_hbm.records import max_amplitude
 from casadi_hbm.solve import solve_at
 from casadi_hbm.timesim import (TimeOptions, TimeState, _StepQP, compare, hbm_state, integrate,
                                 jenkins_march, peak_measure)
@@ -262,3 +265,204 @@ def test_verify_time_benchmark_quick(tmp_path):
         assert (tmp_path / f).stat().st_size > 0
     summary = json.loads((tmp_path / "summary.json").read_text())
     assert summary["quick"] and [c["nh"] for c in summary["configs"]] == [7, 15]
+
+
+# -- every contact law: Newton on the law's own step ----------------------------------------------
+@ch.register_law
+class JenkinsCopy(ch.Jenkins):
+    """The Jenkins law under another name: the time integration takes its Newton path."""
+
+    name = "test_time_jenkins_copy"
+
+
+@ch.register_law
+class TimeGapSpring(ch.ContactLaw):
+    """A unilateral spring (docs/contact-laws.md): f = kn (r - gap) once r exceeds the gap."""
+
+    name = "test_time_gap_spring"
+    params = ("kn", "gap")
+    ranges = {"kn": (0.0, None, False), "gap": (0.0, None, False)}
+
+    def step(self, f, r, dr, w, q):
+        return ca.fmax(q["kn"] * (r - q["gap"]), 0)
+
+
+@ch.register_law
+class TwoSliders(ch.ContactLaw):
+    """Two Jenkins sliders in parallel on one coordinate as one law with an internal state:
+    z = (f1 + f2, f1), the second slider's force is z[0] - z[1]."""
+
+    name = "test_time_two_sliders"
+    params = ("k1", "a1", "k2", "a2")
+    nstate = 2
+
+    def step(self, f, r, dr, w, q):
+        f1 = ch.laws.jenkins_step(f[1], dr, q["a1"], q["k1"])
+        f2 = ch.laws.jenkins_step(f[0] - f[1], dr, q["a2"], q["k2"])
+        return [f1 + f2, f1]
+
+
+@ch.register_law
+class CubicLaw(ch.ContactLaw):
+    """k3 r^3 as a contact law (smooth, no memory)."""
+
+    name = "test_time_cubic"
+    params = ("k3",)
+
+    def step(self, f, r, dr, w, q):
+        return q["k3"] * r ** 3
+
+
+@ch.register_law
+class Relay(ch.ContactLaw):
+    """f = a sign(r): discontinuous, r = r_lin - G f(r) has no solution for small r_lin."""
+
+    name = "test_time_relay"
+    params = ("a",)
+
+    def step(self, f, r, dr, w, q):
+        return q["a"] * ca.sign(r)
+
+
+def coupled_system(law="jenkins"):
+    """Three DOFs, two Jenkins contacts coupled through the structure (one with a varying
+    normal load that separates part of the period)."""
+    K = np.array([[3e4, -1e4, 0], [-1e4, 2e4, -1e4], [0, -1e4, 1e4]])
+    b1, b2 = np.array([1.0, 0, 0]), np.array([0, 1.0, -1.0])
+    return ch.MechanicalSystem(
+        M=np.diag([1.0, 0.8, 0.5]), C=0.01 * K, K=K,
+        contacts=[ch.Contact(b=b1, kx=4e4, mu=0.3, n0=10.0, law=law),
+                  ch.Contact(b=b2, kx=2e4, mu=0.2, n0="N", a0=12.0, phase=0.5, law=law)],
+        forcing=[ch.Forcing(1, np.array([0, 0, 1.0]), scale="E")], params={"E": 6.0, "N": 8.0})
+
+
+@pytest.mark.parametrize("fused", [True, False])
+def test_newton_path_equals_the_jenkins_qp_to_roundoff(fused, monkeypatch):
+    """The Jenkins law solved by Newton on its CasADi step (as a copy under another name, and
+    by contact_solver="newton") gives the exact QP's answer to roundoff: the difference is
+    within 100x what one ulp of the seed changes on the QP path itself.  Both the fused
+    first attempt and (FUSED_MAX = 0) the safeguarded numpy iteration alone."""
+    if not fused:
+        monkeypatch.setattr(timesim, "FUSED_MAX", 0)
+    s, copy = coupled_system(), coupled_system(JenkinsCopy.name)
+    p, w = s.p(), 2 * np.pi * 14.0
+    X = solve_at(ch.HBMResidual(s, nh=7, nt=256), w, p).x
+    st = hbm_state(s, X, w, p, ns=512)
+    opt = TimeOptions(steps_per_period=512, min_periods=1, max_periods=8)
+    qp = integrate(s, p, w, seed=st, options=opt)
+    nw = integrate(copy, p, w, seed=st, options=opt)
+    forced = integrate(s, p, w, seed=st, options=TimeOptions(
+        steps_per_period=512, min_periods=1, max_periods=8, contact_solver="newton"))
+    ulp = integrate(s, p, w, seed=TimeState(st.x * (1 + 2.0 ** -52), st.v, st.f), options=opt)
+    assert qp.stats["solver"] == "qp" and nw.stats["solver"] == "newton"
+    assert nw.stats["fused_steps" if fused else "safeguarded_steps"] == 8 * 512
+    assert nw.stats["newton_restarts"] == 0
+    assert np.array_equal(forced.x, nw.x) and np.array_equal(forced.f, nw.f)
+    assert np.abs(qp.f[:, 1]).max() > 0 and np.any(qp.f[:, 1] == 0)    # slip and separation
+    dx_ulp = np.abs(ulp.x - qp.x).max()
+    df_ulp = np.abs(ulp.f - qp.f).max()
+    assert 0 < dx_ulp < 1e-12 * np.abs(qp.x).max()
+    assert np.abs(nw.x - qp.x).max() <= 100 * dx_ulp
+    assert np.abs(nw.f - qp.f).max() <= 100 * df_ulp
+    assert nw.z.shape == (512, 2) and np.array_equal(nw.z, nw.f)
+    assert nw.final_state.f.shape == (2,)
+
+
+def gap_oscillator(c=4.0):
+    """The page's oscillator against a stop (1 kg, 1e4 N/m, stop 0.1 mm away, kn = 3e4 N/m),
+    damped to 2 %."""
+    return ch.MechanicalSystem(
+        M=[[1.0]], C=[[c]], K=[[1e4]],
+        contacts=[ch.Contact(b=np.array([1.0]), law=TimeGapSpring.name,
+                             law_params={"kn": 3e4, "gap": "gap"})],
+        forcing=[ch.Forcing(harmonic=1, cos_amp=np.array([1.0]), scale="F")],
+        params={"gap": 1e-4, "F": 2.0})
+
+
+@pytest.mark.parametrize("f_hz", [14.0, 18.0])
+def test_unilateral_spring_oscillator_hbm_equals_time_integration(f_hz):
+    """The piecewise-linear oscillator (issue 15): HBM at a converged harmonic count against
+    the time integration (Newton path) within 0.5 %; the law holds at every sample."""
+    s = gap_oscillator()
+    p = s.p()
+    res = ch.HBMResidual(s, nh=21, nt=256)
+    w = 2 * np.pi * f_hz
+    fine = ch.HBMResidual(s, nh=31, nt=256)
+    amp = [max_amplitude(r, [0])(solve_at(r, w, p).x, w, p) for r in (res, fine)]
+    assert abs(amp[0] / amp[1] - 1) < 2e-4                         # converged in Nh
+    row = compare(s, res, p, [f_hz], group=[0],
+                  options=TimeOptions(steps_per_period=512, tol=1e-9))[0]
+    tr = row["time_result"]
+    assert row["hbm_converged"] and row["time_status"] == "steady"
+    assert tr.stats["solver"] == "newton" and tr.stats["newton_restarts"] == 0
+    assert abs(row["rel_err"]) < 5e-3, row["rel_err"]
+    r, f = tr.loop(0).T
+    assert np.any(f == 0) and np.any(f > 0)                         # opens and closes
+    np.testing.assert_allclose(f, np.maximum(3e4 * (r - 1e-4), 0), rtol=0,
+                               atol=1e-9 * f.max())
+    assert tr.final_state.f[0] == tr.f[0, 0]
+
+
+def test_two_sliders_with_internal_state_equal_two_jenkins_contacts():
+    """A law with an internal state (two parallel sliders, nstate = 2 on one coordinate)
+    equals the same sliders as two Jenkins contacts on the same b (the QP path) to roundoff."""
+    K = np.array([[2e4, -1e4], [-1e4, 1e4]])
+    b = np.array([1.0, 0.0])
+    base = dict(M=np.diag([1.0, 0.5]), C=0.02 * K, K=K,
+                forcing=[ch.Forcing(1, np.array([0, 1.0]), scale=4.0)])
+    two = ch.MechanicalSystem(**base, contacts=[
+        ch.Contact(b=b, kx=3e4, mu=1.0, n0=1.0), ch.Contact(b=b, kx=1e4, mu=1.0, n0=3.0)])
+    one = ch.MechanicalSystem(**base, contacts=[ch.Contact(
+        b=b, law=TwoSliders.name, law_params={"k1": 3e4, "a1": 1.0, "k2": 1e4, "a2": 3.0})])
+    w = 2 * np.pi * 16.0
+    opt = TimeOptions(steps_per_period=256, min_periods=30, max_periods=30)
+    a = integrate(two, two.p(), w, options=opt)
+    c = integrate(one, one.p(), w, options=opt)
+    scale = np.abs(a.x).max()
+    assert np.abs(c.x - a.x).max() < 1e-11 * scale
+    np.testing.assert_allclose(c.f[:, 0], a.f.sum(axis=1), rtol=0, atol=1e-9 * np.abs(a.f).max())
+    np.testing.assert_allclose(c.z[:, 1], a.f[:, 0], rtol=0, atol=1e-9 * np.abs(a.f).max())
+    assert np.abs(a.f[:, 0]).max() == pytest.approx(1.0, rel=1e-12)  # the weak slider slips
+    assert a.periods == c.periods == 30
+    assert c.final_state.f.shape == (2,) and c.r.shape == (256, 1)
+    assert c.dissipated(0) == pytest.approx(a.dissipated(0) + a.dissipated(1), rel=1e-9)
+
+
+def test_smooth_law_and_cubic_springs_on_the_newton_path():
+    """A cubic written as a contact law equals the same cubic spring on the QP path's Newton
+    (to its 1e-13 tolerance); contact_solver="newton" on the Duffing system with a Jenkins
+    contact equals its QP path."""
+    base = dict(M=[[1.0]], C=[[6.0]], K=[[1e4]],
+                forcing=[ch.Forcing(1, np.array([1.0]), scale=8.0)])
+    spring = ch.MechanicalSystem(**base, cubic_springs=[ch.CubicSpring(b=np.ones(1), k3=4e9)])
+    law = ch.MechanicalSystem(**base, contacts=[ch.Contact(b=np.ones(1), law=CubicLaw.name,
+                                                           law_params={"k3": 4e9})])
+    w = 2 * np.pi * 17.0
+    opt = TimeOptions(steps_per_period=256, min_periods=1, max_periods=20)
+    a, b = integrate(spring, spring.p(), w, options=opt), integrate(law, law.p(), w, options=opt)
+    assert b.stats["solver"] == "newton"
+    assert np.abs(b.x - a.x).max() < 1e-10 * np.abs(a.x).max()
+    both = ch.MechanicalSystem(**base, cubic_springs=[ch.CubicSpring(b=np.ones(1), k3=4e9)],
+                               contacts=[ch.Contact(b=np.ones(1), kx=5e4, mu=0.3, n0=5.0)])
+    c = integrate(both, both.p(), w, options=opt)
+    d = integrate(both, both.p(), w, options=TimeOptions(
+        steps_per_period=256, min_periods=1, max_periods=20, contact_solver="newton"))
+    assert c.stats["newton_iterations"] > 0 and d.stats["solver"] == "newton"
+    assert np.abs(d.x - c.x).max() < 1e-10 * np.abs(c.x).max()
+    assert np.abs(d.f - c.f).max() < 1e-8 * np.abs(c.f).max()
+
+
+def test_newton_path_fails_loudly_and_options_are_checked():
+    relay = ch.MechanicalSystem(
+        M=[[1.0]], C=[[1.0]], K=[[1e4]],
+        contacts=[ch.Contact(b=np.ones(1), law=Relay.name, law_params={"a": 1.0})],
+        forcing=[ch.Forcing(1, np.array([1.0]), scale=0.5)])
+    with pytest.raises(RuntimeError, match="did not converge by Newton"):
+        integrate(relay, relay.p(), 2 * np.pi * 10.0, options=TimeOptions(steps_per_period=64))
+    with pytest.raises(ValueError, match="contact_solver = 'qp' .* supports only law = "
+                                         "'jenkins'"):
+        integrate(gap_oscillator(), gap_oscillator().p(), 100.0,
+                  options=TimeOptions(contact_solver="qp"))
+    with pytest.raises(ValueError, match=r"contact_solver = 'exact' is not allowed; allowed "
+                                         r"\['auto', 'qp', 'newton'\]"):
+        TimeOptions(contact_solver="exact")
