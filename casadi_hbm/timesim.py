@@ -133,9 +133,11 @@ start."""
 FUSED_ITER = 3
 """Plain Newton steps of the fused first attempt of every step (one CasADi call)."""
 
-FUSED_MAX = 24
+FUSED_MAX = 12
 """Nonlinear coordinates up to which the fused attempt is built (its SX graph holds the
-symbolic solve of the n x n Newton matrix); above, every step takes the numpy iteration."""
+symbolic solve of the n x n Newton matrix, ~n^3); above, every step takes the numpy iteration.
+12: the measured break-even (a chain of Jenkins contacts on the Newton path, 2-core machine:
+~26 against ~120 us per step at 4 contacts, ~95 against ~100 at 12)."""
 
 
 @dataclass(frozen=True)
