@@ -225,6 +225,19 @@ class TimeResult:
     without internal states)."""
     coords: tuple = ()
     """Per contact, the indices of its columns of ``r`` and ``f`` (empty: one column each)."""
+    contact_status: np.ndarray | None = None
+    """(Ns, ncontacts) each contact's status per sample, 0 stick, 1 slip, 2 open, from its
+    law's :meth:`~casadi_hbm.ContactLaw.status` on the recorded samples (the state before
+    sample 0 is the last sample's: exact at the periodic steady state); -1 for a law that
+    reports none."""
+
+    def status_fractions(self, contact: int = 0) -> np.ndarray:
+        """``[stick, slip, open]``: the fraction of the last period one contact spends in each
+        status (the samples of :attr:`contact_status`; the HBM's ``records.contact_status``)."""
+        code = self.contact_status[:, contact]
+        if np.any(code < 0):
+            raise ValueError(f"contact {contact}'s law reports no contact status")
+        return np.bincount(code, minlength=3)[:3] / code.size
 
     @property
     def converged(self) -> bool:
@@ -711,7 +724,10 @@ def integrate(system: MechanicalSystem, p, omega, seed=None, options: TimeOption
                       amp_dofs=amp_dofs, amp_history=np.array(hist), theta=theta,
                       x=X_buf, v=V_buf, r=R_full, f=F_full, fe=fe_tab,
                       final_state=TimeState(X_buf[0].copy(), V_buf[0].copy(), f_full),
-                      wall_s=time.perf_counter() - t_wall, stats=stats, z=F_full)
+                      wall_s=time.perf_counter() - t_wall, stats=stats, z=F_full,
+                      contact_status=_status_samples(system, p, R_full, F_full,
+                                                     [[i] for i in range(mdl.n_all)],
+                                                     np.arange(mdl.n_all)))
 
 
 def _generic_period(mdl, w2, e, f, Qg, alim, any_fixed, gtol, qp, state, X_buf, Q_buf, F_buf):
@@ -848,24 +864,55 @@ def _jenkins_only(system) -> bool:
 
 
 def _law_dims(law):
-    """(ncoord d, nstate s) of a law (the interface's defaults: d = 1, s = d)."""
-    d = int(getattr(law, "ncoord", 1))
-    s = getattr(law, "nstate", None)
-    return d, d if s is None else int(s)
+    """(ncoord d, nstate s) of a law."""
+    return law.ncoord, law.ns
 
 
 def _contact_coords(system):
-    """Per contact, the indices of its rows of ``system.contact_matrix()`` (its coordinates:
-    ``system.contact_rows(i)``; one row per contact where the system has no such method)."""
-    rows = getattr(system, "contact_rows", None)
+    """Per contact, the indices of its rows of ``system.contact_matrix()`` (its coordinates,
+    ``system.contact_rows``)."""
     out = []
     for i in range(len(system.contacts)):
-        if rows is None:
-            out.append(np.array([i]))
+        sl = system.contact_rows(i)
+        out.append(np.arange(sl.start, sl.stop))
+    return out
+
+
+@lru_cache(maxsize=64)
+def _status_function(law, ns: int):
+    """The law's status ``(z_prev, r, dr, w, q) -> code`` mapped over ``ns`` samples, or None
+    if the law reports none."""
+    d, s = _law_dims(law)
+    z, r, dr, w = ca.SX.sym("z", s), ca.SX.sym("r", d), ca.SX.sym("dr", d), ca.SX.sym("w")
+    q = {nm: ca.SX.sym(nm) for nm in law.params}
+    qv = ca.vertcat(*q.values()) if q else ca.SX(0, 1)
+    if d == 1 and s == 1:
+        st = law.status(z[0], r[0], dr[0], w, q)
+    else:
+        st = law.status(z, r, dr, w, q)
+    if st is None:
+        return None
+    return ca.Function(f"{law.name}_time_status", [z, r, dr, w, qv], [ca.SX(st)]).map(ns)
+
+
+def _status_samples(system, p, R, Z, coords, soff):
+    """(Ns, ncontacts) status codes of the recorded samples (TimeResult.contact_status): R the
+    displacements (Ns, ncoords), Z the states (Ns, nstates), the previous sample of sample 0
+    the last one."""
+    ns = R.shape[0]
+    th = 2 * np.pi * np.arange(ns) / ns
+    out = -np.ones((ns, len(system.contacts)), dtype=int)
+    for i, c in enumerate(system.contacts):
+        law = get_law(c.law)
+        fn = _status_function(law, ns)
+        if fn is None:
             continue
-        sl = rows(i)
-        out.append(np.arange(sl.start, sl.stop) if isinstance(sl, slice)
-                   else np.atleast_1d(np.asarray(sl, dtype=int)))
+        q = system.contact_law_values(p, i)
+        ri = R[:, coords[i]].T
+        zi = Z[:, soff[i]:soff[i] + law.ns].T
+        code = fn(np.roll(zi, 1, axis=1), ri, ri - np.roll(ri, 1, axis=1),
+                  sample_loads(law, q, th)[None, :], np.repeat(q[:, None], ns, axis=1))
+        out[:, i] = np.rint(np.asarray(code)).astype(int).ravel()
     return out
 
 
@@ -954,7 +1001,7 @@ class _NewtonStep:
         self.eye = np.eye(self.n)
         laws = [get_law(c.law) for c in system.contacts]
         sizes = [_law_dims(law)[1] for law in laws]
-        soff = np.concatenate([[0], np.cumsum(sizes)]).astype(int)
+        self.soff = soff = np.concatenate([[0], np.cumsum(sizes)]).astype(int)
         self.nstate = int(soff[-1])
         self.fidx = np.zeros(self.nco, dtype=int)               # the forces among the states
         for i, law in enumerate(laws):
@@ -1187,6 +1234,7 @@ def _integrate_newton(system, p, omega, seed, opt, amp_dofs, t_wall):
     theta = 2 * np.pi * np.arange(ns) / ns
     V_buf = Q_buf - mdl.c2 * X_buf
     R = np.asarray((mdl.B @ X_buf.T).T) if nco else np.zeros((ns, 0))
+    coords = _contact_coords(system)
     fe_tab = mdl.g(theta) @ mdl.Fq.T if mdl.Fq.size else np.zeros((ns, n))
     stats = {"solver": "newton", "qp_pattern_updates": 0, "qp_fallbacks": 0, "qp_patterns": 0,
              "newton_iterations": nst.iterations, "newton_evaluations": nst.evaluations,
@@ -1199,7 +1247,8 @@ def _integrate_newton(system, p, omega, seed, opt, amp_dofs, t_wall):
                       x=X_buf, v=V_buf, r=R, f=F_buf.copy(), fe=fe_tab,
                       final_state=TimeState(X_buf[0].copy(), V_buf[0].copy(), Z_buf[0].copy()),
                       wall_s=time.perf_counter() - t_wall, stats=stats, z=Z_buf,
-                      coords=tuple(tuple(int(j) for j in c) for c in _contact_coords(system)))
+                      coords=tuple(tuple(int(j) for j in c) for c in coords),
+                      contact_status=_status_samples(system, p, R, Z_buf, coords, nst.soff))
 
 
 # -- HBM against time integration ---------------------------------------------------------------

@@ -365,6 +365,12 @@ def test_newton_path_equals_the_jenkins_qp_to_roundoff(fused, monkeypatch):
     assert np.abs(nw.x - qp.x).max() <= 100 * dx_ulp
     assert np.abs(nw.f - qp.f).max() <= 100 * df_ulp
     assert nw.z.shape == (512, 2) and np.array_equal(nw.z, nw.f)
+    # the Jenkins law's status on both paths; open exactly where the slip limit is 0
+    assert np.array_equal(nw.contact_status, qp.contact_status)
+    N2 = 8.0 + 12.0 * np.cos(qp.theta + 0.5)
+    assert np.array_equal(qp.contact_status[:, 1] == 2, N2 <= 0)
+    slip = qp.contact_status[:, 0] == 1
+    assert slip.any() and np.all(np.abs(qp.f[slip, 0]) == pytest.approx(3.0, rel=1e-12))
     assert nw.final_state.f.shape == (2,)
 
 
@@ -466,3 +472,83 @@ def test_newton_path_fails_loudly_and_options_are_checked():
     with pytest.raises(ValueError, match=r"contact_solver = 'exact' is not allowed; allowed "
                                          r"\['auto', 'qp', 'newton'\]"):
         TimeOptions(contact_solver="exact")
+
+
+@ch.register_law
+class TimeJenkinsPair(ch.ContactLaw):
+    """Two Jenkins elements (stiffness kx, slip forces mu n0 and mu n1) on two coordinates as
+    one law."""
+
+    name = "test_time_jenkins_pair"
+    params = ("kx", "mu", "n0", "n1")
+    ncoord = 2
+
+    def step(self, f, r, dr, w, q):
+        return ca.vertcat(ch.laws.jenkins_step(f[0], dr[0], q["mu"] * q["n0"], q["kx"]),
+                          ch.laws.jenkins_step(f[1], dr[1], q["mu"] * q["n1"], q["kx"]))
+
+
+def pair_chain(kind):
+    """Two masses; two Jenkins elements as two 1D contacts ("jenkins"), as one two-coordinate
+    law ("pair"), or two sliders in parallel on one coordinate as two 1D contacts ("sliders1")
+    or as one law with an internal state ("sliders")."""
+    K = np.array([[2e4, -1e4], [-1e4, 1.5e4]])
+    M = np.diag([1.0, 0.7])
+    e0, e01 = np.array([1.0, 0.0]), np.array([-1.0, 1.0])
+    kx, mu, n0, n1 = 4e4, 0.3, 2.0, 1.2
+    contacts = {
+        "jenkins": [ch.Contact(b=e0, kx=kx, mu=mu, n0=n0), ch.Contact(b=e01, kx=kx, mu=mu, n0=n1)],
+        "pair": [ch.Contact(b=np.vstack([e0, e01]), law=TimeJenkinsPair.name,
+                            law_params={"kx": kx, "mu": mu, "n0": n0, "n1": n1})],
+        "sliders1": [ch.Contact(b=e0, kx=kx, mu=mu, n0=n0),
+                     ch.Contact(b=e0, kx=0.5 * kx, mu=mu, n0=n1)],
+        "sliders": [ch.Contact(b=e0, law=TwoSliders.name, law_params={
+            "k1": kx, "a1": mu * n0, "k2": 0.5 * kx, "a2": mu * n1})]}[kind]
+    return ch.MechanicalSystem(M=M, C=1e-4 * K + 0.2 * M, K=K, contacts=contacts,
+                               forcing=[ch.Forcing(1, np.array([0.0, 1.0]), scale=1.5)])
+
+
+def test_two_coordinate_law_equals_two_jenkins_contacts():
+    """A law on two coordinates (two Jenkins elements as one law, b (2, ndof)) against the same
+    elements as two 1D Jenkins contacts on the QP path: the HBM seed's states agree, the
+    integrations from one seed agree to roundoff, and the vector law's HBM agrees with its
+    time integration."""
+    one, vec = pair_chain("jenkins"), pair_chain("pair")
+    w = 2 * np.pi * 17.0
+    res = ch.HBMResidual(vec, nh=15, nt=512)
+    X = solve_at(res, w, vec.p()).x
+    s1, sv = hbm_state(one, X, w, one.p(), ns=512), hbm_state(vec, X, w, vec.p(), ns=512)
+    np.testing.assert_allclose(sv.f, s1.f, rtol=0, atol=1e-12 * np.abs(s1.f).max())
+    opt = TimeOptions(steps_per_period=512, min_periods=8, max_periods=8)
+    a = integrate(one, one.p(), w, seed=s1, options=opt)
+    b = integrate(vec, vec.p(), w, seed=s1, options=opt)
+    ulp = integrate(one, one.p(), w, seed=TimeState(s1.x * (1 + 2.0 ** -52), s1.v, s1.f),
+                    options=opt)
+    assert a.stats["solver"] == "qp" and b.stats["solver"] == "newton"
+    assert b.r.shape == (512, 2) and b.coords == ((0, 1),) and b.loop(0).shape == (512, 4)
+    assert np.abs(b.x - a.x).max() <= 100 * np.abs(ulp.x - a.x).max()
+    assert np.abs(b.f - a.f).max() <= 100 * np.abs(ulp.f - a.f).max()
+    assert b.dissipated(0) == pytest.approx(a.dissipated(0) + a.dissipated(1), rel=1e-9)
+    assert np.any(a.contact_status == 0) and np.any(a.contact_status == 1)   # stick and slip
+    row = compare(vec, res, vec.p(), [17.0], group=[0, 1],
+                  options=TimeOptions(steps_per_period=512, tol=1e-9))[0]
+    assert row["time_status"] == "steady" and abs(row["rel_err"]) < 5e-3, row["rel_err"]
+
+
+def test_law_with_internal_state_seeded_from_hbm():
+    """Two sliders as one law with an internal state: the HBM seed carries the whole state
+    (the law marched over the seed's period), equal to the two 1D contacts' forces; HBM and
+    time integration agree."""
+    one, sl = pair_chain("sliders1"), pair_chain("sliders")
+    w = 2 * np.pi * 15.0
+    res = ch.HBMResidual(sl, nh=15, nt=512)
+    X = solve_at(res, w, sl.p()).x
+    f1, z = hbm_state(one, X, w, one.p(), ns=512).f, hbm_state(sl, X, w, sl.p(), ns=512).f
+    assert z.shape == (2,)
+    np.testing.assert_allclose(z, [f1.sum(), f1[0]], rtol=0, atol=1e-12 * np.abs(f1).max())
+    row = compare(sl, res, sl.p(), [15.0], group=[0, 1],
+                  options=TimeOptions(steps_per_period=512, tol=1e-9))[0]
+    tr = row["time_result"]
+    assert tr.stats["solver"] == "newton" and tr.z.shape == (512, 2)
+    assert row["time_status"] == "steady" and abs(row["rel_err"]) < 5e-3, row["rel_err"]
+    assert np.all(tr.contact_status == -1)                    # the law reports no status
