@@ -75,7 +75,10 @@ the test, the safeguarded iteration runs in numpy: Newton with a backtracking (A
 search on ``|r - r_lin + G f(r)|^2``, up to ``NEWTON_MAX_ITER`` iterations from each of three
 starts (forces held, displacements held, free motion ``r_lin``).  If none passes, the run
 stops with a RuntimeError naming the laws and the residual reached (a discontinuous or
-non-monotone step, or too large a time step), never a silent wrong answer.
+non-monotone step, or too large a time step), never a silent wrong answer.  (The test is on
+the residual: for a step monotone in r, as every passive law's is -- a force that grows with
+the displacement at the step end -- the root is unique; for a non-monotone one Newton returns
+a root.)
 ``TimeOptions.contact_solver`` chooses the path: "auto" (the QP if every contact is a
 Jenkins contact, else Newton), "qp" or "newton" (also for Jenkins contacts).  The Newton path
 keeps every contact (also one with kx = 0) and costs ~25 us per step for one contact (~30x
