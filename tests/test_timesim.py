@@ -552,3 +552,46 @@ def test_law_with_internal_state_seeded_from_hbm():
     assert tr.stats["solver"] == "newton" and tr.z.shape == (512, 2)
     assert row["time_status"] == "steady" and abs(row["rel_err"]) < 5e-3, row["rel_err"]
     assert np.all(tr.contact_status == -1)                    # the law reports no status
+
+
+def normal_contact_system(law):
+    """A 2D (u, v) or 3D (u1, u2, v) friction contact to the ground on 2 or 3 DOFs, the normal
+    force following the normal motion (kn, preload n0) and opening part of the period; the 3D
+    one driven on an elliptical tangential orbit."""
+    if law == "friction2d":
+        K = np.array([[1e4, -2e3], [-2e3, 2e4]])
+        fc, fs = np.array([4.0, 8.0]), None
+    else:
+        K = np.array([[1e4, 0, -2e3], [0, 1.2e4, -2e3], [-2e3, -2e3, 2e4]])
+        fc, fs = np.array([4.0, 0.0, 8.0]), np.array([0.0, 4.0, 0.0])
+    n = K.shape[0]
+    return ch.MechanicalSystem(
+        M=np.eye(n), C=2e-4 * K + np.eye(n), K=K,
+        contacts=[ch.Contact(b=np.eye(n), law=law, mu=0.3, n0=5.0,
+                             law_params={"kt": 4e4, "kn": 3e4, "g0": 0.0})],
+        forcing=[ch.Forcing(1, fc, fs)])
+
+
+@pytest.mark.parametrize("law", ["friction2d", "friction3d"])
+def test_normal_contact_hbm_equals_time_integration(law):
+    """The 2D and 3D friction contacts with normal motion and separation (contact_laws.py):
+    HBM at a converged harmonic count against the time integration within 0.5 %, and the
+    time integration's stick / slip / open fractions against the HBM record's."""
+    s = normal_contact_system(law)
+    p, f_hz = s.p(), 16.0
+    w = 2 * np.pi * f_hz
+    dofs = list(range(s.ndof))
+    res, fine = ch.HBMResidual(s, nh=15, nt=512), ch.HBMResidual(s, nh=31, nt=512)
+    amp = [max_amplitude(r, dofs)(solve_at(r, w, p).x, w, p) for r in (res, fine)]
+    assert abs(amp[0] / amp[1] - 1) < 1e-4                         # converged in Nh
+    row = compare(s, res, p, [f_hz], group=dofs,
+                  options=TimeOptions(steps_per_period=512, tol=1e-9))[0]
+    tr = row["time_result"]
+    assert row["time_status"] == "steady" and tr.stats["solver"] == "newton"
+    assert abs(row["rel_err"]) < 5e-3, row["rel_err"]
+    frac = tr.status_fractions(0)
+    hbm = ch.records.contact_status(res, 0)(row["hbm_X"], w, p)
+    assert frac[2] > 0.1 and frac[1] > 0.1                          # opens and slips
+    assert np.abs(frac - hbm).max() <= 2 / 512
+    fn = tr.f[:, -1]
+    assert np.all(fn >= 0) and np.all(fn[tr.contact_status[:, 0] == 2] == 0)
