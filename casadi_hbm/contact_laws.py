@@ -58,10 +58,10 @@ class _NormalContact(ContactLaw):
         return normal_load(q["n0"], q["a0"], q["phase"], theta)
 
     def bonded_stiffness(self, values):
-        """The stick stiffness of the bonded linear start (solve.bonded_stiffness): kt.  The
-        start bonds every coordinate of the contact with this one number (its interface), the
-        normal one too."""
-        return values["kt"]
+        """The stick stiffness of each coordinate of the closed, sticking contact (the bonded
+        linear start and the frequency bands, solve.coordinate_stiffnesses): kt on the
+        tangential coordinates, kn on the normal one."""
+        return [values["kt"]] * (self.ncoord - 1) + [values["kn"]]
 
     def _normal(self, v, w, q):
         """(N, mu N): the normal force and the slip limit (smoothed with eps)."""
@@ -120,6 +120,10 @@ class Friction3D(_NormalContact):
     name = "friction3d"
     ncoord = 3
     nstate = 3
+    periods = 4
+    """Radial return does not erase where the march started: the direction error shrinks by a
+    factor kappa^Nt per period (tests/test_contact_laws.py: 1.6e-2, 2.6e-4, 4.2e-6 rad after 2,
+    3, 4 periods on a circular orbit at 1.2 mu N / kt, Nt = 256), so the residual marches 4."""
 
     def step(self, f, r, dr, w, q):
         n, a = self._normal(r[2], w, q)

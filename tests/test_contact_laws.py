@@ -393,7 +393,7 @@ def test_disk_with_a_2d_contact_of_kn_zero_is_the_paper_model(disk, cyclic_small
         *r1.system.contact_values(p)[0][2:], r1.layout.theta), 0))
 
 
-def pressed_oscillator(law="friction2d", kn=1e6, P=10.1, F=5.0, n0=0.0, periods=None):
+def pressed_oscillator(law="friction2d", kn=1e6, P=10.1, F=5.0, n0=0.0):
     """Tangential DOFs (1 for 2D, 2 for 3D) of mass 1 kg, spring 1e4 N/m, damper 1 N s/m, on a
     normal DOF (1 kg, ky = 1e4 N/m) pressed by the static force P against the contact (kn, n0):
     N = n0 + kn (P - n0) / (ky + kn).  Forcing F cos(w t) on u1 (and F sin(w t) on u2: a
@@ -602,3 +602,71 @@ def test_mixed_laws_compile_to_the_same_numbers(tmp_path):
     R1, J1, _ = cc.evaluate(X, w, p)
     np.testing.assert_array_equal(R1, R0)
     np.testing.assert_array_equal(dense(J1), dense(J0))
+
+
+@pytest.mark.parametrize("law", ["friction2d", "friction3d"])
+def test_bonded_modes_have_kt_on_the_tangential_and_kn_on_the_normal_coordinates(law):
+    """The law's stick stiffnesses per coordinate (bonded_stiffness): the bonded linear
+    system's natural frequencies are sqrt((k + kt) / m) / 2 pi (tangential) and
+    sqrt((ky + kn) / m) / 2 pi (normal); the frictionless ones sqrt(k / m) / 2 pi."""
+    s = pressed_oscillator(law, kn=1e6)
+    d = s.ndof
+    free = ch.natural_frequencies_hz(s, s.p(), 1)
+    bonded = ch.natural_frequencies_hz(s, s.p(), 1, bonded=True)
+    np.testing.assert_allclose(free, np.sqrt(1e4) / (2 * np.pi), rtol=1e-12)
+    want = np.sort([np.sqrt(1e4 + 5e4)] * (d - 1) + [np.sqrt(1e4 + 1e6)]) / (2 * np.pi)
+    np.testing.assert_allclose(bonded, want, rtol=1e-12)
+
+
+@pytest.mark.parametrize("law", ["friction2d", "friction3d"])
+def test_contact_status_record_fractions(law):
+    """records.contact_status on a period that sticks, slips and opens: the fractions of the
+    law's status samples, and the open fraction is the closed form of the normal motion y =
+    ya cos(theta) + yb sin(theta): open where n0 + kn y <= 0."""
+    s = pressed_oscillator(law, kn=1e6, n0=5.0)
+    res = ch.HBMResidual(s, nh=3, nt=240)
+    X = np.zeros((s.ndof, res.layout.ncoef))
+    X[:-1, 1:] = np.random.default_rng(7).standard_normal((s.ndof - 1, 6)) * 2e-4
+    ya, yb = 1.5e-5, 1e-5
+    X[-1, 1:3] = [ya, yb]
+    X = X.ravel()
+    p = s.p()
+    frac = ch.contact_status(res, 0)(X, 2 * np.pi * 20.0, p)
+    r_t, f_t = res.contact_time_series(X, p, 0)
+    S = statuses(ch.get_law(law), r_t, f_t, list(s.contact_law_values(p, 0)), res.layout.theta)
+    np.testing.assert_array_equal(frac, [np.mean(S == k) for k in range(3)])
+    c = -5.0 / (1e6 * np.hypot(ya, yb))
+    assert abs(frac[2] - (1 - np.arccos(c) / np.pi)) <= 1 / res.layout.nt
+    assert frac[0] > 0 and frac[1] > 0
+
+
+@pytest.mark.parametrize("eps", [None, 1e-2])
+@pytest.mark.parametrize("law", ["friction2d", "friction3d"])
+def test_residual_at_rest_has_finite_derivatives(law, eps):
+    """X = 0 and no load (P = 0, n0 = 0): every increment, trial force and normal force is 0,
+    the ties of every switch (the 3D norm at t = 0): the Jacobian is finite and the forces 0
+    (the smoothed law: its softplus of width tiny, as n_ref = n0 + kn g0 = 0)."""
+    s = pressed_oscillator(law, kn=1e6, n0=0.0, P=0.0)
+    res = ch.HBMResidual(s, nh=2, nt=16, eps=eps)
+    X, w, p = np.zeros(res.nx), 2 * np.pi * 20.0, s.p()
+    R, J, Jw = res.evaluate(X, w, p)
+    assert np.all(np.isfinite(dense(J))) and np.all(np.isfinite(Jw))
+    _, f_t = res.contact_time_series(X, p, 0)
+    assert np.all(np.abs(f_t) <= (0.0 if eps is None else 1e-29))
+
+
+def test_a_residual_marches_the_periods_its_laws_need():
+    """friction3d needs 4 periods (its start fades geometrically), the Jenkins law 2: a
+    residual takes the largest of its laws' unless told."""
+    assert ch.get_law("jenkins").periods == 2 and cl.Friction3D.periods == 4
+    M = np.eye(3)
+    b3 = np.eye(3)
+    s3 = ch.MechanicalSystem(M=M, C=0.1 * M, K=1e4 * M, contacts=[ch.Contact(
+        b=b3, law="friction3d", law_params=dict(kt=1e4, mu=0.3, kn=1e4, n0=1.0, a0=0.0,
+                                                phase=0.0, g0=0.0))],
+        forcing=[ch.Forcing(1, np.array([1.0, 0.0, 0.0]))])
+    assert ch.HBMResidual(s3, nh=2, nt=16).periods == 4
+    assert ch.HBMResidual(s3, nh=2, nt=16, periods=3).periods == 3
+    s1 = ch.MechanicalSystem(M=M[:1, :1], C=M[:1, :1], K=M[:1, :1],
+                             contacts=[ch.Contact(b=np.ones(1), kx=1.0, mu=0.3, n0=1.0)])
+    assert ch.HBMResidual(s1, nh=2, nt=16).periods == 2
