@@ -921,7 +921,8 @@ def _status_samples(system, p, R, Z, coords, soff):
 
 def _seed_states(system, Xr, harmonics, p, ns):
     """Each contact's law state at theta = 0 from its law marched over the period of the
-    coefficients Xr (rows per DOF) sampled at ``ns`` points, stacked in contact order."""
+    coefficients Xr (rows per DOF) sampled at ``ns`` points (``law.periods`` periods, the
+    march the law needs), stacked in contact order."""
     th = 2 * np.pi * np.arange(ns) / ns
     RC = basis(harmonics, th) @ np.asarray(system.contact_matrix() @ Xr).T     # (ns, ncoords)
     coords = _contact_coords(system)
@@ -933,9 +934,10 @@ def _seed_states(system, Xr, harmonics, p, ns):
         w = sample_loads(law, q, th)
         r_i = RC[:, coords[i]]
         if d == 1 and s == 1:
-            out.append(reference_march(law, r_i[:, 0], q, w)[:1])
+            out.append(reference_march(law, r_i[:, 0], q, w, periods=law.periods)[:1])
         else:
-            z = reference_march(law, r_i if d > 1 else r_i[:, 0], q, w, states=True)
+            z = reference_march(law, r_i if d > 1 else r_i[:, 0], q, w, periods=law.periods,
+                                states=True)
             out.append(np.asarray(z, dtype=float)[0].reshape(s))
     return np.concatenate(out) if out else np.zeros(0)
 
