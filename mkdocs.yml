@@ -65,7 +65,7 @@ nav:
   - Getting started: getting-started.md
   - The model and its equations: model.md
   - 'Design notes: measured CasADi choices': design-notes.md
-  - 'Contact laws: adding one': contact-laws.md
+  - 'Contact laws: the built-in ones, adding one': contact-laws.md
   - Tutorials:
       - Reproduce the paper: tutorials/reproduce.md
       - Your own system with a friction contact: tutorials/own-system.md

@@ -31,6 +31,8 @@ MODULE_ORDER = (
     ("system", "The structure: matrices, contacts, excitation"),
     ("harmonics", "Harmonic layout and the linear operator"),
     ("laws", "Contact laws: one class each, and what is generated from it"),
+    ("contact_laws", "2D and 3D friction contacts (normal motion, separation)"),
+    ("microslip", "The unilateral gap spring and the Iwan micro-slip element"),
     ("friction", "The friction law (AFT)"),
     ("residual", "The HBM residual"),
     ("protocol", "The residual contract every solver uses"),
