@@ -125,7 +125,7 @@ class BladedDisk:
                              f"{list(CONTACTS)}")
         check_real("kn", self.kn, lo=0)
         check_real("contact_angle", self.contact_angle, lo=0, hi=math.pi / 2, hi_open=True,
-                   hint=" (rad: the contact plane's inclination)")
+                   hint="rad: the contact plane's inclination")
 
     @classmethod
     def mistuned(cls, level: float = 0.02, seed: int = 0, mass_level: float = 0.0,

@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import io
+import math
 import os
 import signal
 import sys
@@ -271,7 +272,7 @@ def _nh_arg(text):
 def _cmd_frf(args):
     _check_frf_args(args)
     t0 = time.perf_counter()
-    disk = BladedDisk(n0=args.n0, a0=args.a0, e0=args.e0)
+    disk = BladedDisk(n0=args.n0, a0=args.a0, e0=args.e0, **_contact_kw(args))
     opts = ContinuationOptions(progress=False if (args.quiet or args.json) else None,
                                max_points=args.max_points,
                                condense=_SWITCH[args.condense])
@@ -368,9 +369,11 @@ def _cmd_optimize_load(args):
     from .optimize import optimal_load
     _check_load_args(args)
     check_contact_param("a0", args.a0, "--a0")
+    kw = _contact_kw(args)
     t0 = time.perf_counter()
     r = optimal_load(nmin=args.nmin, nmax=args.nmax, a0=args.a0, nh=args.nh, nt=args.nt,
-                     eps=args.eps, progress=_stage(args), harmonics=args.harmonics)
+                     eps=args.eps, progress=_stage(args), harmonics=args.harmonics,
+                     disk=BladedDisk(**kw) if kw else None)
     out = {"n0_opt": r.n0_opt, "peak_amp_m": r.peak_amp_m, "peak_freq_hz": r.peak_freq_hz,
            "verified_peak_amp_m": r.verified_peak_amp_m,
            "verified_peak_freq_hz": r.verified_peak_freq_hz,
@@ -395,10 +398,12 @@ def _cmd_robust_load(args):
     from .optimize import _check_scenarios, robust_load, scenario_text
     _check_load_args(args)
     _check_scenarios(args.a0_max, args.n_a0, args.delta, args.nmin, names=_LOAD_FLAGS)
+    kw = _contact_kw(args)
     t0 = time.perf_counter()
     r = robust_load(nmin=args.nmin, nmax=args.nmax, a0_max=args.a0_max, n_a0=args.n_a0,
                     delta=args.delta, nh=args.nh, nt=args.nt, eps=args.eps,
-                    progress=_stage(args), harmonics=args.harmonics)
+                    progress=_stage(args), harmonics=args.harmonics,
+                    disk=BladedDisk(**kw) if kw else None)
     out = {"n0_robust": r.n0_robust, "worst_peak_amp_m": r.worst_peak_amp_m,
            "verified_worst_peak_amp_m": r.verified_worst_peak_amp_m,
            "verified_worst_scenario": r.verified_worst_scenario,
@@ -572,6 +577,38 @@ def _add_study_parser(sub):
     st.set_defaults(func=_cmd_study)
 
 
+def _add_contact(parser):
+    """--contact / --kn / --contact-angle: the root joint as the paper's Jenkins contact or as
+    a 2D contact with normal motion (BladedDisk's contact, kn, contact_angle)."""
+    from .bladed_disk import CONTACTS
+    parser.add_argument("--contact", choices=CONTACTS, default="jenkins",
+                        help="the root-joint contact: jenkins (the paper's, prescribed normal "
+                             "load) or friction2d (the contact plane inclined by "
+                             "--contact-angle to the joint's motion, normal force "
+                             "max(N0 + A0 cos + kn v, 0): separation)")
+    parser.add_argument("--kn", type=float, default=None,
+                        help="normal contact stiffness of --contact friction2d, N/m, >= 0 "
+                             "(default 0: the prescribed normal load)")
+    parser.add_argument("--contact-angle", type=float, default=None, metavar="DEG",
+                        help="inclination of the friction2d contact plane, degrees, in [0, 90) "
+                             "(default 0: the paper's model)")
+
+
+def _contact_kw(args) -> dict:
+    """BladedDisk's contact fields from --contact / --kn / --contact-angle (errors name the
+    flag)."""
+    if args.contact == "jenkins":
+        for flag, v in (("--kn", args.kn), ("--contact-angle", args.contact_angle)):
+            if v is not None:
+                raise UserError(f"{flag} needs --contact friction2d (the Jenkins contact has "
+                                "no normal motion)")
+        return {}
+    kn = check_real("--kn", 0.0 if args.kn is None else args.kn, lo=0)
+    deg = check_real("--contact-angle", 0.0 if args.contact_angle is None
+                     else args.contact_angle, lo=0, hi=90, hi_open=True, hint="degrees")
+    return {"contact": args.contact, "kn": kn, "contact_angle": math.radians(deg)}
+
+
 def _add_load_bounds(parser):
     """--nmin/--nmax of the load optimisations."""
     parser.add_argument("--nmin", type=float, default=600.0, help="lower bound of N0, N, > 0")
@@ -679,6 +716,7 @@ def build_parser() -> argparse.ArgumentParser:
                    choices=("auto", "on", "off"), help=_SWITCH_HELP["compile"])
     f.add_argument("--condense", choices=("auto", "on", "off"), default="auto",
                    help=_SWITCH_HELP["condense"])
+    _add_contact(f)
     _add_json(f)
     f.add_argument("--quiet", action="store_true", help="no progress line")
     f.add_argument("--no-unit-check", dest="unit_check", action="store_false",
@@ -695,6 +733,7 @@ def build_parser() -> argparse.ArgumentParser:
     o.add_argument("--a0", type=float, default=0.0,
                    help="normal-load fluctuation amplitude A0, N, >= 0")
     _add_nlp_settings(o)
+    _add_contact(o)
     _add_json(o)
     o.set_defaults(func=_cmd_optimize_load)
 
@@ -714,6 +753,7 @@ def build_parser() -> argparse.ArgumentParser:
                     help="N0 tolerance of the clamp: scenarios at N0 - delta, N0, N0 + delta, "
                          "N, in [0, --nmin)")
     _add_nlp_settings(rb)
+    _add_contact(rb)
     _add_json(rb)
     rb.set_defaults(func=_cmd_robust_load)
 

@@ -58,3 +58,18 @@ def test_cli_bad_output_path_fails_before_tracing(tmp_path):
                         str(tmp_path / "f" / "x.csv")], capture_output=True, text=True,
                        timeout=60)
     assert p.returncode == 2 and "Traceback" not in p.stderr and "--csv" in p.stderr
+
+
+def test_cli_frf_with_a_2d_contact(capsys):
+    """--contact friction2d at angle 0 is the paper's response; inclined with a stiff normal
+    contact the peak rises (the normal force follows the motion)."""
+    from casadi_hbm.cli import main
+    out = {}
+    for name, extra in (("paper", []), ("flat", ["--contact", "friction2d", "--kn", "1e8"]),
+                        ("inclined", ["--contact", "friction2d", "--kn", "1e8",
+                                      "--contact-angle", "20"])):
+        rc = main(["frf", "--nh", "3", "--nt", "60", "--json", "--no-estimate", *extra])
+        assert rc == 0
+        out[name] = json.loads(capsys.readouterr().out)
+    assert abs(out["flat"]["peak_amp_m"] / out["paper"]["peak_amp_m"] - 1) < 1e-9
+    assert out["inclined"]["peak_amp_m"] > 1.05 * out["paper"]["peak_amp_m"]

@@ -69,6 +69,10 @@ def _error(tmp_path, *args):
     (["robust-load", "--a0-max", "-1"], ["--a0-max = -1"]),
     (["verify", "--nh", "0"], ["--nh = 0"]),
     (["modes", "--sectors", "2"], ["--sectors = 2"]),
+    (["frf", "--kn", "1e8"], ["--kn needs --contact friction2d"]),
+    (["frf", "--contact", "friction2d", "--kn", "-3"], ["--kn = -3", "[0, inf)"]),
+    (["optimize-load", "--contact", "friction2d", "--contact-angle", "90"],
+     ["--contact-angle = 90", "[0, 90)", "degrees"]),
 ])
 def test_errors_name_the_flag(tmp_path, args, words):
     err = _error(tmp_path, *args)
