@@ -3,6 +3,8 @@ from ._threads import blas_threads, set_blas_threads
 from .harmonics import HarmonicLayout, parse_harmonics
 from .system import Contact, CubicSpring, Forcing, MechanicalSystem
 from .laws import ContactLaw, Jenkins, get_law, register_law
+from .microslip import (Iwan4, Unilateral, iwan4_backbone, iwan4_dissipation,
+                        iwan4_distribution, iwan4_law, iwan4_sliders)
 from .friction import jenkins_aft, jenkins_time
 from .protocol import Residual
 from .residual import HBMResidual
@@ -29,6 +31,8 @@ from .optimize import (OptimalLoadResult, PeakSensitivity, RobustLoadResult, opt
 
 __all__ = ["HarmonicLayout", "parse_harmonics", "Contact", "CubicSpring", "Forcing", "MechanicalSystem",
            "ContactLaw", "Jenkins", "register_law", "get_law", "jenkins_aft", "jenkins_time",
+           "Unilateral", "Iwan4", "iwan4_law", "iwan4_sliders", "iwan4_distribution",
+           "iwan4_backbone", "iwan4_dissipation",
            "Residual", "HBMResidual", "CondensedResidual", "condense", "solve_at", "Branch",
            "Peak", "Record", "Measure", "measure", "max_amplitude",
            "harmonic_amplitudes", "hysteresis", "ContinuationOptions", "IterationStepRule",

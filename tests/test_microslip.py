@@ -1,0 +1,352 @@
+"""The unilateral gap spring and the discretised 4-parameter Iwan element (microslip.py) against
+independent truths: the piecewise-linear oscillator's time integration (scipy), Segalman's
+density integrated by quadrature, the closed forms of the backbone and of the dissipation per
+cycle, M independent Jenkins sliders, and central finite differences."""
+from functools import lru_cache
+
+import casadi as ca
+import numpy as np
+import pytest
+import scipy.sparse as sp
+from scipy import integrate
+from scipy.integrate import solve_ivp
+
+import casadi_hbm as ch
+from casadi_hbm.friction import jenkins_time
+from casadi_hbm.microslip import IWAN4_M
+
+# -- helpers ---------------------------------------------------------------------------------------
+
+
+@lru_cache(maxsize=None)
+def _step_acc(law, n):
+    """The law's step and status on SX symbols, accumulated over n samples (mapaccum)."""
+    z = ca.SX.sym("z", law.nstate)
+    r, dr, w = ca.SX.sym("r"), ca.SX.sym("dr"), ca.SX.sym("w")
+    qv = ca.SX.sym("q", len(law.params))
+    q = dict(zip(law.params, ca.vertsplit(qv)))
+    z1 = law.step(z if law.nstate > 1 else z[0], r, dr, w, q)
+    st = law.status(z if law.nstate > 1 else z[0], r, dr, w, q)
+    f = ca.Function("step", [z, r, dr, w, qv], [ca.vertcat(z1), ca.SX(st)])
+    return f.mapaccum(f"acc{n}", n)
+
+
+def march(law, u, q, z0=None, prev=0.0):
+    """States (n, s) and statuses (n,) of ``law`` under the displacement samples u, from the
+    state z0 (default 0) with the previous displacement ``prev``."""
+    u = np.asarray(u, dtype=float)
+    n = u.size
+    z0 = np.zeros(law.nstate) if z0 is None else z0
+    Z, S = _step_acc(law, n)(z0, u[None], np.diff(u, prepend=prev)[None], np.zeros((1, n)),
+                             np.repeat(np.asarray(q, dtype=float)[:, None], n, axis=1))
+    return np.asarray(Z).T, np.asarray(S).ravel()
+
+
+def loop(law, q, a, ns=2048):
+    """The steady loop under u = a cos(theta): (u, f, status) over one period (two periods
+    marched from the unloaded element at the mean) and the dissipated energy, the loop's area
+    (trapezoid, closed)."""
+    u = a * np.cos(2 * np.pi * np.arange(ns) / ns)
+    Z, S = march(law, np.r_[u, u, u[:1]], q)
+    f, st = Z[ns:, 0], S[ns:]
+    uu = np.r_[u, u[:1]]
+    return uu, f, st, float(np.sum(0.5 * (f[1:] + f[:-1]) * np.diff(uu)))
+
+
+def quad(f, a, b):
+    """scipy's adaptive quadrature to a relative 1e-12 (no absolute floor: the integrals are
+    small numbers in SI units)."""
+    return integrate.quad(f, a, b, epsabs=0, epsrel=1e-12, limit=200)
+
+
+def dense(J):
+    return J.toarray() if sp.issparse(J) else np.asarray(J)
+
+
+def fd_jacobian(res, X, w, p, h):
+    return np.column_stack([(res.evaluate(X + h * e, w, p)[0] - res.evaluate(X - h * e, w, p)[0])
+                            / (2 * h) for e in np.eye(res.nx)])
+
+
+# -- the unilateral gap spring -------------------------------------------------------------------
+Mo, Co, Ko, KN, GAP, FO = 1.0, 10.0, 1e4, 3e4, 1e-4, 1.0
+"""m x'' + c x' + k x + kn max(x - gap, 0) = F cos(w t): 15.9 Hz open, 31.8 Hz closed, 5 %."""
+
+
+def unilateral_oscillator(gap=GAP, kn=KN):
+    return ch.MechanicalSystem(
+        M=[[Mo]], C=[[Co]], K=[[Ko]],
+        contacts=[ch.Contact(b=np.array([1.0]), law="unilateral",
+                             law_params={"kn": kn, "gap": "gap"})],
+        forcing=[ch.Forcing(1, np.array([1.0]), scale="F")], params={"gap": gap, "F": FO})
+
+
+def time_integration(f_hz, periods=80, ns=2048):
+    """The oscillator integrated from rest by scipy (DOP853, rtol 1e-11, no events): x over the
+    last period on ns samples, and its change from the period before (relative)."""
+    w = 2 * np.pi * f_hz
+    T = 2 * np.pi / w
+
+    def rhs(t, y):
+        return [y[1], (FO * np.cos(w * t) - Co * y[1] - Ko * y[0] - KN * max(y[0] - GAP, 0.0))
+                / Mo]
+
+    t = (periods - 2) * T + np.arange(2 * ns) * T / ns
+    s = solve_ivp(rhs, (0, t[-1]), [0.0, 0.0], method="DOP853", rtol=1e-11, atol=1e-14,
+                  t_eval=t)
+    assert s.success
+    x = s.y[0]
+    return x[ns:], np.abs(x[ns:] - x[:ns]).max() / np.abs(x[ns:]).max()
+
+
+def test_unilateral_is_registered_and_checks_its_parameters():
+    law = ch.get_law("unilateral")
+    assert isinstance(law, ch.Unilateral) and law.params == ("kn", "gap")
+    with pytest.raises(ValueError, match=r"kn = -1 is out of range; allowed \[0, inf\)"):
+        unilateral_oscillator(kn=-1.0)
+    unilateral_oscillator(gap=-1e-4)                 # an interference is allowed
+
+
+def test_unilateral_force_and_status_samples_are_the_law():
+    law = ch.Unilateral()
+    r = np.linspace(-3e-4, 4e-4, 701)
+    Z, S = march(law, r, (KN, GAP))
+    np.testing.assert_array_equal(Z[:, 0], np.maximum(KN * (r - GAP), 0.0))
+    np.testing.assert_array_equal(S, np.where(r > GAP, 0.0, 2.0))
+    # the smoothed law: above the exact one by at most w log 2 (w = eps kn gap), -> exact
+    for eps in (1e-1, 1e-2, 1e-3):
+        Zs, _ = march(ch.Unilateral(eps), r, (KN, GAP))
+        d = Zs[:, 0] - Z[:, 0]
+        assert d.min() >= 0 and d.max() <= eps * KN * GAP * np.log(2) * (1 + 1e-12)
+        assert d.max() >= 0.99 * eps * KN * GAP * np.log(2)      # the bound is reached at r = gap
+    # C^2: the smoothed stiffness df/dr is continuous (the exact one jumps from 0 to kn)
+    rs = ca.SX.sym("r")
+    k = ca.Function("k", [rs], [ca.jacobian(ch.Unilateral(1e-2).step(0, rs, 0, 0,
+                                                                    {"kn": KN, "gap": GAP}), rs)])
+    rf = GAP + 1e-2 * GAP * np.linspace(-40, 40, 2001)  # +-40 widths, 40 samples per width
+    kr = np.asarray(k(ca.DM(rf).T)).ravel()
+    assert np.all(np.diff(kr) >= 0) and kr[0] < 1e-12 * KN and kr[-1] > (1 - 1e-12) * KN
+    assert np.abs(np.diff(kr)).max() < 0.01 * KN
+
+
+@pytest.mark.parametrize("f_hz", [12.0, 18.0])
+def test_unilateral_oscillator_hbm_matches_time_integration(f_hz):
+    """The piecewise-linear oscillator: the HBM response at Nh = 9 (Nt = 128) against the time
+    integration from rest, within 0.5 % (max and min displacement, first-harmonic amplitude,
+    largest contact force); Nh = 3 is visibly worse (the harmonics converge)."""
+    x_ref, change = time_integration(f_hz)
+    assert change < 1e-7                             # steady
+    ref = np.array([x_ref.max(), -x_ref.min(), 2 * np.abs(np.fft.rfft(x_ref)[1]) / x_ref.size,
+                    KN * (x_ref.max() - GAP)])
+    assert x_ref.max() > 1.5 * GAP                   # the gap closes for part of the period
+    sysm = unilateral_oscillator()
+    p = sysm.p()
+    errs = {}
+    for nh in (3, 9):
+        res = ch.HBMResidual(sysm, nh=nh, nt=128)
+        sol = ch.solve_at(res, 2 * np.pi * f_hz, p)
+        assert sol.success
+        X = sol.x
+        th = 2 * np.pi * np.arange(4096) / 4096
+        x = X[0] + sum(X[2 * h - 1] * np.cos(h * th) + X[2 * h] * np.sin(h * th)
+                       for h in range(1, nh + 1))
+        r_t, f_t = res.contact_time_series(X, p, 0)
+        np.testing.assert_array_equal(f_t, np.maximum(KN * (r_t - GAP), 0.0))
+        got = np.array([x.max(), -x.min(), np.hypot(X[1], X[2]), KN * (x.max() - GAP)])
+        errs[nh] = np.abs(got / ref - 1).max()
+    assert errs[9] < 5e-3
+    assert errs[3] > 2 * errs[9]
+
+
+def test_unilateral_always_closed_is_the_linear_spring():
+    """gap < every displacement: the stiffened linear oscillator k + kn, with the mean offset
+    kn gap / (k + kn) (complex receptance, independent of the march)."""
+    gap = -1e-3
+    sysm = unilateral_oscillator(gap=gap)
+    res = ch.HBMResidual(sysm, nh=3, nt=32)
+    w = 2 * np.pi * 20.0
+    sol = ch.solve_at(res, w, sysm.p())
+    X = sol.x
+    assert X[0] == pytest.approx(KN * gap / (Ko + KN), rel=1e-12)
+    x1 = FO / (Ko + KN - Mo * w ** 2 + 1j * w * Co)
+    np.testing.assert_allclose([X[1], X[2]], [x1.real, -x1.imag], rtol=1e-10)
+    np.testing.assert_allclose(X[3:], 0, atol=1e-12 * abs(x1))
+
+
+@pytest.mark.parametrize("case, gap, eps", [("closed", -1e-3, None), ("open", 1e-2, None),
+                                             ("mixed", GAP, None), ("mixed smoothed", GAP, 1e-2)])
+def test_unilateral_residual_jacobian_matches_finite_differences(case, gap, eps):
+    sysm = unilateral_oscillator(gap=gap)
+    res = ch.HBMResidual(sysm, nh=4, nt=64, eps=eps)
+    p = sysm.p()
+    X = np.zeros(res.nx)
+    X[0], X[1], X[2], X[3] = 5e-5, 2.3e-4, -1.1e-4, 3e-5
+    w = 2 * np.pi * 17.0
+    R, J, _ = res.evaluate(X, w, p)
+    J = dense(J)
+    Jfd = fd_jacobian(res, X, w, p, 1e-9)
+    assert np.abs(J - Jfd).max() <= 1e-6 * np.abs(Jfd).max()
+    r_t, f_t = res.contact_time_series(X, p, 0)
+    frac = np.mean(r_t > gap)
+    assert {"closed": frac == 1, "open": frac == 0}.get(case, 0 < frac < 1)
+
+
+# -- the 4-parameter Iwan element ----------------------------------------------------------------
+Q1 = (50.0, 2e6, -0.5, 0.2)
+"""F_S = 50 N, K_T = 2e6 N/m, chi = -0.5, beta = 0.2."""
+Q2 = (50.0, 2e6, -0.2, 1.0)
+
+
+def _density(q):
+    """Segalman's density as (R, chi, phi_max, S), computed from its definitions."""
+    fs, kt, chi, beta = q
+    # K_T = R pm^(chi+1)/(chi+1) (1 + beta), F_S = R pm^(chi+2) (1/(chi+2) + beta/(chi+1))
+    pm = fs / kt * (1 + beta) / (1 / (chi + 2) + beta / (chi + 1)) / (chi + 1)
+    R = kt * (chi + 1) / ((1 + beta) * pm ** (chi + 1))
+    S = beta * R * pm ** (chi + 1) / (chi + 1)
+    return R, chi, pm, S
+
+
+@pytest.mark.parametrize("q", [Q1, Q2])
+def test_iwan4_closed_forms_are_the_density_integrated(q):
+    """The distribution's K_T and F_S, the backbone and the dissipation of the closed forms
+    against Segalman's density integrated numerically (scipy.quad)."""
+    R, chi, pm, S = _density(q)
+    pm2, kc, S2 = ch.iwan4_distribution(*q)
+    assert pm2 == pytest.approx(pm, rel=1e-13) and S2 == pytest.approx(S, rel=1e-12)
+    rho = lambda x: R * x ** chi                                          # noqa: E731
+    assert quad(rho, 0, pm)[0] + S == pytest.approx(q[1], rel=1e-10)      # K_T
+    assert quad(lambda x: x * rho(x), 0, pm)[0] + S * pm == pytest.approx(q[0], rel=1e-10)
+    for x in (1e-3 * pm, 0.1 * pm, 0.7 * pm, pm, 1.5 * pm):
+        # backbone: the stuck elements (phi > u) carry u, the slipped ones their phi
+        back = (quad(lambda s: s * rho(s), 0, min(x, pm))[0] + x * quad(rho, min(x, pm), pm)[0]
+                + S * min(x, pm))
+        assert ch.iwan4_backbone(*q, x) == pytest.approx(back, rel=1e-9)
+        assert ch.iwan4_backbone(*q, -x) == pytest.approx(-back, rel=1e-9)
+        diss = 4 * quad(lambda s: s * (x - s) * rho(s), 0, min(x, pm))[0] + (
+            4 * S * pm * (x - pm) if x > pm else 0.0)
+        assert ch.iwan4_dissipation(*q, x) == pytest.approx(diss, rel=1e-9)
+
+
+@pytest.mark.parametrize("M", [2, 7, 32, 200])
+def test_iwan4_sliders_are_the_density_discretised(M):
+    """Equal-stiffness sliders: sum k = K_T and sum phi = F_S exactly; each slider's stiffness
+    and slip force are its interval's integrals of rho and phi rho (scipy.quad)."""
+    q = Q1
+    k, phi = ch.iwan4_sliders(*q, M)
+    assert k.shape == phi.shape == (M,)
+    assert k.sum() == pytest.approx(q[1], rel=1e-13) and phi.sum() == pytest.approx(q[0],
+                                                                                   rel=1e-13)
+    R, chi, pm, S = _density(q)
+    edges = pm * (np.arange(M) / (M - 1)) ** (1 / (chi + 1))
+    for j in range(M - 1):
+        a, b = edges[j], edges[j + 1]
+        assert k[j] == pytest.approx(quad(lambda x: R * x ** chi, a, b)[0], rel=1e-9)
+        assert phi[j] == pytest.approx(quad(lambda x: R * x ** (chi + 1), a, b)[0], rel=1e-9)
+    assert (k[-1], phi[-1]) == pytest.approx((S, S * pm), rel=1e-12)
+    assert np.all(np.diff(phi / k) > 0)                  # slip displacements in order
+
+
+def test_iwan4_law_factory_and_errors():
+    assert ch.iwan4_law(IWAN4_M) is ch.Iwan4 and ch.get_law("iwan4").M == IWAN4_M
+    L = ch.iwan4_law(5)
+    assert L is ch.iwan4_law(5) and L.name == "iwan4_m5" and L.nstate == 6 and L.M == 5
+    assert isinstance(ch.get_law("iwan4_m5", 1e-2), ch.Iwan4)
+    for bad, msg in ((1, r"M = 1 is out of range; allowed \[2, 2000\]"),
+                     (2.5, "M must be an integer")):
+        with pytest.raises(ValueError, match=msg):
+            ch.iwan4_law(bad)
+    sysm = lambda chi: ch.MechanicalSystem(                               # noqa: E731
+        M=[[1.0]], C=[[1.0]], K=[[1e6]],
+        contacts=[ch.Contact(b=np.array([1.0]), law="iwan4",
+                             law_params={"fs": 50.0, "kt": 2e6, "chi": chi, "beta": 0.2})])
+    sysm(0.0)
+    with pytest.raises(ValueError, match=r"chi = -1 is out of range; allowed \(-1, 0\]"):
+        sysm(-1.0)
+    with pytest.raises(ValueError, match=r"chi = 0.1 is out of range"):
+        sysm(0.1)
+
+
+def test_iwan4_march_is_independent_jenkins_sliders():
+    """The Iwan step under a random periodic motion = M Jenkins sliders marched one by one by
+    the package's Jenkins reference (kx = k_i, mu N = phi_i); the state's first entry is their
+    sum; status 1 exactly when some slider's force is at its limit."""
+    M = 9
+    law = ch.iwan4_law(M)()
+    q = Q1
+    k, phi = ch.iwan4_sliders(*q, M)
+    pm = ch.iwan4_distribution(*q)[0]
+    ns = 256
+    th = 2 * np.pi * np.arange(ns) / ns
+    rng = np.random.default_rng(4)
+    u = 0.2 * pm + 0.6 * pm * np.cos(th) + sum(0.1 * pm * rng.standard_normal() * np.cos(h * th + h)
+                                               for h in (2, 3, 5))
+    Z, S = march(law, np.r_[u, u, u[:1]], q, prev=u.mean())
+    Z, S = Z[ns + 1:], S[ns + 1:]                        # the last period: samples 1..ns-1, 0
+    for i in range(M):
+        ref = jenkins_time(u, k[i], 1.0, phi[i], r_mean=u.mean())
+        np.testing.assert_allclose(Z[:, 1 + i], np.r_[ref[1:], ref[:1]], rtol=0,
+                                   atol=1e-12 * phi.max())
+    np.testing.assert_allclose(Z[:, 0], Z[:, 1:].sum(axis=1), rtol=0, atol=1e-13 * q[0])
+    at_limit = (np.abs(Z[:, 1:]) >= phi * (1 - 1e-12)).any(axis=1)
+    np.testing.assert_array_equal(S, at_limit.astype(float))
+    assert 0 < S.mean() < 1
+
+
+def test_iwan4_backbone_converges_in_M():
+    """The initial loading curve (a monotonic march from the unloaded element, u from
+    1e-6 phi_max to 1.2 phi_max) against the closed form: the error relative to F_S falls as
+    1/M^2 (at least 12x each time M is multiplied by 4), the relative error (largest at the
+    first slider's slip displacement) as 1/M (at least 3.5x); beyond phi_max the force is
+    F_S; the status is 0 until the first slider slips, then 1."""
+    q = Q1
+    pm = ch.iwan4_distribution(*q)[0]
+    u = np.r_[np.geomspace(1e-6, 1e-2, 100), np.linspace(0.01, 1.2, 600)[1:]] * pm
+    exact = ch.iwan4_backbone(*q, u)
+    err, rel = {}, {}
+    for M in (8, 32, 128):
+        Z, S = march(ch.iwan4_law(M)(), u, q)
+        err[M] = np.abs(Z[:, 0] - exact).max() / q[0]
+        rel[M] = np.abs(Z[:, 0] / exact - 1).max()
+        np.testing.assert_allclose(Z[u > pm, 0], q[0], rtol=1e-13)
+        k, phi = ch.iwan4_sliders(*q, M)
+        d1 = phi[0] / k[0]                                # the first slip displacement
+        assert np.all(S[u < d1 * (1 - 1e-9)] == 0) and np.all(S[u > d1 * (1 + 1e-9)] == 1)
+    assert err[32] < err[8] / 12 and err[128] < err[32] / 12 and err[128] < 5e-5
+    assert rel[32] < rel[8] / 3.5 and rel[128] < rel[32] / 3.5 and rel[128] < 3e-3
+
+
+@pytest.mark.parametrize("q", [Q1, Q2])
+def test_iwan4_dissipation_converges_in_M_and_follows_the_power_law(q):
+    """Energy per cycle of the steady loop under u = a cos(wt) (the loop's area) against the
+    closed forms: micro-slip (a < phi_max) and macro-slip; the worst relative error over
+    a in [0.1, 1.5] phi_max falls as M grows; at M = 128 the micro-slip dissipation's log-log
+    slope is chi + 3 and the macro-slip loop's force saturates at F_S."""
+    fs, kt, chi, beta = q
+    pm = ch.iwan4_distribution(*q)[0]
+    amps = pm * np.array([0.1, 0.3, 0.6, 0.9, 1.5])
+    err = {}
+    for M in (8, 32, 128):
+        law = ch.iwan4_law(M)()
+        D = np.array([loop(law, q, a)[3] for a in amps])
+        err[M] = np.abs(D / ch.iwan4_dissipation(*q, amps) - 1).max()
+    assert err[32] < err[8] / 4 and err[128] < err[32] / 4 and err[128] < 2e-3
+    law = ch.iwan4_law(128)()
+    a1, a2 = 0.05 * pm, 0.5 * pm
+    slope = np.log(loop(law, q, a2)[3] / loop(law, q, a1)[3]) / np.log(a2 / a1)
+    assert slope == pytest.approx(chi + 3, rel=2e-3)
+    u, f, st, D = loop(law, q, 2 * pm)
+    assert np.abs(f).max() == pytest.approx(fs, rel=1e-12)
+    assert st.mean() > 0.5                               # mostly slipping
+
+
+def test_iwan4_smoothed_tends_to_the_exact_law():
+    law = ch.iwan4_law(16)
+    q = Q1
+    pm = ch.iwan4_distribution(*q)[0]
+    _, f, _, D = loop(law(), q, 0.8 * pm, ns=512)
+    dev = []
+    for eps in (1e-2, 1e-3, 1e-4):
+        _, fs_, _, Ds = loop(law(eps), q, 0.8 * pm, ns=512)
+        dev.append(np.abs(fs_ - f).max() / q[0])
+    assert dev[0] < 2e-2 and dev[1] < dev[0] / 5 and dev[2] < dev[1] / 5
