@@ -1,7 +1,7 @@
 """casadi_hbm: multi-harmonic balance of structures with dry-friction contacts on CasADi."""
 from ._threads import blas_threads, set_blas_threads
 from .harmonics import HarmonicLayout, parse_harmonics
-from .system import Contact, CubicSpring, Forcing, MechanicalSystem
+from .system import Contact, CubicSpring, Forcing, MechanicalSystem, contact_patch
 from .laws import ContactLaw, Jenkins, get_law, register_law
 from .microslip import (Iwan4, Unilateral, iwan4_backbone, iwan4_dissipation,
                         iwan4_distribution, iwan4_law, iwan4_sliders)
@@ -11,8 +11,8 @@ from .residual import HBMResidual
 from .condense import CondensedResidual, condense
 from .solve import solve_at
 from .results import Branch, Peak
-from .records import (Measure, Record, harmonic_amplitudes, hysteresis, max_amplitude,
-                      measure)
+from .records import (Measure, Record, contact_status, harmonic_amplitudes, hysteresis,
+                      max_amplitude, measure)
 from .continuation import (ArcLengthLagrange, ContinuationOptions, FRFProblem,
                            HermitePredictor, IterationStepRule, PseudoArclength,
                            SecantPredictor, TangentPredictor, Tracer, check_frequency_range,
@@ -29,13 +29,13 @@ from .design import DesignResult, RobustDesignResult, optimal_design, robust_des
 from .optimize import (OptimalLoadResult, PeakSensitivity, RobustLoadResult, optimal_load,
                        peak_sensitivity, robust_load)
 
-__all__ = ["HarmonicLayout", "parse_harmonics", "Contact", "CubicSpring", "Forcing", "MechanicalSystem",
+__all__ = ["HarmonicLayout", "parse_harmonics", "Contact", "contact_patch", "CubicSpring", "Forcing", "MechanicalSystem",
            "ContactLaw", "Jenkins", "register_law", "get_law", "jenkins_aft", "jenkins_time",
            "Unilateral", "Iwan4", "iwan4_law", "iwan4_sliders", "iwan4_distribution",
            "iwan4_backbone", "iwan4_dissipation",
            "Residual", "HBMResidual", "CondensedResidual", "condense", "solve_at", "Branch",
            "Peak", "Record", "Measure", "measure", "max_amplitude",
-           "harmonic_amplitudes", "hysteresis", "ContinuationOptions", "IterationStepRule",
+           "harmonic_amplitudes", "hysteresis", "contact_status", "ContinuationOptions", "IterationStepRule",
            "HermitePredictor", "SecantPredictor", "TangentPredictor", "Tracer", "trace_frf", "check_frequency_range",
            "FRFProblem", "PseudoArclength", "ArcLengthLagrange", "refine_peak",
            "natural_frequencies_hz", "BladedDisk",
