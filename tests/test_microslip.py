@@ -12,6 +12,7 @@ from scipy import integrate
 from scipy.integrate import solve_ivp
 
 import casadi_hbm as ch
+from casadi_hbm import laws
 from casadi_hbm.friction import jenkins_time
 from casadi_hbm.microslip import IWAN4_M
 
@@ -20,7 +21,8 @@ from casadi_hbm.microslip import IWAN4_M
 
 @lru_cache(maxsize=None)
 def _step_acc(law, n):
-    """The law's step and status on SX symbols, accumulated over n samples (mapaccum)."""
+    """The law's step and status on SX symbols, accumulated over n samples (mapaccum): a
+    march that is not periodic (the initial loading curve)."""
     z = ca.SX.sym("z", law.nstate)
     r, dr, w = ca.SX.sym("r"), ca.SX.sym("dr"), ca.SX.sym("w")
     qv = ca.SX.sym("q", len(law.params))
@@ -42,15 +44,15 @@ def march(law, u, q, z0=None, prev=0.0):
     return np.asarray(Z).T, np.asarray(S).ravel()
 
 
-def loop(law, q, a, ns=2048):
-    """The steady loop under u = a cos(theta): (u, f, status) over one period (two periods
-    marched from the unloaded element at the mean) and the dissipated energy, the loop's area
-    (trapezoid, closed)."""
+def loop(law, q, a, ns=2048, status=False):
+    """The steady loop under u = a cos(theta) by the package's reference march (two periods
+    from the unloaded element at the mean): (u, f, with ``status`` the status) over one closed period and the
+    dissipated energy, the loop's area (trapezoid)."""
     u = a * np.cos(2 * np.pi * np.arange(ns) / ns)
-    Z, S = march(law, np.r_[u, u, u[:1]], q)
-    f, st = Z[ns:, 0], S[ns:]
-    uu = np.r_[u, u[:1]]
-    return uu, f, st, float(np.sum(0.5 * (f[1:] + f[:-1]) * np.diff(uu)))
+    f = laws.reference_march(law, u, q, np.zeros(ns))
+    st = laws.reference_march(law, u, q, np.zeros(ns), status=True) if status else None
+    uu, ff = np.r_[u, u[:1]], np.r_[f, f[:1]]
+    return uu, ff, st, float(np.sum(0.5 * (ff[1:] + ff[:-1]) * np.diff(uu)))
 
 
 def quad(f, a, b):
@@ -113,6 +115,9 @@ def test_unilateral_force_and_status_samples_are_the_law():
     Z, S = march(law, r, (KN, GAP))
     np.testing.assert_array_equal(Z[:, 0], np.maximum(KN * (r - GAP), 0.0))
     np.testing.assert_array_equal(S, np.where(r > GAP, 0.0, 2.0))
+    w0 = np.zeros(r.size)
+    np.testing.assert_array_equal(laws.reference_march(law, r, (KN, GAP), w0), Z[:, 0])
+    np.testing.assert_array_equal(laws.reference_march(law, r, (KN, GAP), w0, status=True), S)
     # the smoothed law: above the exact one by at most w log 2 (w = eps kn gap), -> exact
     for eps in (1e-1, 1e-2, 1e-3):
         Zs, _ = march(ch.Unilateral(eps), r, (KN, GAP))
@@ -281,12 +286,17 @@ def test_iwan4_march_is_independent_jenkins_sliders():
     rng = np.random.default_rng(4)
     u = 0.2 * pm + 0.6 * pm * np.cos(th) + sum(0.1 * pm * rng.standard_normal() * np.cos(h * th + h)
                                                for h in (2, 3, 5))
-    Z, S = march(law, np.r_[u, u, u[:1]], q, prev=u.mean())
-    Z, S = Z[ns + 1:], S[ns + 1:]                        # the last period: samples 1..ns-1, 0
+    Z = laws.reference_march(law, u, q, np.zeros(ns), states=True)
+    S = laws.reference_march(law, u, q, np.zeros(ns), status=True)
+    assert Z.shape == (ns, M + 1) and S.dtype.kind == "i"
+    np.testing.assert_array_equal(Z[:, 0], laws.reference_march(law, u, q, np.zeros(ns)))
+    # the same by the step on SX symbols, marched here (two periods and one sample)
+    Zo, So = march(law, np.r_[u, u, u[:1]], q, prev=u.mean())
+    np.testing.assert_array_equal(Z, np.r_[Zo[-1:], Zo[ns + 1:-1]])
+    np.testing.assert_array_equal(S, np.r_[So[-1:], So[ns + 1:-1]])
     for i in range(M):
-        ref = jenkins_time(u, k[i], 1.0, phi[i], r_mean=u.mean())
-        np.testing.assert_allclose(Z[:, 1 + i], np.r_[ref[1:], ref[:1]], rtol=0,
-                                   atol=1e-12 * phi.max())
+        ref = jenkins_time(u, k[i], 1.0, phi[i])
+        np.testing.assert_allclose(Z[:, 1 + i], ref, rtol=0, atol=1e-12 * phi.max())
     np.testing.assert_allclose(Z[:, 0], Z[:, 1:].sum(axis=1), rtol=0, atol=1e-13 * q[0])
     at_limit = (np.abs(Z[:, 1:]) >= phi * (1 - 1e-12)).any(axis=1)
     np.testing.assert_array_equal(S, at_limit.astype(float))
@@ -335,7 +345,7 @@ def test_iwan4_dissipation_converges_in_M_and_follows_the_power_law(q):
     a1, a2 = 0.05 * pm, 0.5 * pm
     slope = np.log(loop(law, q, a2)[3] / loop(law, q, a1)[3]) / np.log(a2 / a1)
     assert slope == pytest.approx(chi + 3, rel=2e-3)
-    u, f, st, D = loop(law, q, 2 * pm)
+    u, f, st, D = loop(law, q, 2 * pm, status=True)
     assert np.abs(f).max() == pytest.approx(fs, rel=1e-12)
     assert st.mean() > 0.5                               # mostly slipping
 
@@ -350,3 +360,164 @@ def test_iwan4_smoothed_tends_to_the_exact_law():
         _, fs_, _, Ds = loop(law(eps), q, 0.8 * pm, ns=512)
         dev.append(np.abs(fs_ - f).max() / q[0])
     assert dev[0] < 2e-2 and dev[1] < dev[0] / 5 and dev[2] < dev[1] / 5
+
+
+# -- the Iwan element in the harmonic balance ------------------------------------------------------
+QO = (1.0, 3e4, -0.5, 0.2)
+"""The oscillator's joint: F_S = 1 N, K_T = 3e4 N/m (phi_max = 75 um), chi = -0.5, beta = 0.2."""
+MO = 8
+
+
+def iwan_oscillator(F, eps=None, M=MO):
+    """m x'' + c x' + k x + f_iwan(x) = F cos(w t): 15.9 Hz free, 31.8 Hz stuck, c = 10."""
+    law = ch.iwan4_law(M)
+    return ch.MechanicalSystem(
+        M=[[Mo]], C=[[Co]], K=[[Ko]],
+        contacts=[ch.Contact(b=np.array([1.0]), law=law.name,
+                             law_params=dict(zip(law.params, QO)))],
+        forcing=[ch.Forcing(1, np.array([1.0]), scale="F")], params={"F": F})
+
+
+def iwan_time_integration(F, f_hz, y0, periods, ns=2048):
+    """The Iwan oscillator integrated by scipy (RK45, rtol 1e-8, no events), its slider
+    forces as states: df_i/dt = k_i v, or 0 while the slider slips (|f_i| at phi_i and moving
+    outwards).  x over the last period on ns samples and its change from the period before."""
+    k, phi = ch.iwan4_sliders(*QO, MO)
+    w = 2 * np.pi * f_hz
+    T = 2 * np.pi / w
+
+    def rhs(t, y):
+        x, v, fi = y[0], y[1], y[2:]
+        slip = ((fi >= phi) & (v > 0)) | ((fi <= -phi) & (v < 0))
+        return np.r_[v, (F * np.cos(w * t) - Co * v - Ko * x - fi.sum()) / Mo,
+                     np.where(slip, 0.0, k * v)]
+
+    t = (periods - 2) * T + np.arange(2 * ns) * T / ns
+    s = solve_ivp(rhs, (0, t[-1]), y0, method="RK45", rtol=1e-8, atol=1e-14, t_eval=t)
+    assert s.success
+    x = s.y[0]
+    return x[ns:], np.abs(x[ns:] - x[:ns]).max() / np.abs(x[ns:]).max()
+
+
+def _hbm(F, f_hz, nh, nt=128):
+    res = ch.HBMResidual(iwan_oscillator(F), nh=nh, nt=nt)
+    p = res.system.p()
+    sol = ch.solve_at(res, 2 * np.pi * f_hz, p)
+    assert sol.success
+    X = sol.x
+    th = 2 * np.pi * np.arange(4096) / 4096
+    x = X[0] + sum(X[2 * h - 1] * np.cos(h * th) + X[2 * h] * np.sin(h * th)
+                   for h in range(1, nh + 1))
+    return res, p, X, np.array([x.max(), -x.min(), np.hypot(X[1], X[2])])
+
+
+def _ref_measures(x):
+    return np.array([x.max(), -x.min(), 2 * np.abs(np.fft.rfft(x)[1]) / x.size])
+
+
+@pytest.mark.parametrize("case, a", [("stick", 0.003), ("partial slip", 0.4),
+                                     ("macro slip", 3.0), ("smoothed", 0.4)])
+def test_iwan4_kernel_jacobian_matches_finite_differences(case, a):
+    """dF/dr of the kernel (the march's exact tangent) against central differences of its F,
+    in the stick (all sliders stuck: dF/dr = K_T on the harmonics), partial-slip and
+    macro-slip regimes, and for the smoothed law."""
+    lay = ch.HarmonicLayout(5, 64)
+    law = ch.iwan4_law(MO)(1e-2 if case == "smoothed" else None)
+    pm = ch.iwan4_distribution(*QO)[0]
+    fj = laws.kernel_function(law, lay)
+    rc = np.zeros(lay.ncoef)
+    rc[0], rc[1], rc[2], rc[3], rc[6] = 0.3 * pm, a * pm, -0.2 * a * pm, 0.1 * a * pm, 0.05 * a * pm
+    F, J = (np.asarray(v) for v in fj(rc, QO))
+    h = 1e-7 * pm
+    Jfd = np.column_stack([(np.asarray(fj(rc + h * e, QO)[0]) - np.asarray(fj(rc - h * e, QO)[0]))
+                           .ravel() / (2 * h) for e in np.eye(lay.ncoef)])
+    assert np.abs(J - Jfd).max() <= 1e-6 * np.abs(Jfd).max()
+    # the force harmonics are those of the reference march
+    r_t = lay.idft @ rc
+    f_t = laws.reference_march(law, r_t, QO, np.zeros(lay.nt), r_mean=rc[0])
+    np.testing.assert_allclose(F.ravel(), lay.dft @ f_t, rtol=0, atol=1e-12 * QO[0])
+    st = laws.reference_march(law, r_t, QO, np.zeros(lay.nt), r_mean=rc[0], status=True)
+    if case == "stick":
+        assert np.all(st == 0)
+        np.testing.assert_allclose(J, QO[1] * np.diag(np.r_[0.0, np.ones(lay.ncoef - 1)]),
+                                   rtol=0, atol=1e-9 * QO[1])
+    elif case == "macro slip":
+        assert np.abs(f_t).max() == pytest.approx(QO[0], rel=1e-12)
+    else:
+        assert 0 < st.mean() < 1
+
+
+@pytest.mark.parametrize("eps", [None, 1e-2])
+def test_iwan4_residual_jacobian_matches_finite_differences(eps):
+    res = ch.HBMResidual(iwan_oscillator(1.0), nh=4, nt=64, eps=eps)
+    p = res.system.p()
+    pm = ch.iwan4_distribution(*QO)[0]
+    X = np.zeros(res.nx)
+    X[0], X[1], X[2], X[3], X[6] = 0.1 * pm, 0.6 * pm, -0.3 * pm, 0.05 * pm, 0.02 * pm
+    w = 2 * np.pi * 20.0
+    R, J, _ = res.evaluate(X, w, p)
+    Jfd = fd_jacobian(res, X, w, p, 1e-7 * pm)
+    assert np.abs(dense(J) - Jfd).max() <= 1e-6 * np.abs(Jfd).max()
+    ad = ch.HBMResidual(iwan_oscillator(1.0), nh=4, nt=64, eps=eps, jacobian="ad")
+    Ra, Ja, _ = ad.evaluate(X, w, p)
+    np.testing.assert_allclose(Ra, R, rtol=0, atol=1e-12 * np.abs(R).max())
+    assert np.abs(dense(Ja) - dense(J)).max() <= 1e-12 * np.abs(dense(J)).max()
+
+
+def test_iwan4_oscillator_hbm_is_a_periodic_orbit_of_the_time_integration():
+    """Micro-slip (amplitude ~0.5 phi_max, the stronger sliders never slip): the time
+    integration started on the HBM solution at t = 0 (x, v and the slider forces of the
+    reference march) stays on it: after 12 periods its max, min and first harmonic are those
+    of the HBM at Nh = 9 within 0.5 %.  (In micro-slip the steady state remembers the sliders
+    that never slip: from rest it differs by ~0.7 % here, the locked-in forces of the
+    transient; the HBM's march starts every slider unloaded at the mean.)"""
+    F, f_hz = 0.5, 20.0
+    res, p, X, got = _hbm(F, f_hz, nh=9)
+    pm = ch.iwan4_distribution(*QO)[0]
+    assert got[0] < 0.7 * pm
+    lay = res.layout
+    r_t, f_t = res.contact_time_series(X, p, 0)
+    law = ch.get_law(res.system.contacts[0].law)
+    z = laws.reference_march(law, r_t, QO, np.zeros(lay.nt), r_mean=X[0], states=True)
+    np.testing.assert_allclose(z[:, 0], f_t, rtol=0, atol=1e-14 * QO[0])
+    st = laws.reference_march(law, r_t, QO, np.zeros(lay.nt), r_mean=X[0], status=True)
+    phi = ch.iwan4_sliders(*QO, MO)[1]
+    never = np.abs(z[:, 1:]).max(axis=0) < phi * (1 - 1e-9)      # the sliders that never slip
+    assert 0 < st.mean() < 1 and never[-2:].all() and not never[0]
+    w = 2 * np.pi * f_hz
+    h = np.arange(1, 10)
+    y0 = np.r_[X[0] + X[1:19:2].sum(), w * (h * X[2:19:2]).sum(), z[0, 1:]]
+    x, change = iwan_time_integration(F, f_hz, y0, periods=12)
+    assert change < 1e-5
+    assert np.abs(got / _ref_measures(x) - 1).max() < 5e-3
+
+
+@pytest.mark.slow
+def test_iwan4_oscillator_hbm_matches_time_integration_from_rest():
+    """Macro-slip (every slider slips each cycle, the history is erased): the time integration
+    from rest (40 periods) against the HBM within 0.5 % at Nh = 9, Nh = 1 visibly worse."""
+    F, f_hz = 2.0, 20.0
+    x, change = iwan_time_integration(F, f_hz, np.zeros(2 + MO), periods=40)
+    assert change < 1e-5
+    ref = _ref_measures(x)
+    assert ref[0] > 2 * ch.iwan4_distribution(*QO)[0]
+    err = {nh: np.abs(_hbm(F, f_hz, nh)[3] / ref - 1).max() for nh in (1, 9)}
+    assert err[9] < 5e-3 and err[1] > 10 * err[9]
+
+
+def test_contact_status_records_of_the_unilateral_and_iwan_laws():
+    """The status record (stick / slip / open fractions of the period) against the samples:
+    the unilateral spring is open where r <= gap; the Iwan element slips where the reference
+    march's status says so and is never open."""
+    sysm = unilateral_oscillator()
+    res = ch.HBMResidual(sysm, nh=5, nt=64)
+    p = sysm.p()
+    sol = ch.solve_at(res, 2 * np.pi * 18.0, p)
+    r_t, _ = res.contact_time_series(sol.x, p, 0)
+    fr = ch.contact_status(res, 0)(sol.x, 2 * np.pi * 18.0, p)
+    np.testing.assert_allclose(fr, [np.mean(r_t > GAP), 0.0, np.mean(r_t <= GAP)], rtol=0,
+                               atol=1e-15)
+    assert 0 < fr[2] < 1
+    res, p, X, _ = _hbm(0.5, 20.0, nh=5)
+    fr = ch.contact_status(res, 0)(X, 2 * np.pi * 20.0, p)
+    assert fr[2] == 0 and 0 < fr[1] < 1 and fr.sum() == pytest.approx(1.0, abs=1e-15)
