@@ -66,6 +66,12 @@ the smoothed one with ``eps > 0`` (softplus of width ``eps phi_i``).  The march 
 sticks, 1 when at least one slips (partial slip, the micro-slip regime, up to macro-slip when
 all do).
 
+In micro-slip the steady state has a memory: a slider that never slips keeps the force it was
+left with by the transient, so the periodic response is not unique.  The march (and so the
+HBM) takes every slider unloaded at the mean displacement; a time integration from rest locks
+other forces in (0.7 % on the amplitude of tests/test_microslip.py's oscillator at 0.5
+phi_max), while in macro-slip, where every slider slips each cycle, the history is erased.
+
 M sets the size of the state, so it is a property of the law class, not a per-contact
 parameter: ``iwan4_law(M)`` returns the registered subclass with M sliders (named
 ``"iwan4_m<M>"``; ``iwan4_law(IWAN4_M)`` is :class:`Iwan4`).  Call it in every process that

@@ -521,3 +521,50 @@ def test_contact_status_records_of_the_unilateral_and_iwan_laws():
     res, p, X, _ = _hbm(0.5, 20.0, nh=5)
     fr = ch.contact_status(res, 0)(X, 2 * np.pi * 20.0, p)
     assert fr[2] == 0 and 0 < fr[1] < 1 and fr.sum() == pytest.approx(1.0, abs=1e-15)
+
+
+@pytest.mark.parametrize("M", [3, 8])
+def test_iwan4_residual_is_M_jenkins_contacts(M):
+    """The Iwan joint's residual and Jacobian are those of M Jenkins contacts on the same
+    coordinate (kx = k_i, mu = 1, N0 = phi_i), to rounding, and so is the solution."""
+    k, phi = ch.iwan4_sliders(*QO, M)
+    jen = ch.MechanicalSystem(
+        M=[[Mo]], C=[[Co]], K=[[Ko]],
+        contacts=[ch.Contact(b=np.array([1.0]), kx=ki, mu=1.0, n0=fi) for ki, fi in zip(k, phi)],
+        forcing=[ch.Forcing(1, np.array([1.0]), scale="F")], params={"F": 0.5})
+    ri = ch.HBMResidual(iwan_oscillator(0.5, M=M), nh=5, nt=64)
+    rj = ch.HBMResidual(jen, nh=5, nt=64)
+    pm = ch.iwan4_distribution(*QO)[0]
+    X = np.zeros(ri.nx)
+    X[0], X[1], X[2], X[3] = 0.1 * pm, 0.6 * pm, -0.3 * pm, 0.05 * pm
+    w, p = 2 * np.pi * 20.0, ri.system.p()
+    Ri, Ji, _ = ri.evaluate(X, w, p)
+    Rj, Jj, _ = rj.evaluate(X, w, p)
+    np.testing.assert_allclose(Ri, Rj, rtol=0, atol=1e-14 * np.abs(Rj).max())
+    np.testing.assert_allclose(dense(Ji), dense(Jj), rtol=0, atol=1e-14 * np.abs(dense(Jj)).max())
+    si, sj = ch.solve_at(ri, w, p), ch.solve_at(rj, w, p)
+    np.testing.assert_allclose(si.x, sj.x, rtol=0, atol=1e-12 * np.abs(sj.x).max())
+
+
+def test_iwan4_small_forcing_is_the_stuck_linear_oscillator():
+    """Below the first slip displacement every slider sticks: the traced response is the
+    linear oscillator with k + K_T (complex receptance), peak at sqrt((k + K_T)/m)/(2 pi)."""
+    k, phi = ch.iwan4_sliders(*QO, MO)
+    delta1 = phi[0] / k[0]
+    kt = QO[1]
+    zeta = Co / (2 * np.sqrt((Ko + kt) * Mo))
+    F = 0.5 * delta1 * 2 * zeta * (Ko + kt)            # resonant amplitude delta1 / 2
+    res = ch.HBMResidual(iwan_oscillator(F), nh=3, nt=32)
+    p = res.system.p()
+    br = ch.trace_frf(res, p, 25.0, 40.0, options=ch.ContinuationOptions(progress=False),
+                      records=[ch.measure("max").bind(res), ch.contact_status(res, 0)])
+    assert br.status == "completed"
+    for pt in range(0, br.n_points, 5):
+        w = br.omega[pt]
+        x1 = F / (Ko + kt - Mo * w ** 2 + 1j * w * Co)
+        np.testing.assert_allclose(br.X[pt][1:3], [x1.real, -x1.imag], rtol=0,
+                                   atol=1e-7 * abs(x1))          # Newton's tolerance
+    pk = br.peak()
+    f_lin = np.sqrt((Ko + kt) / Mo) / (2 * np.pi) * np.sqrt(1 - 2 * zeta ** 2)
+    assert pk.f_hz == pytest.approx(f_lin, rel=1e-4)
+    assert np.all(np.asarray(br.records["contact0_status"])[:, 0] == 1)     # all stick
