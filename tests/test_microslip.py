@@ -163,6 +163,47 @@ def test_unilateral_oscillator_hbm_matches_time_integration(f_hz):
     assert errs[3] > 2 * errs[9]
 
 
+def test_unilateral_between_two_masses_hbm_matches_time_integration():
+    """A 2-DOF chain (ground - m1 - m2, modes 12.2 and 29.4 Hz) with the stop between the
+    masses (r = x2 - x1): the HBM at Nh = 9 against scipy's integration from rest within 0.5 %
+    (max and min of both displacements, the largest r), between the modes at 20 Hz."""
+    Mm = np.diag([1.0, 0.5])
+    K = np.array([[2e4, -1e4], [-1e4, 1e4]])
+    C = 1.5e-3 * K + np.diag([6.0, 0.0])
+    b = np.array([-1.0, 1.0])
+    F, f_hz, kn = 6.0, 20.0, 5e4
+    sysm = ch.MechanicalSystem(
+        M=Mm, C=C, K=K, contacts=[ch.Contact(b=b, law="unilateral",
+                                             law_params={"kn": kn, "gap": GAP})],
+        forcing=[ch.Forcing(1, np.array([1.0, 0.0]), scale="F")], params={"F": F})
+    w = 2 * np.pi * f_hz
+    Mi = np.linalg.inv(Mm)
+
+    def rhs(t, y):
+        x, v = y[:2], y[2:]
+        f = kn * max(b @ x - GAP, 0.0)
+        return np.r_[v, Mi @ (np.array([F * np.cos(w * t), 0.0]) - C @ v - K @ x - b * f)]
+
+    ns, periods = 2048, 40
+    T = 2 * np.pi / w
+    t = (periods - 2) * T + np.arange(2 * ns) * T / ns
+    sol = solve_ivp(rhs, (0, t[-1]), np.zeros(4), method="DOP853", rtol=1e-10, atol=1e-14,
+                    t_eval=t)
+    y, y_prev = sol.y[:2, ns:], sol.y[:2, :ns]
+    assert np.abs(y - y_prev).max() < 1e-5 * np.abs(y).max()
+    ref = np.r_[y.max(axis=1), -y.min(axis=1), (b @ y).max()]
+    assert ref[-1] > 2 * GAP
+    res = ch.HBMResidual(sysm, nh=9, nt=128)
+    s = ch.solve_at(res, w, sysm.p())
+    assert s.success
+    Xr = res.reshape(s.x)
+    th = 2 * np.pi * np.arange(4096) / 4096
+    x = Xr[:, :1] + sum(Xr[:, 2 * h - 1:2 * h] * np.cos(h * th) + Xr[:, 2 * h:2 * h + 1]
+                        * np.sin(h * th) for h in range(1, 10))
+    got = np.r_[x.max(axis=1), -x.min(axis=1), (b @ x).max()]
+    assert np.abs(got / ref - 1).max() < 5e-3
+
+
 def test_unilateral_always_closed_is_the_linear_spring():
     """gap < every displacement: the stiffened linear oscillator k + kn, with the mean offset
     kn gap / (k + kn) (complex receptance, independent of the march)."""
