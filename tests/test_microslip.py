@@ -609,3 +609,52 @@ def test_iwan4_small_forcing_is_the_stuck_linear_oscillator():
     f_lin = np.sqrt((Ko + kt) / Mo) / (2 * np.pi) * np.sqrt(1 - 2 * zeta ** 2)
     assert pk.f_hz == pytest.approx(f_lin, rel=1e-4)
     assert np.all(np.asarray(br.records["contact0_status"])[:, 0] == 1)     # all stick
+
+
+@pytest.mark.slow
+def test_iwan4_between_two_masses_hbm_matches_time_integration_from_rest():
+    """The 2-DOF chain of the unilateral test with an Iwan joint (8 sliders) between the
+    masses, near the first mode in macro-slip: HBM at Nh = 9 against scipy's integration from
+    rest (40 periods, the sliders' forces as states) within 0.5 %, Nh = 1 visibly worse."""
+    Mm = np.diag([1.0, 0.5])
+    K = np.array([[2e4, -1e4], [-1e4, 1e4]])
+    C = 1.5e-3 * K + np.diag([6.0, 0.0])
+    b = np.array([-1.0, 1.0])
+    F, f_hz = 3.0, 14.0
+    law = ch.iwan4_law(MO)
+    k, phi = ch.iwan4_sliders(*QO, MO)
+    sysm = ch.MechanicalSystem(
+        M=Mm, C=C, K=K, contacts=[ch.Contact(b=b, law=law.name,
+                                             law_params=dict(zip(law.params, QO)))],
+        forcing=[ch.Forcing(1, np.array([1.0, 0.0]), scale="F")], params={"F": F})
+    w = 2 * np.pi * f_hz
+    Mi = np.linalg.inv(Mm)
+
+    def rhs(t, y):
+        x, v, fi = y[:2], y[2:4], y[4:]
+        vr = b @ v
+        slip = ((fi >= phi) & (vr > 0)) | ((fi <= -phi) & (vr < 0))
+        return np.r_[v, Mi @ (np.array([F * np.cos(w * t), 0.0]) - C @ v - K @ x - b * fi.sum()),
+                     np.where(slip, 0.0, k * vr)]
+
+    ns, periods = 2048, 40
+    T = 2 * np.pi / w
+    t = (periods - 2) * T + np.arange(2 * ns) * T / ns
+    sol = solve_ivp(rhs, (0, t[-1]), np.zeros(4 + MO), method="RK45", rtol=1e-8, atol=1e-14,
+                    t_eval=t)
+    y, y_prev = sol.y[:2, ns:], sol.y[:2, :ns]
+    assert np.abs(y - y_prev).max() < 1e-5 * np.abs(y).max()
+    ref = np.r_[y.max(axis=1), -y.min(axis=1), (b @ y).max()]
+    assert ref[-1] > 2 * ch.iwan4_distribution(*QO)[0]           # every slider slips
+    err = {}
+    for nh in (1, 9):
+        res = ch.HBMResidual(sysm, nh=nh, nt=128)
+        s = ch.solve_at(res, w, sysm.p())
+        assert s.success
+        Xr = res.reshape(s.x)
+        th = 2 * np.pi * np.arange(4096) / 4096
+        x = Xr[:, :1] + sum(Xr[:, 2 * h - 1:2 * h] * np.cos(h * th) + Xr[:, 2 * h:2 * h + 1]
+                            * np.sin(h * th) for h in range(1, nh + 1))
+        got = np.r_[x.max(axis=1), -x.min(axis=1), (b @ x).max()]
+        err[nh] = np.abs(got / ref - 1).max()
+    assert err[9] < 5e-3 and err[1] > 10 * err[9]
