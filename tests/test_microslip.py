@@ -658,3 +658,51 @@ def test_iwan4_between_two_masses_hbm_matches_time_integration_from_rest():
         got = np.r_[x.max(axis=1), -x.min(axis=1), (b @ x).max()]
         err[nh] = np.abs(got / ref - 1).max()
     assert err[9] < 5e-3 and err[1] > 10 * err[9]
+
+
+@pytest.mark.parametrize("eps", [None, 1e-2])
+def test_residual_at_rest_has_a_finite_jacobian(eps):
+    """X = 0 puts every switch at its tie (the unilateral spring with gap = 0 at r = gap, each
+    slider's trial at 0, the beta = 0 delta slider of zero stiffness and slip force): R, J and
+    dR/dp (by the gap, chi and beta as system parameters) are finite."""
+    law = ch.iwan4_law(4)
+    sysm = ch.MechanicalSystem(
+        M=np.eye(2), C=np.eye(2), K=1e4 * np.eye(2),
+        contacts=[ch.Contact(b=np.array([1.0, 0.0]), law="unilateral",
+                             law_params={"kn": KN, "gap": "gap"}),
+                  ch.Contact(b=np.array([-1.0, 1.0]), law=law.name,
+                             law_params={"fs": 1.0, "kt": 3e4, "chi": "chi", "beta": "beta"})],
+        forcing=[ch.Forcing(1, np.array([1.0, 0.0]))],
+        params={"gap": 0.0, "chi": -0.5, "beta": 0.0})
+    res = ch.HBMResidual(sysm, nh=3, nt=32, eps=eps)
+    R, J, Jw = res.evaluate(np.zeros(res.nx), 2 * np.pi * 20.0, sysm.p())
+    assert np.all(np.isfinite(R)) and np.all(np.isfinite(dense(J))) and np.all(np.isfinite(Jw))
+    ad = ch.HBMResidual(sysm, nh=3, nt=32, eps=eps, jacobian="ad")
+    assert np.all(np.isfinite(dense(ad.evaluate(np.zeros(res.nx), 2 * np.pi * 20.0,
+                                                sysm.p())[1])))
+    Jp = res.jacobian_p(np.zeros(res.nx), 2 * np.pi * 20.0, sysm.p())
+    assert Jp.shape == (res.nx, 3) and np.all(np.isfinite(Jp))
+
+
+def test_iwan4_parameter_sensitivity_matches_finite_differences():
+    """dR/dp by F_S, K_T, chi and beta as system parameters (CasADi's derivative of the AFT
+    graph through the sliders' quadrature) against central differences, in partial slip."""
+    law = ch.iwan4_law(MO)
+    sysm = ch.MechanicalSystem(
+        M=[[Mo]], C=[[Co]], K=[[Ko]],
+        contacts=[ch.Contact(b=np.array([1.0]), law=law.name,
+                             law_params={n: n for n in law.params})],
+        forcing=[ch.Forcing(1, np.array([1.0]))], params=dict(zip(law.params, QO)))
+    res = ch.HBMResidual(sysm, nh=3, nt=64)
+    p = sysm.p()
+    pm = ch.iwan4_distribution(*QO)[0]
+    X = np.zeros(res.nx)
+    X[0], X[1], X[2], X[3] = 0.1 * pm, 0.6 * pm, -0.3 * pm, 0.05 * pm
+    w = 2 * np.pi * 20.0
+    Jp = res.jacobian_p(X, w, p)
+    for j in range(p.size):
+        h = 1e-7 * max(abs(p[j]), 1.0)
+        dp = np.zeros(p.size)
+        dp[j] = h
+        fd = (res.evaluate(X, w, p + dp)[0] - res.evaluate(X, w, p - dp)[0]) / (2 * h)
+        np.testing.assert_allclose(Jp[:, j], fd, rtol=0, atol=1e-6 * np.abs(fd).max())
