@@ -706,3 +706,37 @@ def test_iwan4_parameter_sensitivity_matches_finite_differences():
         dp[j] = h
         fd = (res.evaluate(X, w, p + dp)[0] - res.evaluate(X, w, p - dp)[0]) / (2 * h)
         np.testing.assert_allclose(Jp[:, j], fd, rtol=0, atol=1e-6 * np.abs(fd).max())
+
+
+def test_both_laws_in_one_system_condensed_and_compiled(tmp_path):
+    """The unilateral stop, an Iwan joint and a Jenkins contact in one 3-DOF chain: the
+    condensed residual's solution is a solution of the full one, and the compiled residual
+    gives the VM's R and J."""
+    law = ch.iwan4_law(MO)
+    K = 1e4 * np.array([[2.0, -1.0, 0.0], [-1.0, 2.0, -1.0], [0.0, -1.0, 1.0]])
+    sysm = ch.MechanicalSystem(
+        M=np.diag([1.0, 0.5, 0.5]), C=1.5e-3 * K + np.diag([6.0, 0.0, 0.0]), K=K,
+        contacts=[ch.Contact(b=np.array([-1.0, 1.0, 0.0]), law="unilateral",
+                             law_params={"kn": 5e4, "gap": GAP}),
+                  ch.Contact(b=np.array([1.0, 0.0, 0.0]), law=law.name,
+                             law_params=dict(zip(law.params, QO))),
+                  ch.Contact(b=np.array([0.0, -1.0, 1.0]), kx=2e4, mu=0.3, n0=2.0)],
+        forcing=[ch.Forcing(1, np.array([1.0, 0.0, 0.0]), scale="F")], params={"F": 6.0})
+    res = ch.HBMResidual(sysm, nh=4, nt=48)
+    p = sysm.p()
+    w = 2 * np.pi * 20.0
+    cond = ch.CondensedResidual(res)
+    assert cond.nx == 3 * res.layout.ncoef
+    sol = ch.solve_at(cond, w, p)
+    assert sol.success
+    X = cond.expand(sol.x, w, p)
+    Rv, Jv, _ = res.evaluate(X, w, p)
+    assert np.linalg.norm(Rv) <= 1e-7 * np.linalg.norm(res.excitation(p))
+    fr = [ch.contact_status(res, i)(X, w, p) for i in range(2)]
+    assert 0 < fr[0][2] < 1 and 0 < fr[1][1] < 1          # the stop opens, the joint slips
+    comp = ch.HBMResidual(sysm, nh=4, nt=48).compile(directory=str(tmp_path))
+    if not comp.compiled:
+        pytest.skip("no C compiler")
+    Rc, Jc, _ = comp.evaluate(X, w, p)
+    assert np.abs(Rc - Rv).max() <= 1e-12 * np.abs(Rv).max()
+    assert np.abs(dense(Jc) - dense(Jv)).max() <= 1e-12 * np.abs(dense(Jv)).max()
