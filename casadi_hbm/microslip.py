@@ -75,7 +75,8 @@ phi_max), while in macro-slip, where every slider slips each cycle, the history 
 M sets the size of the state, so it is a property of the law class, not a per-contact
 parameter: ``iwan4_law(M)`` returns the registered subclass with M sliders (named
 ``"iwan4_m<M>"``; ``iwan4_law(IWAN4_M)`` is :class:`Iwan4`).  Call it in every process that
-builds a system with that name (as for any law registered outside the package).
+builds a system with that name (as for any law registered outside the package).  A subclass of
+:class:`Iwan4` that sets ``M`` (and its own ``name``) gets the state size ``1 + M`` by itself.
 """
 from __future__ import annotations
 
@@ -200,6 +201,12 @@ class Iwan4(ContactLaw):
     ncoord = 1
     nstate = 1 + IWAN4_M
 
+    def __init_subclass__(cls, **kw):
+        # a subclass that sets M gets the matching state size (and M is checked)
+        super().__init_subclass__(**kw)
+        cls.M = check_int(f"{cls.__name__}.M", cls.M, lo=2, hi=IWAN4_M_MAX)
+        cls.nstate = 1 + cls.M
+
     def sliders(self, q):
         """``(k, phi)`` of the M sliders for the parameters ``q`` (:func:`iwan4_sliders`)."""
         return iwan4_sliders(q["fs"], q["kt"], q["chi"], q["beta"], self.M)
@@ -231,7 +238,7 @@ def iwan4_law(M: int) -> type:
     if M == Iwan4.M:
         return Iwan4
     cls = type(f"Iwan4_M{M}", (Iwan4,), {
-        "name": f"iwan4_m{M}", "M": M, "nstate": 1 + M, "__module__": __name__,
+        "name": f"iwan4_m{M}", "M": M, "__module__": __name__,
         "__qualname__": f"Iwan4_M{M}",
         "__doc__": f"The discretised 4-parameter Iwan element with {M} sliders (Iwan4)."})
     return register_law(cls)

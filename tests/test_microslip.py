@@ -302,6 +302,16 @@ def test_iwan4_law_factory_and_errors():
                      (2.5, "M must be an integer")):
         with pytest.raises(ValueError, match=msg):
             ch.iwan4_law(bad)
+    class FiveSliders(ch.Iwan4):                       # a user's subclass: its state follows M
+        name = "test_iwan_five"
+        M = 5
+    assert FiveSliders.nstate == 6 and FiveSliders.M == 5
+    np.testing.assert_array_equal(
+        laws.reference_march(FiveSliders(), np.cos(np.linspace(0, 6, 16)) * 1e-4, Q1,
+                             np.zeros(16)),
+        laws.reference_march(L(), np.cos(np.linspace(0, 6, 16)) * 1e-4, Q1, np.zeros(16)))
+    with pytest.raises(ValueError, match=r"Bad.M = 1 is out of range; allowed \[2, 2000\]"):
+        type("Bad", (ch.Iwan4,), {"M": 1})
     sysm = lambda chi: ch.MechanicalSystem(                               # noqa: E731
         M=[[1.0]], C=[[1.0]], K=[[1e6]],
         contacts=[ch.Contact(b=np.array([1.0]), law="iwan4",
