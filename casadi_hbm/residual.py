@@ -63,7 +63,7 @@ class HBMResidual:
     tol_scale = 1.0
 
     def __init__(self, system: MechanicalSystem, nh: int | None = None, nt: int = 256,
-                 eps: float | None = None, periods: int = 2, jacobian: str = "kernel",
+                 eps: float | None = None, periods: int | None = None, jacobian: str = "kernel",
                  harmonics=None):
         if not isinstance(system, MechanicalSystem):
             raise ValueError("system must be a casadi_hbm.MechanicalSystem")
@@ -80,7 +80,10 @@ class HBMResidual:
         self._groups = _law_groups(system, eps, lay.ncoef)
         self.fe_matrix = self._forcing_matrix()            # Fe = fe_matrix @ [1, p]
 
+        if periods is None:        # what the laws need (ContactLaw.periods; 2 for Jenkins)
+            periods = max([2] + [grp.law.periods for grp in self._groups])
         self.periods = periods
+        """Periods of the contact march (the last one kept)."""
         if jacobian not in ("kernel", "ad"):
             raise ValueError(f"jacobian = {jacobian!r} is not allowed; allowed 'kernel' or 'ad'")
         self.jacobian_mode = jacobian
@@ -365,13 +368,14 @@ class HBMResidual:
         """X as (ndof, layout.ncoef) (2Nh+1 for 0..Nh), one row per DOF."""
         return np.asarray(X).reshape(self.system.ndof, self.layout.ncoef)
 
-    def linear_solution(self, omega, p, kx_bonded: float | None = None) -> np.ndarray:
-        """Exact linear HBM solution with every contact removed (None) or replaced by a spring."""
+    def linear_solution(self, omega, p, kx_bonded=None) -> np.ndarray:
+        """Exact linear HBM solution with every contact removed (None) or replaced by springs:
+        ``kx_bonded`` one stiffness for every contact coordinate, or one per coordinate (the
+        rows of ``system.contact_matrix()``)."""
         Fe = self.excitation(p)
         A = self.A(omega)
         if kx_bonded is not None:
-            B = self.system.contact_matrix()
-            A = A + sp.kron(kx_bonded * (B.T @ B), sp.identity(self.layout.ncoef))
+            A = A + sp.kron(self.system.bonded_matrix(kx_bonded), sp.identity(self.layout.ncoef))
         return spla.spsolve(sp.csc_matrix(A), Fe)
 
 
