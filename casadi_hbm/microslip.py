@@ -117,6 +117,11 @@ class Unilateral(ContactLaw):
     def step(self, f, r, dr, w, q):
         return slip_limit(q["kn"], r - q["gap"], self.eps, n_ref=q["gap"])
 
+    def bonded_stiffness(self, values):
+        """``kn``: the closed stop, the stiff linear limit (the bonded linear start and the
+        frequency bands, solve.coordinate_stiffnesses; the free limit is the open stop)."""
+        return values["kn"]
+
     def status(self, f, r, dr, w, q):
         """0 (closed, the spring acts) if ``r > gap``, else 2 (open)."""
         return 2 * (r <= q["gap"])
@@ -206,6 +211,11 @@ class Iwan4(ContactLaw):
         super().__init_subclass__(**kw)
         cls.M = check_int(f"{cls.__name__}.M", cls.M, lo=2, hi=IWAN4_M_MAX)
         cls.nstate = 1 + cls.M
+
+    def bonded_stiffness(self, values):
+        """``K_T``: every slider stuck (the bonded linear start and the frequency bands,
+        solve.coordinate_stiffnesses)."""
+        return values["kt"]
 
     def sliders(self, q):
         """``(k, phi)`` of the M sliders for the parameters ``q`` (:func:`iwan4_sliders`)."""

@@ -15,6 +15,7 @@ import casadi_hbm as ch
 from casadi_hbm import laws
 from casadi_hbm.friction import jenkins_time
 from casadi_hbm.microslip import IWAN4_M
+from casadi_hbm.solve import coordinate_stiffnesses
 
 # -- helpers ---------------------------------------------------------------------------------------
 
@@ -750,3 +751,22 @@ def test_both_laws_in_one_system_condensed_and_compiled(tmp_path):
     Rc, Jc, _ = comp.evaluate(X, w, p)
     assert np.abs(Rc - Rv).max() <= 1e-12 * np.abs(Rv).max()
     assert np.abs(dense(Jc) - dense(Jv)).max() <= 1e-12 * np.abs(dense(Jv)).max()
+
+
+def test_bonded_stiffnesses_give_the_stuck_and_closed_linear_starts():
+    """Each law's stick stiffness (kn for the closed stop, K_T for the stuck joint) is the one
+    of its coordinate for the bonded start and the frequency bands; below the first slip
+    displacement the bonded start is the Iwan oscillator's solution (Newton from it stops at
+    once)."""
+    law = ch.iwan4_law(MO)
+    sysm = ch.MechanicalSystem(
+        M=np.eye(2), C=np.eye(2), K=1e4 * np.eye(2),
+        contacts=[ch.Contact(b=np.array([1.0, 0.0]), law="unilateral",
+                             law_params={"kn": KN, "gap": GAP}),
+                  ch.Contact(b=np.array([-1.0, 1.0]), law=law.name,
+                             law_params=dict(zip(law.params, QO)))])
+    np.testing.assert_array_equal(coordinate_stiffnesses(sysm, sysm.p()), [KN, QO[1]])
+    k, phi = ch.iwan4_sliders(*QO, MO)
+    res = ch.HBMResidual(iwan_oscillator(1e-3 * phi[0]), nh=3, nt=32)
+    sol = ch.solve_at(res, 2 * np.pi * 20.0, res.system.p(), starts=("bonded",))
+    assert sol.success and sol.iterations <= 1
