@@ -770,3 +770,49 @@ def test_bonded_stiffnesses_give_the_stuck_and_closed_linear_starts():
     res = ch.HBMResidual(iwan_oscillator(1e-3 * phi[0]), nh=3, nt=32)
     sol = ch.solve_at(res, 2 * np.pi * 20.0, res.system.p(), starts=("bonded",))
     assert sol.success and sol.iterations <= 1
+
+
+@pytest.mark.parametrize("case", ["unilateral from rest", "iwan macro-slip from rest",
+                                  "iwan micro-slip from the HBM seed"])
+def test_package_time_integration_agrees_with_the_hbm(case):
+    """casadi_hbm.integrate (Newmark, Newton on each law's own step) to its steady state
+    against the HBM at Nh = 9 within 0.5 % (max and min displacement); it is started from rest
+    except in micro-slip, whose steady state remembers the start (module docstring), from the
+    HBM's seed (timesim.hbm_state: the sliders' states of the reference march)."""
+    sysm, f_hz, seeded = {
+        "unilateral from rest": (unilateral_oscillator(), 18.0, False),
+        "iwan macro-slip from rest": (iwan_oscillator(2.0), 20.0, False),
+        "iwan micro-slip from the HBM seed": (iwan_oscillator(0.5), 20.0, True)}[case]
+    p, w = sysm.p(), 2 * np.pi * f_hz
+    res = ch.HBMResidual(sysm, nh=9, nt=128)
+    sol = ch.solve_at(res, w, p)
+    assert sol.success
+    tr = ch.integrate(sysm, p, w, seed=sol.x if seeded else None,
+                      options=ch.TimeOptions(steps_per_period=1024))
+    assert tr.converged
+    x_t = np.asarray(tr.x).reshape(len(tr.theta), -1)[:, 0]
+    Xr = res.reshape(sol.x)[0]
+    th = 2 * np.pi * np.arange(4096) / 4096
+    x = Xr[0] + sum(Xr[2 * h - 1] * np.cos(h * th) + Xr[2 * h] * np.sin(h * th)
+                    for h in range(1, 10))
+    err = np.abs(np.array([x.max(), -x.min()]) / np.array([x_t.max(), -x_t.min()]) - 1).max()
+    assert err < 5e-3
+
+
+@pytest.mark.slow
+def test_iwan4_micro_slip_memory_from_rest():
+    """In micro-slip the sliders that never slip keep what the transient left them: from rest,
+    scipy's integration and casadi_hbm.integrate reach the same steady state (within 0.05 %),
+    which differs from the HBM's (every slider unloaded at the mean) by more than 0.3 %."""
+    F, f_hz = 0.5, 20.0
+    sysm = iwan_oscillator(F)
+    p, w = sysm.p(), 2 * np.pi * f_hz
+    x_ivp, change = iwan_time_integration(F, f_hz, np.zeros(2 + MO), periods=40)
+    assert change < 1e-5
+    tr = ch.integrate(sysm, p, w, options=ch.TimeOptions(steps_per_period=2048))
+    assert tr.converged
+    x_ts = np.asarray(tr.x).reshape(len(tr.theta), -1)[:, 0]
+    m_ivp, m_ts = (np.array([x.max(), -x.min()]) for x in (x_ivp, x_ts))
+    assert np.abs(m_ts / m_ivp - 1).max() < 5e-4
+    got = _hbm(F, f_hz, nh=9)[3][:2]
+    assert np.abs(got / m_ivp - 1).max() > 3e-3
