@@ -802,7 +802,7 @@ def test_package_time_integration_agrees_with_the_hbm(case):
 @pytest.mark.slow
 def test_iwan4_micro_slip_memory_from_rest():
     """In micro-slip the sliders that never slip keep what the transient left them: from rest,
-    scipy's integration and casadi_hbm.integrate reach the same steady state (within 0.05 %),
+    scipy's integration and casadi_hbm.integrate reach the same steady state (within 0.01 %),
     which differs from the HBM's (every slider unloaded at the mean) by more than 0.3 %."""
     F, f_hz = 0.5, 20.0
     sysm = iwan_oscillator(F)
@@ -813,6 +813,6 @@ def test_iwan4_micro_slip_memory_from_rest():
     assert tr.converged
     x_ts = np.asarray(tr.x).reshape(len(tr.theta), -1)[:, 0]
     m_ivp, m_ts = (np.array([x.max(), -x.min()]) for x in (x_ivp, x_ts))
-    assert np.abs(m_ts / m_ivp - 1).max() < 5e-4
+    assert np.abs(m_ts / m_ivp - 1).max() < 1e-4
     got = _hbm(F, f_hz, nh=9)[3][:2]
     assert np.abs(got / m_ivp - 1).max() > 3e-3
