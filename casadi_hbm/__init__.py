@@ -4,6 +4,8 @@ from .harmonics import HarmonicLayout, parse_harmonics
 from .system import Contact, CubicSpring, Forcing, MechanicalSystem, contact_patch
 from .laws import ContactLaw, Jenkins, get_law, register_law
 from .contact_laws import Friction2D, Friction3D
+from .microslip import (Iwan4, Unilateral, iwan4_backbone, iwan4_dissipation,
+                        iwan4_distribution, iwan4_law, iwan4_sliders)
 from .friction import jenkins_aft, jenkins_time
 from .protocol import Residual
 from .residual import HBMResidual
@@ -31,6 +33,8 @@ from .optimize import (OptimalLoadResult, PeakSensitivity, RobustLoadResult, opt
 __all__ = ["HarmonicLayout", "parse_harmonics", "Contact", "contact_patch", "CubicSpring",
            "Forcing", "MechanicalSystem", "ContactLaw", "Jenkins", "Friction2D", "Friction3D",
            "register_law", "get_law", "jenkins_aft", "jenkins_time",
+           "Unilateral", "Iwan4", "iwan4_law", "iwan4_sliders", "iwan4_distribution",
+           "iwan4_backbone", "iwan4_dissipation",
            "Residual", "HBMResidual", "CondensedResidual", "condense", "solve_at", "Branch",
            "Peak", "Record", "Measure", "measure", "max_amplitude",
            "harmonic_amplitudes", "hysteresis", "contact_status", "ContinuationOptions", "IterationStepRule",
