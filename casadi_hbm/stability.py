@@ -434,6 +434,11 @@ class _Shift:
         not converge."""
         n = 2 * self.nx
         op = spla.LinearOperator((n, n), matvec=self.matvec, dtype=complex)
+        if v0 is None:
+            # a fixed start, not ARPACK's own random one (which depends on every earlier ARPACK
+            # call of the process): the same point gives the same spectrum in any run or order
+            g = np.random.default_rng(n)
+            v0 = g.standard_normal(n) + 1j * g.standard_normal(n)
         try:
             mu, V = spla.eigs(op, k=k, which="LM", v0=v0, tol=ARPACK_TOL,
                               ncv=min(n - 1, max(2 * k + 1, 20)), maxiter=max(300, 20 * k))
