@@ -278,6 +278,30 @@ def register_law(cls):
     return cls
 
 
+_FAMILIES: dict = {}
+
+
+def register_law_family(prefix: str, factory):
+    """Laws made on demand: an unregistered name ``prefix + suffix`` is resolved by
+    ``factory(suffix)``, which registers and returns the class (or returns None: no such law).
+    E.g. the Iwan element with M sliders, ``"iwan4_m<M>"`` (microslip.py), so that a process
+    that only knows the name (a study worker) gets the law."""
+    if not (isinstance(prefix, str) and prefix.isidentifier() and callable(factory)):
+        raise ValueError("register_law_family takes an identifier prefix and a callable")
+    _FAMILIES[prefix] = factory
+
+
+def _from_family(name):
+    for prefix, factory in _FAMILIES.items():
+        if name.startswith(prefix) and len(name) > len(prefix):
+            try:
+                factory(name[len(prefix):])
+            except ValueError:
+                return None
+            return _REGISTRY.get(name)
+    return None
+
+
 def law_names() -> tuple[str, ...]:
     """The registered law names."""
     return tuple(_REGISTRY)
@@ -286,6 +310,8 @@ def law_names() -> tuple[str, ...]:
 def get_law(name: str, eps: float | None = None) -> ContactLaw:
     """The registered law ``name`` (an instance, exact if eps is None)."""
     cls = _REGISTRY.get(name) if isinstance(name, str) else None
+    if cls is None and isinstance(name, str):
+        cls = _from_family(name)
     if cls is None:
         raise ValueError(f"law = {name!r} is not a registered contact law; allowed "
                          f"{sorted(_REGISTRY)} (casadi_hbm.register_law adds one)")

@@ -86,7 +86,7 @@ import casadi as ca
 import numpy as np
 
 from ._validate import check_int
-from .laws import ContactLaw, jenkins_step, register_law, slip_limit
+from .laws import ContactLaw, jenkins_step, register_law, register_law_family, slip_limit
 
 IWAN4_M = 32
 """The number of sliders of the registered ``"iwan4"`` law (:class:`Iwan4`)."""
@@ -252,3 +252,13 @@ def iwan4_law(M: int) -> type:
         "__qualname__": f"Iwan4_M{M}",
         "__doc__": f"The discretised 4-parameter Iwan element with {M} sliders (Iwan4)."})
     return register_law(cls)
+
+
+def _iwan4_family(suffix: str):
+    """``"iwan4_m<M>"`` made on demand (laws.register_law_family)."""
+    if not suffix.isdigit():
+        raise ValueError(f"iwan4_m{suffix}: M must be an integer")
+    return iwan4_law(int(suffix))
+
+
+register_law_family("iwan4_m", _iwan4_family)

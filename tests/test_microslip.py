@@ -816,3 +816,17 @@ def test_iwan4_micro_slip_memory_from_rest():
     assert np.abs(m_ts / m_ivp - 1).max() < 1e-4
     got = _hbm(F, f_hz, nh=9)[3][:2]
     assert np.abs(got / m_ivp - 1).max() > 3e-3
+
+
+def test_an_iwan_law_by_name_alone_in_a_fresh_process():
+    """A study worker knows the law by name only: get_law("iwan4_m8") makes it on demand."""
+    import subprocess
+    import sys
+    code = ("import casadi_hbm as ch; law = ch.get_law('iwan4_m8'); "
+            "print(law.name, law.M, law.ns)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.split() == ["iwan4_m8", "8", "9"]
+    with pytest.raises(ValueError, match=r"law = 'iwan4_mx' is not a registered contact law"):
+        ch.get_law("iwan4_mx")
