@@ -581,10 +581,10 @@ def _add_contact(parser):
     """--contact / --kn / --contact-angle: the root joint as the paper's Jenkins contact or as
     a 2D contact with normal motion (BladedDisk's contact, kn, contact_angle)."""
     from .bladed_disk import CONTACTS
-    parser.add_argument("--contact", choices=CONTACTS, default="jenkins",
+    parser.add_argument("--contact", choices=CONTACTS + ("2d",), default="jenkins",
                         help="the root-joint contact: jenkins (the paper's, prescribed normal "
-                             "load) or friction2d (the contact plane inclined by "
-                             "--contact-angle to the joint's motion, normal force "
+                             "load) or friction2d, also written 2d (the contact plane "
+                             "inclined by --contact-angle to the joint's motion, normal force "
                              "max(N0 + A0 cos + kn v, 0): separation)")
     parser.add_argument("--kn", type=float, default=None,
                         help="normal contact stiffness of --contact friction2d, N/m, >= 0 "
@@ -597,6 +597,8 @@ def _add_contact(parser):
 def _contact_kw(args) -> dict:
     """BladedDisk's contact fields from --contact / --kn / --contact-angle (errors name the
     flag)."""
+    if args.contact == "2d":
+        args.contact = "friction2d"
     if args.contact == "jenkins":
         for flag, v in (("--kn", args.kn), ("--contact-angle", args.contact_angle)):
             if v is not None:

@@ -66,7 +66,7 @@ def test_cli_frf_with_a_2d_contact(capsys):
     from casadi_hbm.cli import main
     out = {}
     for name, extra in (("paper", []), ("flat", ["--contact", "friction2d", "--kn", "1e8"]),
-                        ("inclined", ["--contact", "friction2d", "--kn", "1e8",
+                        ("inclined", ["--contact", "2d", "--kn", "1e8",
                                       "--contact-angle", "20"])):
         rc = main(["frf", "--nh", "3", "--nt", "60", "--json", "--no-estimate", *extra])
         assert rc == 0
