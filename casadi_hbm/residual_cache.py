@@ -43,14 +43,27 @@ def compiles(system, compile, layout=None) -> bool:
     """The one "auto compile" rule: ``compile`` True (always), False (never) or "auto" =
     generated C when the system has more than one contact (the full bladed disk: ~2x faster
     per evaluation) at any layout, or one contact with a ``layout`` of at least
-    :data:`AUTO_COMPILE_ONE` coefficients x samples.  Compiling falls back to the virtual
+    :data:`AUTO_COMPILE_ONE` coefficients x samples, weighted by its law's work
+    (:func:`law_work`: a 3D contact or an Iwan element compiles already at Nh = 7).  Compiling falls back to the virtual
     machine, with a warning, if no C compiler works (``HBMResidual.compile``)."""
     if compile not in COMPILE_CHOICES:
         raise ValueError(f"compile = {compile!r} is not allowed; allowed True, False or 'auto'")
     if compile != "auto":
         return compile is True
-    big = layout is not None and layout.ncoef * layout.nt >= AUTO_COMPILE_ONE
-    return len(system.contacts) > 1 or big
+    return len(system.contacts) > 1 or (layout is not None and bool(system.contacts) and
+                                        layout.ncoef * layout.nt * law_work(system)
+                                        >= AUTO_COMPILE_ONE)
+
+
+def law_work(system) -> float:
+    """The march's work per sample and coefficient relative to the Jenkins law's, of the
+    system's most expensive law: ``d s periods / 2`` (d coordinates, s states: the tangent is
+    (d (2Nh+1)) x s per sample) -- 1 for Jenkins, 4 for the 2D contact, 18 for the 3D one,
+    33 for the 32-slider Iwan element, where the VM runs 4-10x slower than the compiled march
+    already at Nh = 7 (benchmarks/patch.py)."""
+    from .laws import get_law
+    laws = {get_law(c.law) for c in system.contacts}
+    return max((lw.ncoord * lw.ns * lw.periods / 2 for lw in laws), default=1.0)
 
 
 def build_residual(system, nh: int | None, nt: int, eps=None, compile=False,

@@ -34,3 +34,25 @@ def test_auto_compile_covers_every_layout_of_the_full_model(disk):
     assert not compiles(cyc, "auto")
     assert compiles(full, True, big) and not compiles(full, False, small)
     assert not compiles(cyc, False, huge) and compiles(cyc, True, small)
+
+
+def test_auto_compile_weighs_the_law_of_a_single_contact():
+    """One contact of an expensive law (the 3D contact marched 4 periods, the 32-slider Iwan
+    element) compiles already at Nh = 7; the 2D contact (4x the Jenkins work) not yet."""
+    import numpy as np
+    import casadi_hbm as ch
+    from casadi_hbm.harmonics import HarmonicLayout
+    from casadi_hbm.residual_cache import compiles, law_work
+    small = HarmonicLayout(7, 270)
+    M = np.eye(3)
+
+    def one(law, b, **q):
+        return ch.MechanicalSystem(M=M, C=M, K=M, contacts=[ch.Contact(b=b, law=law,
+                                                                     law_params=q)])
+    fq = dict(kt=1.0, mu=0.3, kn=1.0, n0=1.0, a0=0.0, phase=0.0, g0=0.0)
+    f3 = one("friction3d", np.eye(3), **fq)
+    f2 = one("friction2d", np.eye(3)[:2], **fq)
+    iw = one("iwan4", np.eye(3)[0], fs=1.0, kt=1.0, chi=-0.5, beta=1.0)
+    assert (law_work(f3), law_work(f2), law_work(iw)) == (18.0, 4.0, 33.0)
+    assert compiles(f3, "auto", small) and compiles(iw, "auto", small)
+    assert not compiles(f2, "auto", small) and not compiles(f3, "auto")
