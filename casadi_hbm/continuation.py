@@ -550,6 +550,7 @@ class _Points:
             if condensed:
                 Z = np.zeros((0, res.nx))
         recs = {k: np.array(v) for k, v in self.rec.items()}
+        other = {r.name for r in pb.records if getattr(r, "response", True) is False}
         opt = run.options
         meta = {"solver": solver, "nh": res.layout.nh, "nt": res.layout.nt,
                 "harmonics": list(res.layout.harmonics),
@@ -560,7 +561,9 @@ class _Points:
                 "x_scale": cor.xs, "omega_scale": cor.ws, "omega_offset": cor.w0,
                 "tol": opt.tol,
                 "condensed": condensed, "unknowns": res.nx,
-                "measure": pb.measure or next((k for k, v in recs.items() if v.ndim == 1), None),
+                "measure": pb.measure or next((k for k, v in recs.items() if v.ndim == 1
+                                               and k not in other), None),
+                "not_measures": sorted(other),
                 "versions": versions(), "timestamp_utc": utc_now(),
                 "max_newton": opt.max_newton, "counters": cor.counters.as_dict(),
                 "start": None if run.first is None else run.first.start}

@@ -11,12 +11,16 @@ from .harmonics import basis
 class Record:
     """A named quantity ``fn(X, omega, p) -> float or array`` evaluated at every branch point."""
 
-    def __init__(self, name, fn, columns=None):
+    def __init__(self, name, fn, columns=None, response=True):
         self.name = name
         self.fn = fn
         self.columns = columns
         """Names of the entries of an array-valued record (None: unnamed), e.g. ``1, 3, 5``
         for the harmonics of :func:`harmonic_amplitudes` on the odd harmonics."""
+        self.response = response
+        """False for a scalar record that is not a response measure (e.g. the largest Floquet
+        exponent): a branch never takes it as its default measure, the one ``peak()``
+        maximises."""
 
     def __call__(self, X, omega, p):
         return self.fn(X, omega, p)

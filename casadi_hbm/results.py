@@ -192,11 +192,13 @@ class Branch:
     def default_measure(self) -> str | None:
         """The measure ``peak()`` uses without an argument: the trace's ``measure`` (by default
         ``tip_amp_m`` if the system has a "tip" group, else ``amp_m``), or the first scalar
-        record."""
+        record that is a response measure (not e.g. the stability record's largest Floquet
+        exponent)."""
         m = self.measures
         for name in (self.meta.get("measure"), "tip_amp_m"):
             if name in m:
                 return name
+        m = [k for k in m if k not in set(self.meta.get("not_measures", ()))]
         return m[0] if m else None
 
     def resolve_measure(self, measure=None, problem=None):

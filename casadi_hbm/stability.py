@@ -778,7 +778,7 @@ def stability_record(residual, name="max_real_floquet", method="auto", track=Fal
         tracker.counts[{"dense": "dense", "lti": "lti"}.get(spec.method, "full")] += 1
         return spec.max_real
 
-    rec = Record(name, fn)
+    rec = Record(name, fn, response=False)          # not a measure for peak()
     rec.counts = tracker.counts
     return rec
 

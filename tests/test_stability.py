@@ -1,5 +1,6 @@
 """Hill's method: the Duffing middle branch is unstable, the outer ones stable; folds found."""
 import numpy as np
+import pytest
 
 import casadi_hbm as ch
 from casadi_hbm.stability import floquet_exponents, folds, is_stable, stability_record
@@ -440,3 +441,19 @@ def test_default_record_is_not_fooled_by_a_double_real_pair_crossing_zero():
     assert np.all((got < 0) == (ref < 0))
     assert np.allclose(got, ref, rtol=1e-6, atol=1e-6)
     assert (ref > 0).sum() > 5 and (ref < 0).sum() > 5
+
+
+def test_the_stability_record_is_never_the_default_measure():
+    """records=[stability_record(res)] alone: peak() does not maximise the Floquet exponent
+    (a user's trap: 90 s of peak refinement on the wrong quantity); with a response measure
+    beside it, that one is the default."""
+    from conftest import QUIET, jenkins_oscillator
+    res = ch.HBMResidual(jenkins_oscillator(), nh=5, nt=64)
+    p = res.system.p()
+    b = ch.trace_frf(res, p, 12.0, 20.0, records=[stability_record(res)], options=QUIET)
+    assert b.status == "completed" and b.default_measure is None
+    with pytest.raises(ValueError, match="the branch has no scalar measure"):
+        b.peak()
+    b2 = ch.trace_frf(res, p, 12.0, 20.0, records=[stability_record(res),
+                                                   ch.measure("max").bind(res)], options=QUIET)
+    assert b2.default_measure == "amp_m" and b2.meta["not_measures"] == ["max_real_floquet"]
