@@ -787,21 +787,44 @@ class PseudoArclength(_Continuation):
         only where the branch advances towards the end of the range (not past a fold, going
         back), and only if the solution found is as near as the branch's slope says: within 3
         times the length of a step along the last tangent ``t`` that advances the frequency as
-        much (farther, it is another branch, or the branch turns there).  Returns (y,
-        iterations, ||R||, Jy) or None."""
+        much, or farther only where the solutions at a tenth and a hundredth of the step show
+        one continuous branch (:meth:`_continuous`; else it is another branch, or the branch
+        turns there).  Returns (y, iterations, ||R||, Jy) or None."""
         if np.sign(t[-1]) != direction:
             return None                       # past a fold, going back: not a corner
         X, w = cor.unpack(y)
-        for h in self.STEP_OVER:
+
+        def at(h):
             wn = w + direction * h * cor.ws
             sol = cor.solve_at(wn, x0=X, max_iter=self.options.max_newton)
-            if not sol.success:
+            return (sol, cor.pack(sol.x, wn)) if sol.success else (None, None)
+
+        for h in self.STEP_OVER:
+            sol, yn = at(h)
+            if sol is None:
                 continue
-            yn = cor.pack(sol.x, wn)
-            if np.linalg.norm(yn - y) > 3 * h / max(abs(t[-1]), 1e-12):
+            d = float(np.linalg.norm(yn - y))
+            if d > 3 * h / max(abs(t[-1]), 1e-12) and not self._continuous(at, y, h, d):
                 continue
             return yn, sol.iterations, sol.residual_norm, cor.evaluate(yn)[1]
         return None
+
+    @staticmethod
+    def _continuous(at, y, h, d):
+        """The solutions at fixed frequency lie on one branch through ``y`` although farther
+        than the last tangent's slope says (the side past the corner is steeper, e.g. a near
+        vertical flank of a stick/slip tooth): their distance from ``y`` shrinks in proportion
+        to the step at h/10 and h/100 (each ratio within [0.05, 0.2]: the branch is Lipschitz
+        in frequency there), where a jump to another branch would not shrink."""
+        for k in (1, 2):
+            _, yk = at(h / 10 ** k)
+            if yk is None:
+                return False
+            dk = float(np.linalg.norm(yk - y))
+            if not 0.05 * d <= dk <= 0.2 * d:
+                return False
+            d = dk
+        return True
 
 
 class ArcLengthLagrange(_Continuation):

@@ -271,3 +271,25 @@ def test_default_predictor_traces_a_fold_branch_as_a_dense_reference():
     ev = {k: b.meta["counters"]["residual_evaluations"] for k, b in (("hermite", br),
                                                                       ("tangent", tan))}
     assert ev["hermite"] < ev["tangent"], ev
+
+
+def test_a_corner_steeper_on_its_far_side_is_stepped_over():
+    """The Jenkins oscillator at Nh = 3, Nt = 32: at 15.956 Hz the branch's far side of a
+    stick/slip corner is ~3x steeper than the near side's tangent, no corrector step converges
+    and the step at fixed frequency lands farther than that tangent says; the solutions at a
+    tenth and a hundredth of the step show one continuous branch, so it is taken (before: the
+    trace ended there, step_too_small).  The peak is the dense scan's maximum."""
+    from conftest import jenkins_oscillator
+    res = ch.HBMResidual(jenkins_oscillator(), nh=3, nt=32)
+    p = res.system.p()
+    b = ch.trace_frf(res, p, 12.0, 20.0, options=QUIET)
+    assert b.status == "completed", b.message
+    pk = b.peak()
+    m = ch.measure("max").bind(res)
+    x, best = None, 0.0
+    for f in np.linspace(15.90, 15.95, 501):
+        s = ch.solve_at(res, 2 * np.pi * f, p, x0=x)
+        assert s.success
+        x = s.x
+        best = max(best, m(s.x, 2 * np.pi * f, p))
+    assert best <= pk.value * (1 + 1e-9) and pk.value <= best * (1 + 1e-4)
