@@ -209,7 +209,8 @@ class BladedDisk:
         return 2.0 - 2.0 * np.cos(2.0 * np.pi * h * self.engine_order / self.n_sectors)
 
     def sector_matrices(self, nd: int, bonded: bool = False):
-        """(K, C, M) of one sector for nodal diameter nd; ``bonded`` adds kx to the root joint."""
+        """(K, C, M) of one sector for nodal diameter nd; ``bonded`` adds the stuck contact
+        to the root joint (:attr:`joint_stiffness`)."""
         K, C, M = self._sector_kc()
         g = 2.0 - 2.0 * np.cos(2.0 * np.pi * nd / self.n_sectors)
         K[DISK, DISK] += g * self.k_disk
@@ -217,8 +218,17 @@ class BladedDisk:
         if bonded:
             b = np.zeros(4)
             b[ROOT], b[DISK] = 1.0, -1.0
-            K = K + self.kx * np.outer(b, b)
+            K = K + self.joint_stiffness * np.outer(b, b)
         return K, C, M
+
+    @property
+    def joint_stiffness(self) -> float:
+        """The stuck contact's stiffness along the joint's relative motion: kx for the Jenkins
+        contact, ``kx cos^2 + kn sin^2`` (angle: contact_angle) for the inclined 2D one."""
+        if self.contact != "friction2d":
+            return self.kx
+        c, s_ = math.cos(self.contact_angle), math.sin(self.contact_angle)
+        return self.kx * c * c + self.kn * s_ * s_
 
     # -- systems ----------------------------------------------------------------------------
     def system(self, model: str = "cyclic") -> MechanicalSystem:
@@ -241,13 +251,24 @@ class BladedDisk:
                                        "a0": "A0", "phase": self.sector_phase(j), "g0": 0.0})
         return Contact(b=b, kx="kx", mu="mu", n0="N0", a0="A0", phase=self.sector_phase(j))
 
-    def _preload_forcing(self, b):
-        """The static load in equilibrium with the 2D contact's preload: N0 sin(angle) on the
-        relative coordinate b (none for the Jenkins contact or a zero angle)."""
+    def _preload_forcing(self, rows):
+        """The load in equilibrium with the 2D contact's prescribed normal load: N0 sin(angle)
+        (harmonic 0) and A0 sin(angle) cos(wt + phase_j) (harmonic 1) on each sector's relative
+        coordinate ``rows[j]``, so that the prescribed load presses the contact without moving
+        the structure (as the paper's N(t) does); none for the Jenkins contact or a zero
+        angle."""
         s_ = math.sin(self.contact_angle)
         if self.contact != "friction2d" or s_ == 0.0:
             return []
-        return [Forcing(harmonic=0, cos_amp=s_ * np.asarray(b, float), scale="N0")]
+        n = rows[0].size
+        static, fc, fs = np.zeros(n), np.zeros(n), np.zeros(n)
+        for j, b in enumerate(rows):
+            ph = self.sector_phase(j)
+            static += s_ * b
+            fc += s_ * np.cos(ph) * b
+            fs -= s_ * np.sin(ph) * b
+        return [Forcing(harmonic=0, cos_amp=static, scale="N0"),
+                Forcing(harmonic=1, cos_amp=fc, sin_amp=fs, scale="A0")]
 
     def _cyclic_system(self):
         K, C, M = self._sector_kc()
@@ -260,7 +281,7 @@ class BladedDisk:
         return MechanicalSystem(
             M=M, C=C, K=K, contacts=[self._contact(b, 0)],
             forcing=[Forcing(harmonic=1, cos_amp=fc, sin_amp=np.zeros(4), scale="E0")]
-            + self._preload_forcing(b),
+            + self._preload_forcing([b]),
             params=self.params,
             harmonic_terms=[(self.k_disk * e, self.c_disk * e, self._coupling_factor)],
             dof_groups={"tip": [TIP], "middle": [MIDDLE], "root": [ROOT], "disk": [DISK]},
@@ -282,11 +303,11 @@ class BladedDisk:
         n = 4 * nb
         contacts = []
         fc, fs = np.zeros(n), np.zeros(n)
-        rel = np.zeros(n)
+        rows = []
         for j in range(nb):
             b = np.zeros(n)
             b[4 * j + ROOT], b[4 * j + DISK] = 1.0, -1.0
-            rel += b
+            rows.append(b)
             contacts.append(self._contact(b, j))
             ph = self.sector_phase(j)
             fc[4 * j + MIDDLE] = np.cos(ph)     # E0 cos(wt + ph) = E0 (cos ph cos wt - sin ph sin wt)
@@ -294,7 +315,7 @@ class BladedDisk:
         groups = {name: [4 * j + d for j in range(nb)] for d, name in enumerate(DOF_NAMES)}
         return MechanicalSystem(M=M, C=C.tocsr(), K=K.tocsr(), contacts=contacts,
                                 forcing=[Forcing(harmonic=1, cos_amp=fc, sin_amp=fs, scale="E0")]
-                                + self._preload_forcing(rel),
+                                + self._preload_forcing(rows),
                                 params=self.params, dof_groups=groups, name="bladed_disk_full")
 
     def expand_cyclic(self, X_sector, nh) -> np.ndarray:
@@ -323,7 +344,8 @@ class BladedDisk:
     # -- linear modal analysis ----------------------------------------------------------------
     def modes(self, family: int = 0) -> dict:
         """Natural frequencies (Hz) per nodal diameter 0..Nb/2 of the given mode family
-        (0 = first) for the frictionless (contact removed) and bonded (kx stuck) interface.
+        (0 = first) for the frictionless (contact removed) and bonded (contact stuck:
+        :attr:`joint_stiffness`) interface.
         Tuned disks only (a mistuned disk has no nodal diameters)."""
         check_int("family", family, lo=0, hi=3)
         if self.is_mistuned:

@@ -297,7 +297,7 @@ def _cmd_frf(args):
            "wall_s": time.perf_counter() - t0, "build_s": build, "trace_s": br.wall_s,
            "converged": br.converged, "status": br.status, "message": br.message,
            "model": args.model, "solver": args.solver, "nh": args.nh, "nt": args.nt,
-           "n0": args.n0, "a0": args.a0, "e0": args.e0,
+           "n0": args.n0, "a0": args.a0, "e0": args.e0, **_contact_json(disk),
            "condensed": bool(br.meta.get("condensed", False)),
            "unknowns": int(br.meta.get("unknowns", res.nx if res is not None else 0)),
            "newton_per_point": float(br.newton_iterations.mean()) if br.n_points else 0.0,
@@ -379,7 +379,8 @@ def _cmd_optimize_load(args):
            "verified_peak_freq_hz": r.verified_peak_freq_hz,
            "ipopt_iterations": r.ipopt_iterations, "ipopt_status": r.ipopt_status,
            "success": r.success, "message": r.message, "nh": r.settings["nh"],
-           "harmonics": r.settings["harmonics"], "wall_s": time.perf_counter() - t0}
+           "harmonics": r.settings["harmonics"], **_contact_json(BladedDisk(**kw)),
+           "wall_s": time.perf_counter() - t0}
     if args.json:
         print(to_json(out))
     elif not r.success:
@@ -414,7 +415,7 @@ def _cmd_robust_load(args):
            "success": r.success, "message": r.message,
            "scenarios": [{k: v for k, v in sc.items()} for sc in r.scenarios],
            "nh": r.settings["nh"], "harmonics": r.settings["harmonics"],
-           "wall_s": time.perf_counter() - t0}
+           **_contact_json(BladedDisk(**kw)), "wall_s": time.perf_counter() - t0}
     if args.json:
         print(to_json(out))
         return 0 if r.success else 1
@@ -609,6 +610,12 @@ def _contact_kw(args) -> dict:
     deg = check_real("--contact-angle", 0.0 if args.contact_angle is None
                      else args.contact_angle, lo=0, hi=90, hi_open=True, hint="degrees")
     return {"contact": args.contact, "kn": kn, "contact_angle": math.radians(deg)}
+
+
+def _contact_json(disk) -> dict:
+    """The root-joint contact of a result (the --json keys contact, kn, contact_angle_deg)."""
+    return {"contact": disk.contact, "kn": disk.kn,
+            "contact_angle_deg": math.degrees(disk.contact_angle)}
 
 
 def _add_load_bounds(parser):

@@ -292,13 +292,11 @@ def register_law_family(prefix: str, factory):
 
 
 def _from_family(name):
+    """The class of ``name`` from a law family (its factory's ValueError, e.g. an M out of
+    range, passes through), or None."""
     for prefix, factory in _FAMILIES.items():
         if name.startswith(prefix) and len(name) > len(prefix):
-            try:
-                factory(name[len(prefix):])
-            except ValueError:
-                return None
-            return _REGISTRY.get(name)
+            return factory(name[len(prefix):])
     return None
 
 

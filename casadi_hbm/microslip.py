@@ -255,9 +255,11 @@ def iwan4_law(M: int) -> type:
 
 
 def _iwan4_family(suffix: str):
-    """``"iwan4_m<M>"`` made on demand (laws.register_law_family)."""
-    if not suffix.isdigit():
-        raise ValueError(f"iwan4_m{suffix}: M must be an integer")
+    """``"iwan4_m<M>"`` made on demand (laws.register_law_family); ``iwan4_m<IWAN4_M>`` is the
+    default ``"iwan4"``."""
+    if not suffix.isdigit() or suffix != str(int(suffix)):
+        raise ValueError(f"law = 'iwan4_m{suffix}': M must be written as a plain integer, "
+                         "e.g. 'iwan4_m8'")
     return iwan4_law(int(suffix))
 
 

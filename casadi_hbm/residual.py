@@ -19,7 +19,7 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
-from ._validate import check_array, check_real
+from ._validate import check_array, check_int, check_real
 from .codegen import BufferedCall
 from .solve import DENSE_UNKNOWNS
 from .harmonics import HarmonicLayout, linear_operator
@@ -82,6 +82,7 @@ class HBMResidual:
 
         if periods is None:        # what the laws need (ContactLaw.periods; 2 for Jenkins)
             periods = max([2] + [grp.law.periods for grp in self._groups])
+        periods = check_int("periods", periods, lo=2, hint="march periods, the last one kept")
         self.periods = periods
         """Periods of the contact march (the last one kept)."""
         if jacobian not in ("kernel", "ad"):

@@ -116,7 +116,8 @@ def contact_patch(b, law: str = "jenkins", **params) -> list:
                          f"{law!r} (parameters {list(lw.params)})")
 
     def per_node(name, v):
-        if isinstance(v, (str, tuple)) or np.ndim(v) == 0:
+        ref = isinstance(v, tuple) and len(v) == 2 and isinstance(v[0], str)
+        if isinstance(v, str) or ref or (not isinstance(v, (list, tuple)) and np.ndim(v) == 0):
             return [v] * n
         v = list(v)
         if len(v) != n:

@@ -59,7 +59,7 @@ import scipy.linalg as sla
 from ._validate import check_int, check_real
 from .harmonics import NH_MAX, auto_nt, transfer
 from .records import default_records
-from .solve import bonded_stiffness, coordinate_stiffnesses, solve_at
+from .solve import coordinate_stiffnesses, solve_at
 
 REFERENCE_MARGIN = 1.15
 """The reference set reaches this factor beyond (highest bonded natural frequency) / (peak
@@ -87,7 +87,7 @@ def highest_bonded_hz(system, p, nh_max=NH_REFERENCE_CAP) -> float:
     import scipy.sparse as sp
     import scipy.sparse.linalg as spla
     # each contact coordinate bonded by its stick stiffness (0 where a law has none)
-    kx = coordinate_stiffnesses(system, p) if bonded_stiffness(system, p) is not None else 0.0
+    kx = coordinate_stiffnesses(system, p)
     hs = range(nh_max + 1) if system.harmonic_terms else (0,)
     lam = 0.0
     for h in hs:

@@ -45,13 +45,10 @@ def nd1_band(disk: BladedDisk) -> tuple[float, float]:
     """The linear ND1 frequencies (Hz) of the disk with the joint free and with the 2D contact
     stuck (its stick stiffness along r: kx cos^2 + kn sin^2)."""
     import scipy.linalg as sla
-    c, s = math.cos(disk.contact_angle), math.sin(disk.contact_angle)
     out = []
-    for k in (0.0, disk.kx * c * c + disk.kn * s * s):
-        K, _, M = disk.sector_matrices(1)
-        b = np.zeros(4)
-        b[2], b[3] = 1.0, -1.0
-        lam = sla.eigh(K + k * np.outer(b, b), M, eigvals_only=True)
+    for bonded in (False, True):               # bonded: BladedDisk.joint_stiffness
+        K, _, M = disk.sector_matrices(1, bonded=bonded)
+        lam = sla.eigh(K, M, eigvals_only=True)
         out.append(float(np.sqrt(lam[0]) / (2 * np.pi)))
     return out[0], out[1]
 

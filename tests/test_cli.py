@@ -72,4 +72,6 @@ def test_cli_frf_with_a_2d_contact(capsys):
         assert rc == 0
         out[name] = json.loads(capsys.readouterr().out)
     assert abs(out["flat"]["peak_amp_m"] / out["paper"]["peak_amp_m"] - 1) < 1e-9
+    assert (out["paper"]["contact"], out["inclined"]["contact"]) == ("jenkins", "friction2d")
+    assert out["inclined"]["kn"] == 1e8 and abs(out["inclined"]["contact_angle_deg"] - 20) < 1e-12
     assert out["inclined"]["peak_amp_m"] > 1.05 * out["paper"]["peak_amp_m"]

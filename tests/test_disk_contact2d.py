@@ -98,3 +98,23 @@ def test_contact_2d_study_runs_quick(tmp_path):
     assert (tmp_path / "contact_2d.png").stat().st_size > 10000
     rows = (tmp_path / "contact_2d.csv").read_text().splitlines()
     assert len(rows) >= 9
+
+
+def test_the_prescribed_fluctuation_presses_the_contact_without_moving_the_disk(inclined):
+    """A0 on the inclined joint is a normal-load fluctuation, as in the paper, not a joint
+    excitation: with E0 = 0 the disk stays at rest (the prescribed load is balanced, harmonic
+    0 and 1), cyclic and full; and the bonded modes use the stuck 2D contact's stiffness along
+    the joint, kx cos^2 + kn sin^2 (the review's findings)."""
+    for model in ("cyclic", "full"):
+        res = ch.HBMResidual(inclined.system(model), nh=3, nt=60)
+        p = res.system.p(N0=1100.0, A0=500.0, E0=0.0)
+        R = res.residual(np.zeros(res.nx), 2 * np.pi * 550.0, p)
+        assert np.abs(R).max() <= 1e-12 * 1600.0
+    c, s = math.cos(inclined.contact_angle), math.sin(inclined.contact_angle)
+    assert inclined.joint_stiffness == pytest.approx(inclined.kx * c * c + inclined.kn * s * s)
+    full = inclined.system("full")
+    k = ch.solve.coordinate_stiffnesses(full, full.p())
+    K, _, M = full.dynamic_matrices(1, kx_bonded=k)
+    import scipy.linalg as sla
+    f = np.sqrt(sla.eigh(K, M, eigvals_only=True)) / (2 * np.pi)
+    assert f[1] == pytest.approx(inclined.modes()["bonded_hz"][1], rel=1e-10)

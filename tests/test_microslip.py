@@ -828,5 +828,10 @@ def test_an_iwan_law_by_name_alone_in_a_fresh_process():
                          timeout=120)
     assert out.returncode == 0, out.stderr
     assert out.stdout.split() == ["iwan4_m8", "8", "9"]
-    with pytest.raises(ValueError, match=r"law = 'iwan4_mx' is not a registered contact law"):
+    with pytest.raises(ValueError, match=r"'iwan4_mx': M must be written as a plain integer"):
         ch.get_law("iwan4_mx")
+    with pytest.raises(ValueError, match=r"'iwan4_m007': M must be written as a plain"):
+        ch.get_law("iwan4_m007")
+    with pytest.raises(ValueError, match=r"M = 1 is out of range"):
+        ch.get_law("iwan4_m1")
+    assert type(ch.get_law("iwan4_m32")) is type(ch.get_law("iwan4"))      # the default M
