@@ -599,6 +599,22 @@ def hbm_state(system: MechanicalSystem, X, omega, p, ns: int = 1024,
     return TimeState(x=x0, v=v0, f=f0)
 
 
+def _steady(hist, period, opt, count):
+    """After a period's amplitude measure was appended to ``hist``: (the count of consecutive
+    periods within ``opt.tol``, the "steady" message or None) -- the stopping rule of the
+    module docstring, shared by both contact solvers."""
+    A = hist[-1]
+    if len(hist) >= 2 and abs(hist[-1] - hist[-2]) <= opt.tol * max(abs(A), 1e-300):
+        count += 1
+    else:
+        count = 0
+    if period >= opt.min_periods and count >= opt.n_consecutive:
+        return count, (f"steady after {period} periods (relative amplitude change "
+                       f"{abs(hist[-1] - hist[-2]) / max(abs(A), 1e-300):.2e} <= {opt.tol:g} "
+                       f"for {opt.n_consecutive} periods)")
+    return count, None
+
+
 @limit_blas
 def integrate(system: MechanicalSystem, p, omega, seed=None, options: TimeOptions | None = None,
               amp_dofs=None) -> TimeResult:
@@ -700,15 +716,9 @@ def integrate(system: MechanicalSystem, p, omega, seed=None, options: TimeOption
             status, message = "not_finite", f"the solution is not finite in period {period}"
             break
         hist.append(A)
-        if len(hist) >= 2 and abs(hist[-1] - hist[-2]) <= opt.tol * max(abs(A), 1e-300):
-            count += 1
-        else:
-            count = 0
-        if period >= opt.min_periods and count >= opt.n_consecutive:
-            status = "steady"
-            message = (f"steady after {period} periods (relative amplitude change "
-                       f"{abs(hist[-1] - hist[-2]) / max(abs(A), 1e-300):.2e} <= {opt.tol:g} "
-                       f"for {opt.n_consecutive} periods)")
+        count, steady = _steady(hist, period, opt, count)
+        if steady is not None:
+            status, message = "steady", steady
             break
     V_buf = Q_buf - c2 * X_buf
     f_full = np.zeros(mdl.n_all)
@@ -1226,15 +1236,9 @@ def _integrate_newton(system, p, omega, seed, opt, amp_dofs, t_wall):
             status, message = "not_finite", f"the solution is not finite in period {period}"
             break
         hist.append(A)
-        if len(hist) >= 2 and abs(hist[-1] - hist[-2]) <= opt.tol * max(abs(A), 1e-300):
-            count += 1
-        else:
-            count = 0
-        if period >= opt.min_periods and count >= opt.n_consecutive:
-            status = "steady"
-            message = (f"steady after {period} periods (relative amplitude change "
-                       f"{abs(hist[-1] - hist[-2]) / max(abs(A), 1e-300):.2e} <= {opt.tol:g} "
-                       f"for {opt.n_consecutive} periods)")
+        count, steady = _steady(hist, period, opt, count)
+        if steady is not None:
+            status, message = "steady", steady
             break
     theta = 2 * np.pi * np.arange(ns) / ns
     V_buf = Q_buf - mdl.c2 * X_buf
