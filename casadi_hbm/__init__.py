@@ -17,7 +17,8 @@ from .records import (Measure, Record, contact_status, harmonic_amplitudes, hyst
 from .continuation import (ArcLengthLagrange, ContinuationOptions, FRFProblem,
                            HermitePredictor, IterationStepRule, PseudoArclength,
                            SecantPredictor, TangentPredictor, Tracer, check_frequency_range,
-                           natural_frequencies_hz, trace_frf)
+                           linear_modes, natural_frequencies_hz, trace_frf)
+from .nma import Backbone, BackboneInterrupted, BackboneOptions, EPMCResidual, backbone
 from .peaks import refine_peak
 from .bladed_disk import BladedDisk
 from .mistuning import blade_amplitudes, magnification_factor, worst_blade
@@ -40,7 +41,8 @@ __all__ = ["HarmonicLayout", "parse_harmonics", "Contact", "contact_patch", "Cub
            "harmonic_amplitudes", "hysteresis", "contact_status", "ContinuationOptions", "IterationStepRule",
            "HermitePredictor", "SecantPredictor", "TangentPredictor", "Tracer", "trace_frf", "check_frequency_range",
            "FRFProblem", "PseudoArclength", "ArcLengthLagrange", "refine_peak",
-           "natural_frequencies_hz", "BladedDisk",
+           "natural_frequencies_hz", "linear_modes", "BladedDisk",
+           "EPMCResidual", "backbone", "Backbone", "BackboneOptions", "BackboneInterrupted",
            "optimal_design", "robust_design", "DesignResult", "RobustDesignResult",
            "optimal_load", "robust_load", "peak_sensitivity", "OptimalLoadResult",
            "RobustLoadResult", "PeakSensitivity", "TimeOptions", "TimeResult", "compare",

@@ -1040,11 +1040,16 @@ def natural_frequencies_hz(system, p, h=1, bonded=False, near_hz=None, k=6) -> n
     return _modes(system, p, h, bonded, near_hz, k)[0]
 
 
-def _modes(system, p, h, bonded, near_hz=None, k=6):
-    """(frequencies in Hz, modal force of harmonic h's excitation per mode relative to the
-    modal forces' root sum of squares), ascending."""
+def linear_modes(system, p, h=1, bonded=True, near_hz=None, k=6):
+    """``(freq_hz, shapes)``: the undamped modes of the linear system seen by harmonic h (its
+    ``harmonic_terms`` included, e.g. nodal diameter h*EO of a cyclic sector), with every
+    contact coordinate stuck (``bonded``: a spring of its stick stiffness at ``p``,
+    :func:`~casadi_hbm.solve.coordinate_stiffnesses`) or removed.  Frequencies ascending (Hz,
+    rigid-body modes 0), shapes (ndof, k) M-orthonormal.  Above ``MODES_DENSE_LIMIT`` DOFs
+    only the ``k`` modes nearest ``near_hz`` (required then); below it every mode."""
     import scipy.linalg as sla
     n = system.ndof
+    h = check_int("h", h, lo=0)
     K = system.K + sum(t[2](h) * t[0] for t in system.harmonic_terms)
     if bonded and system.contacts:
         kx = coordinate_stiffnesses(system, p)
@@ -1059,6 +1064,14 @@ def _modes(system, p, h, bonded, near_hz=None, k=6):
                             sigma=(2 * np.pi * near_hz) ** 2, which="LM")
     order = np.argsort(lam.real)
     lam, V = lam.real[order], V[:, order]
+    return np.sqrt(np.clip(lam, 0.0, None)) / (2 * np.pi), V
+
+
+def _modes(system, p, h, bonded, near_hz=None, k=6):
+    """(frequencies in Hz, modal force of harmonic h's excitation per mode relative to the
+    modal forces' root sum of squares), ascending."""
+    n = system.ndof
+    f_hz, V = linear_modes(system, p, h, bonded, near_hz, k)
     vals = system.param_dict(p)
     F = np.zeros((2, n))
     for f in system.forcing:
@@ -1072,7 +1085,7 @@ def _modes(system, p, h, bonded, near_hz=None, k=6):
     q = np.linalg.norm(F @ V, axis=0)
     Minv_F = spla.spsolve(sp.csc_matrix(system.M), F.T).reshape(n, 2)
     ref = float(np.sqrt(max(np.sum(F.T * Minv_F), 0.0)))
-    return np.sqrt(np.clip(lam, 0.0, None)) / (2 * np.pi), q / ref if ref > 0 else q * 0.0
+    return f_hz, q / ref if ref > 0 else q * 0.0
 
 
 def _mode_bands(residual, p, lo, hi, rtol=1e-6):

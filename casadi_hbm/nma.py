@@ -1,0 +1,615 @@
+"""Nonlinear modes by the extended periodic motion concept (EPMC; Krack, Comput. Struct. 2015).
+
+The autonomous system with an artificial damping ``-xi M x'`` that compensates the dissipation
+of one period,
+
+    M x'' + (C - xi M) x' + K x + fn(x) = fs,
+
+has periodic solutions: the nonlinear mode.  In harmonics, on the forced residual's own graph
+(:class:`~casadi_hbm.HBMResidual`, with the excitation set to zero and static loads ``fs`` such as
+a preload balance kept),
+
+    E1 = R(X, w; p) - xi w Dm X = 0,           Dm = kron(M, d/dt on the harmonics),
+    E2 = X1c^T W X1c + X1s^T W X1s - a^2 = 0    (amplitude; W = M: the modal amplitude),
+    E3 = X1s[ref] = 0                           (phase: the sine of harmonic 1 at one DOF),
+
+for the unknowns (X, w, xi) at a prescribed amplitude a.  The damping ratio of the mode is
+``zeta = xi / (2 w)``; with the linear damping C in R it is, at small amplitude, the linear
+modal damping of the stuck mode (exactly for mass/stiffness-proportional C, to first order in C
+otherwise), and the friction's share of the dissipation grows with a.
+
+Unknowns ``u`` with ``X = sc(a) u``: ``sc = a`` on every coefficient of a harmonic h >= 1 and 1
+on the static ones (so ``u`` is the normalised mode shape, about constant while the contacts
+stick, and the static deflection does not scale with a); the rows of E1 are scaled the same
+way.  :func:`backbone` continues the solution in ``ln a`` from the stuck linear mode.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from functools import cached_property
+
+import casadi as ca
+import numpy as np
+import scipy.sparse as sp
+
+from ._io import atomic_path, jsonable, to_json
+from ._validate import check_array, check_int, check_real
+from .continuation import MODES_DENSE_LIMIT, bind_records, linear_modes
+from .results import utc_now, versions
+from .solve import coordinate_stiffnesses, lin_solve
+
+STATUSES = ("complete", "failed", "interrupted")
+
+ZETA_FLOOR = 5e-4
+"""The step control resolves xi to ``max_dxi`` relative, or to ``max_dxi * 2 omega *
+ZETA_FLOOR`` where the damping ratio is below this floor (an undamped structure that sticks)."""
+"""``Backbone.status``: only ``complete`` reaches ``amax``."""
+
+
+def _norm_matrix(system, norm):
+    """(W, dofs, label): the amplitude norm ``a^2 = c^T W c + s^T W s`` of harmonic 1."""
+    n = system.ndof
+    if isinstance(norm, str) and norm == "modal":
+        M = sp.csr_matrix(system.M)
+        return M, np.arange(n), "modal"
+    if isinstance(norm, str):
+        groups = system.dof_groups
+        if norm not in groups:
+            raise ValueError(f"norm = {norm!r} is not allowed; allowed 'modal', a DOF index in "
+                             f"[0, {n - 1}] or a DOF group of this system {sorted(groups)}")
+        dofs = np.asarray(groups[norm], dtype=int)
+        label = norm
+    else:
+        dofs = np.array([check_int("norm", norm, lo=0, hi=n - 1,
+                                   hint="a DOF index, 'modal' or a DOF group name")])
+        label = int(dofs[0])
+    w = np.zeros(n)
+    w[dofs] = 1.0
+    return sp.diags(w).tocsr(), dofs, label
+
+
+class EPMCResidual:
+    """The EPMC equations (module docstring) on a built :class:`~casadi_hbm.HBMResidual`:
+    unknowns ``y = (u, omega, xi)`` (``ny = nx + 2``) at the amplitude ``a``.
+
+    ``norm``: ``"modal"`` (``a`` is the mass-normalised modal amplitude of harmonic 1, in
+    m kg^0.5; for a cyclic sector, the sector's), or a DOF index or a DOF group name (``a`` is
+    the harmonic-1 amplitude ``sqrt(c1^2 + s1^2)`` there, root-sum-square over a group, in m).
+    ``ref_dof``: the DOF whose harmonic-1 sine is zero (the phase); :func:`backbone` takes the
+    largest DOF of the start mode in the norm when it is None.
+
+    The numeric path (:meth:`evaluate`) calls the residual's own ``evaluate`` (its contact
+    engine or compiled C); :attr:`f_E` is the same equations as one CasADi graph on
+    ``residual.f_R``, differentiable to any order (Ipopt, exact sensitivities)."""
+
+    def __init__(self, residual, norm="modal", ref_dof: int | None = None):
+        if getattr(residual, "condensed", False) or not hasattr(residual, "A0"):
+            raise ValueError("residual must be a casadi_hbm.HBMResidual (the EPMC is built on "
+                             "the full residual; a condensed EPMC is not built)")
+        lay = residual.layout
+        if 1 not in lay.harmonics:
+            raise ValueError(f"the residual's harmonics {lay.label} lack harmonic 1; a nonlinear "
+                             "mode needs its fundamental harmonic")
+        self.residual = residual
+        self.system = sysm = residual.system
+        self.layout = lay
+        self.nx = residual.nx
+        self.ny = self.nx + 2
+        n = sysm.ndof
+        self.W, self.norm_dofs, self.norm = _norm_matrix(sysm, norm)
+        self.Dm = sp.csc_matrix(sp.kron(sp.csr_matrix(sysm.M), sp.csr_matrix(lay.deriv)))
+        """The x' operator on M: ``omega Dm X`` are the harmonics of ``M x'``."""
+        self.h0 = np.tile(np.asarray(lay.harmonic_of_coef) == 0, n)
+        """True on the static coefficients (harmonic 0) of X."""
+        c1, s1 = lay.columns(1)
+        self.ic = np.arange(n) * lay.ncoef + c1
+        self.is_ = np.arange(n) * lay.ncoef + s1
+        self.ref_dof = None if ref_dof is None else check_int("ref_dof", ref_dof, lo=0,
+                                                               hi=n - 1)
+
+    # -- scaling --------------------------------------------------------------------------
+    def scale(self, a) -> np.ndarray:
+        """``sc(a)``: a on the coefficients of h >= 1, 1 on the static ones."""
+        return np.where(self.h0, 1.0, float(a))
+
+    def X(self, u, a) -> np.ndarray:
+        """Full coefficients ``X = sc(a) u``."""
+        return self.scale(a) * np.asarray(u, dtype=float)
+
+    def u(self, X, a) -> np.ndarray:
+        """Normalised unknowns ``u = X / sc(a)``."""
+        return np.asarray(X, dtype=float) / self.scale(a)
+
+    def amplitude(self, X) -> float:
+        """The amplitude ``a`` of full coefficients X in this norm."""
+        X = np.asarray(X, dtype=float)
+        c, s = X[self.ic], X[self.is_]
+        return float(np.sqrt(c @ (self.W @ c) + s @ (self.W @ s)))
+
+    # -- the equations --------------------------------------------------------------------
+    def _ref(self):
+        if self.ref_dof is None:
+            raise ValueError("ref_dof is not set (backbone() chooses it from the start mode)")
+        return int(self.is_[self.ref_dof])
+
+    def evaluate(self, y, a, p):
+        """``(E, J, dE/dln a)`` at ``y = (u, omega, xi)`` and amplitude ``a``: E (ny,), its
+        exact Jacobian J (ny, ny; sparse CSC, or dense when the residual's is) and the
+        derivative in ln a at fixed y.  No argument checks (the solver's inner loop)."""
+        nx = self.nx
+        u, w, xi = y[:nx], float(y[nx]), float(y[nx + 1])
+        sc = self.scale(a)
+        X = sc * u
+        R, J, Jw = self.residual.evaluate(X, w, p)
+        DmX = self.Dm @ X
+        E1 = (R - xi * w * DmX) / sc
+        gX = ~self.h0                           # dX/dln a = X on the harmonics h >= 1
+        if sp.issparse(J):
+            Jx = sp.csc_matrix(J - (xi * w) * self.Dm)
+            J1 = sp.diags(1.0 / sc) @ Jx @ sp.diags(sc)
+            dE1 = (Jx @ (X * gX)) / sc - E1 * gX
+        else:
+            Jx = np.asarray(J) - (xi * w) * self._Dm_dense
+            J1 = Jx * (sc[None, :] / sc[:, None])
+            dE1 = (Jx @ (X * gX)) / sc - E1 * gX
+        c, s = u[self.ic], u[self.is_]
+        Wc, Ws = self.W @ c, self.W @ s
+        E2 = c @ Wc + s @ Ws - 1.0
+        ref = self._ref()
+        E = np.concatenate([E1, [E2, u[ref]]])
+        row2 = np.zeros(nx)
+        row2[self.ic], row2[self.is_] = 2 * Wc, 2 * Ws
+        cw = (Jw - xi * DmX) / sc
+        cxi = -w * DmX / sc
+        if sp.issparse(J1):
+            row3 = sp.csr_matrix(([1.0], ([0], [ref])), shape=(1, nx))
+            Jy = sp.bmat([[J1, cw[:, None], cxi[:, None]],
+                          [sp.csr_matrix(row2[None, :]), None, None],
+                          [row3, None, None]], format="csc")
+        else:
+            Jy = np.zeros((self.ny, self.ny))
+            Jy[:nx, :nx] = J1
+            Jy[:nx, nx], Jy[:nx, nx + 1] = cw, cxi
+            Jy[nx, :nx] = row2
+            Jy[nx + 1, ref] = 1.0
+        return E, Jy, np.concatenate([dE1, [0.0, 0.0]])
+
+    @cached_property
+    def _Dm_dense(self):
+        return self.Dm.toarray()
+
+    @cached_property
+    def f_E(self) -> ca.Function:
+        """``epmc_residual(u, omega, xi, a, p) -> E`` on ``residual.f_R`` (one CasADi graph)."""
+        from .residual import to_dm
+        res = self.residual
+        u = ca.MX.sym("u", self.nx)
+        w, xi, a = ca.MX.sym("omega"), ca.MX.sym("xi"), ca.MX.sym("a")
+        p = ca.MX.sym("p", len(self.system.params))
+        h0 = ca.DM(self.h0.astype(float))
+        sc = h0 + (1 - h0) * a
+        X = sc * u
+        R = res.f_R(X, w, p)
+        E1 = (R - xi * w * ca.mtimes(to_dm(self.Dm), X)) / sc
+        c, s = u[self.ic.tolist()], u[self.is_.tolist()]
+        Wd = to_dm(self.W)
+        E2 = ca.dot(c, ca.mtimes(Wd, c)) + ca.dot(s, ca.mtimes(Wd, s)) - 1
+        E = ca.vertcat(E1, E2, u[self._ref()])
+        return ca.Function("epmc_residual", [u, w, xi, a, p], [E],
+                           ["u", "omega", "xi", "a", "p"], ["E"])
+
+    # -- checks and the linear start --------------------------------------------------------
+    def check_autonomous(self, p):
+        """ValueError unless the system at ``p`` is autonomous: no excitation at a harmonic
+        >= 1 and no prescribed normal-load fluctuation (a forcing at the response
+        frequency)."""
+        sysm = self.system
+        Fe = self.residual.excitation(p)
+        dyn = np.abs(Fe[~self.h0])
+        if dyn.size and dyn.max() > 0:
+            names = sorted({f.scale for f in sysm.forcing if isinstance(f.scale, str)
+                            and f.harmonic >= 1})
+            hint = f" (set {', '.join(names)} to 0)" if names else ""
+            raise ValueError("p excites the system at a harmonic >= 1; a nonlinear mode is "
+                             f"the unforced motion: the excitation must be zero{hint}")
+        from .laws import get_law
+        for i, c in enumerate(sysm.contacts):
+            law = get_law(c.law)
+            if "a0" in law.params:
+                vals = dict(zip(law.params, sysm.contact_law_values(p, i)))
+                if vals["a0"] != 0.0:
+                    raise ValueError(f"contact {i} has a normal-load fluctuation a0 = "
+                                     f"{vals['a0']:g}; a nonlinear mode needs a0 = 0 (the "
+                                     "fluctuation is a forcing at the response frequency)")
+
+    def linear_start(self, p, mode=0, near_hz=None):
+        """The stuck linear mode of harmonic 1 as a start: ``(y0, info)`` with y0 the EPMC
+        unknowns (shape normalised, omega its undamped frequency, xi its first-order damping
+        ``phi^T C phi / phi^T M phi``) and info the bonded and free frequencies (Hz) of the
+        mode (the free one: frictionless mode k, which the stuck contacts' stiffness raises
+        to stuck mode k)."""
+        sysm = self.system
+        n = sysm.ndof
+        big = n > MODES_DENSE_LIMIT
+        fb, Vb = linear_modes(sysm, p, 1, bonded=True, near_hz=near_hz)
+        if near_hz is not None:
+            near_hz = check_real("near_hz", near_hz, lo=0, lo_open=True)
+            k = int(np.argmin(np.abs(fb - near_hz)))
+        else:
+            k = check_int("mode", mode, lo=0, hi=fb.size - 1,
+                          hint="the index of the stuck linear mode, ascending frequency")
+        phi = Vb[:, k].copy()
+        ff, _ = linear_modes(sysm, p, 1, bonded=False, near_hz=fb[k] if big else None)
+        # stiffening by the stuck contacts raises every mode (interlacing): mode k's
+        # frictionless limit is free mode k (of the nearest ones: the highest below it)
+        below = ff[ff <= fb[k] * (1 + 1e-12)]
+        f_free = float(ff[k] if not big else below.max() if below.size else np.nan)
+        M = sp.csr_matrix(sysm.M)
+        wn = np.sqrt(np.abs(phi @ (self.W @ phi)))
+        if wn == 0.0:
+            raise ValueError(f"the stuck mode {k} ({fb[k]:.6g} Hz) has no motion in the "
+                             f"norm's DOFs {self.norm_dofs.tolist()}; choose another norm")
+        phi /= wn
+        if self.ref_dof is None:
+            weight = np.sqrt(np.abs(M.diagonal())) if self.norm == "modal" else np.ones(n)
+            cand = self.norm_dofs
+            self.ref_dof = int(cand[np.argmax(np.abs(phi[cand]) * weight[cand])])
+        if phi[self.ref_dof] < 0:
+            phi = -phi
+        C1 = sysm.C + sum(t[2](1) * t[1] for t in sysm.harmonic_terms)
+        xi0 = float(phi @ (sp.csr_matrix(C1) @ phi)) / float(phi @ (M @ phi))
+        u = np.zeros(self.nx)
+        u[self.ic] = phi
+        # the static deflection under the static loads, every contact stuck
+        Fe = self.residual.excitation(p)
+        if np.any(Fe[self.h0] != 0):
+            K = sp.csr_matrix(sysm.K) + sum(t[2](0) * sp.csr_matrix(t[0])
+                                            for t in sysm.harmonic_terms)
+            if sysm.contacts:
+                B = sysm.contact_matrix()
+                K = K + B.T @ sp.diags(coordinate_stiffnesses(sysm, p)) @ B
+            i0 = np.flatnonzero(self.h0)
+            u[i0] = lin_solve(sp.csc_matrix(K), Fe[i0])
+        y0 = np.concatenate([u, [2 * np.pi * fb[k], xi0]])
+        return y0, {"mode": k, "f_bonded_hz": float(fb[k]), "f_free_hz": f_free}
+
+
+# -- the backbone ------------------------------------------------------------------------------
+@dataclass
+class BackboneOptions:
+    """Options of :func:`backbone` (steps in ln a)."""
+
+    tol: float = 1e-10
+    """Newton tolerance: ``||E1|| <= tol ||K-part of E1||`` and the normalisations to ``tol``."""
+    max_newton: int = 20
+    """Most Newton iterations per point."""
+    ds: float | None = None
+    """First step in ln a (default the range / 40)."""
+    ds_min: float | None = None
+    """Smallest step (default the range * 1e-5)."""
+    ds_max: float | None = None
+    """Largest step (default the range / 20: at least 20 points)."""
+    max_points: int = 2000
+    max_dxi: float = 0.2
+    """Largest relative change of xi in one step (resolution of the damping curve; an
+    absolute one below the damping ratio ``ZETA_FLOOR``)."""
+    max_domega: float = 0.1
+    """Largest change of omega in one step, as a fraction of the stuck-to-free gap."""
+
+    def __post_init__(self):
+        check_real("tol", self.tol, lo=0, lo_open=True, hi=1e-2)
+        check_int("max_newton", self.max_newton, lo=1, hi=1000)
+        check_int("max_points", self.max_points, lo=2)
+        check_real("max_dxi", self.max_dxi, lo=0, lo_open=True)
+        check_real("max_domega", self.max_domega, lo=0, lo_open=True)
+        for name in ("ds", "ds_min", "ds_max"):
+            v = getattr(self, name)
+            if v is not None:
+                check_real(name, v, lo=0, lo_open=True)
+
+
+@dataclass
+class Backbone:
+    """A traced nonlinear mode: one row per amplitude (increasing)."""
+
+    a: np.ndarray
+    """(n,) amplitude in the norm's units (modal: m kg^0.5; a DOF or group: m)."""
+    omega: np.ndarray
+    """(n,) frequency, rad/s."""
+    xi: np.ndarray
+    """(n,) the EPMC's artificial damping coefficient, 1/s."""
+    X: np.ndarray
+    """(n, nx) full harmonic coefficients (DOF-major)."""
+    p: np.ndarray
+    """The parameter vector (the excitation zeroed)."""
+    status: str
+    message: str
+    norm: object = "modal"
+    f_bonded_hz: float = float("nan")
+    """The stuck linear mode's frequency (the small-amplitude limit)."""
+    f_free_hz: float = float("nan")
+    """The frictionless linear mode's frequency (the slipping limit of a Jenkins contact)."""
+    records: dict = field(default_factory=dict)
+    """name -> array with one leading row per point (e.g. ``tip_amp_m``: max over time)."""
+    newton_iterations: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=int))
+    counters: dict = field(default_factory=dict)
+    meta: dict = field(default_factory=dict)
+    h0: np.ndarray | None = None
+    """True on the static coefficients of X (those not scaled by a)."""
+
+    def __post_init__(self):
+        if self.status not in STATUSES:
+            raise ValueError(f"status = {self.status!r} is not allowed; allowed {STATUSES}")
+
+    @property
+    def success(self) -> bool:
+        """True if the backbone reached ``amax``."""
+        return self.status == "complete"
+
+    @property
+    def zeta(self) -> np.ndarray:
+        """(n,) modal damping ratio ``xi / (2 omega)``."""
+        return self.xi / (2 * self.omega)
+
+    @property
+    def freq_hz(self) -> np.ndarray:
+        return self.omega / (2 * np.pi)
+
+    @property
+    def n_points(self) -> int:
+        return int(self.a.size)
+
+    def __len__(self):
+        return self.n_points
+
+    @property
+    def u(self) -> np.ndarray:
+        """(n, nx) normalised shapes ``X / sc(a)``."""
+        sc = np.where(self.h0[None, :], 1.0, self.a[:, None])
+        return self.X / sc
+
+    def at(self, a) -> dict:
+        """omega, freq_hz, xi, zeta and X at amplitude(s) ``a`` inside the traced range:
+        cubic splines in ln a (linear for fewer than 4 points) of omega, xi and the
+        normalised shape u."""
+        from scipy.interpolate import CubicSpline
+        a_arr = np.atleast_1d(np.asarray(a, dtype=float))
+        if self.n_points < 2:
+            raise ValueError("the backbone has fewer than 2 points")
+        lo, hi = float(self.a[0]), float(self.a[-1])
+        if np.any(~np.isfinite(a_arr)) or a_arr.min() < lo * (1 - 1e-12) or \
+                a_arr.max() > hi * (1 + 1e-12):
+            raise ValueError(f"a = {a_arr.min():g}..{a_arr.max():g} is out of range; allowed "
+                             f"[{lo:g}, {hi:g}] (the traced amplitudes)")
+        s = np.log(self.a)
+        t = np.log(np.clip(a_arr, lo, hi))
+        if self.n_points >= 4:
+            f = lambda v: CubicSpline(s, v, axis=0)(t)          # noqa: E731
+        else:
+            f = lambda v: np.stack([np.interp(t, s, v[:, j]) for j in range(v.shape[1])],  # noqa: E731
+                                   axis=1) if v.ndim == 2 else np.interp(t, s, v)
+        w, xi, u = f(self.omega), f(self.xi), f(self.u)
+        X = u * np.where(self.h0[None, :], 1.0, a_arr[:, None])
+        out = {"a": a_arr, "omega": w, "freq_hz": w / (2 * np.pi), "xi": xi,
+               "zeta": xi / (2 * w), "X": X}
+        if np.ndim(a) == 0:
+            out = {k: v[0] for k, v in out.items()}
+        return out
+
+    def __repr__(self):
+        return (f"Backbone({self.n_points} points, a {self.a[0]:.3g}..{self.a[-1]:.3g}, "
+                f"{self.freq_hz[-1] if self.n_points else float('nan'):.6g} Hz at the end, "
+                f"status={self.status!r})") if self.n_points else \
+            f"Backbone(0 points, status={self.status!r}: {self.message})"
+
+    def as_dict(self) -> dict:
+        """JSON-ready summary: the curves (no X), the limits, status, counters, meta."""
+        recs = {k: np.asarray(v) for k, v in self.records.items()
+                if np.asarray(v).ndim == 1}
+        return jsonable({"status": self.status, "success": self.success,
+                         "message": self.message, "norm": self.norm, "a": self.a,
+                         "freq_hz": self.freq_hz, "omega": self.omega, "xi": self.xi,
+                         "zeta": self.zeta, "f_bonded_hz": self.f_bonded_hz,
+                         "f_free_hz": self.f_free_hz, "records": recs,
+                         "newton_iterations": self.newton_iterations,
+                         "counters": self.counters, "meta": self.meta})
+
+    def csv_columns(self) -> dict:
+        cols = {"a": self.a, "freq_hz": self.freq_hz, "omega": self.omega, "xi": self.xi,
+                "zeta": self.zeta}
+        for k, v in self.records.items():
+            v = np.asarray(v)
+            if v.ndim == 1:
+                cols[k] = v
+        return cols
+
+    def to_csv(self, path):
+        """Write the scalar columns (a, freq_hz, omega, xi, zeta, scalar records)."""
+        from ._io import atomic_write
+        cols = self.csv_columns()
+        lines = [",".join(cols)]
+        for i in range(self.n_points):
+            lines.append(",".join(repr(float(c[i])) for c in cols.values()))
+        atomic_write(path, "\n".join(lines) + "\n")
+
+    def save(self, path):
+        """Save to ``.npz`` at exactly ``path``: arrays, records and a JSON header."""
+        arrays = {f"rec__{k}": np.asarray(v) for k, v in self.records.items()}
+        head = {"format": "casadi_hbm.Backbone", "version": 1, "status": self.status,
+                "message": self.message, "norm": self.norm, "f_bonded_hz": self.f_bonded_hz,
+                "f_free_hz": self.f_free_hz, "counters": self.counters, "meta": self.meta,
+                "saved_utc": utc_now(), "saved_by": versions()}
+        with atomic_path(path) as tmp, open(tmp, "wb") as fh:
+            np.savez_compressed(fh, a=self.a, omega=self.omega, xi=self.xi, X=self.X, p=self.p,
+                                h0=self.h0, newton_iterations=self.newton_iterations,
+                                header=np.array(to_json(head)), **arrays)
+
+    @classmethod
+    def load(cls, path) -> "Backbone":
+        import json
+        with np.load(path, allow_pickle=False) as z:
+            head = json.loads(str(z["header"]))
+            if head.get("format") != "casadi_hbm.Backbone":
+                raise ValueError(f"{path} is not a casadi_hbm backbone file")
+            recs = {k[5:]: z[k] for k in z.files if k.startswith("rec__")}
+            return cls(a=z["a"], omega=z["omega"], xi=z["xi"], X=z["X"], p=z["p"],
+                       status=head["status"], message=head["message"], norm=head["norm"],
+                       f_bonded_hz=head["f_bonded_hz"], f_free_hz=head["f_free_hz"],
+                       records=recs, newton_iterations=z["newton_iterations"],
+                       counters=head["counters"], meta=head["meta"], h0=z["h0"])
+
+
+class BackboneInterrupted(KeyboardInterrupt):
+    """Ctrl-C during :func:`backbone`: ``.backbone`` holds the points traced so far (status
+    ``interrupted``)."""
+
+    def __init__(self, backbone):
+        super().__init__("backbone interrupted")
+        self.backbone = backbone
+
+
+def _newton(epmc, y, a, p, opt, counters):
+    """Newton on the EPMC equations at amplitude a: (y, iterations) or (None, iterations)."""
+    nx = epmc.nx
+    X = epmc.X(y[:nx], a)
+    ref = float(np.linalg.norm((epmc.residual.A0 @ X) / epmc.scale(a)))
+    ref = max(ref, 1e-300)
+    for it in range(1, opt.max_newton + 1):
+        E, J, _ = epmc.evaluate(y, a, p)
+        counters["evaluations"] += 1
+        if not np.all(np.isfinite(E)):
+            return None, it
+        dy = lin_solve(J, -E)
+        if dy is None or not np.all(np.isfinite(dy)):
+            return None, it
+        y = y + dy
+        small = (np.linalg.norm(dy[:nx]) <= 1e-7 * max(np.linalg.norm(y[:nx]), 1e-300)
+                 and abs(dy[nx]) <= 1e-9 * abs(y[nx]))
+        if small or it == opt.max_newton:
+            E, _, _ = epmc.evaluate(y, a, p)
+            counters["evaluations"] += 1
+            ok = (np.linalg.norm(E[:nx]) <= opt.tol * ref and abs(E[nx]) <= opt.tol * 10
+                  and abs(E[nx + 1]) <= opt.tol * 10 * np.linalg.norm(y[epmc.ic]))
+            if ok:
+                return y, it
+            if it == opt.max_newton:
+                return None, it
+    return None, opt.max_newton
+
+
+def backbone(residual, p, amin, amax, *, mode=0, near_hz=None, norm="modal", records=None,
+             options: BackboneOptions | None = None, progress=False) -> Backbone:
+    """The backbone of one nonlinear mode from amplitude ``amin`` to ``amax`` (the norm's
+    units, :class:`EPMCResidual`) by continuation in ln a, started from the stuck linear mode
+    ``mode`` of harmonic 1 (ascending frequency; or the one nearest ``near_hz``).
+
+    ``residual``: an :class:`~casadi_hbm.HBMResidual` (compiled or not, any contact law; for a
+    tuned disk the cyclic sector of engine order k gives the nodal-diameter-k travelling-wave
+    mode).  ``p``: its parameter vector with the excitation zero (``ValueError`` otherwise).
+    ``records``: as for a trace (default ``records.default_records``), evaluated per point.
+    Step control on the Newton iterations; a failure ends the backbone with what it has
+    (status ``failed``, the message says where); Ctrl-C raises
+    :class:`BackboneInterrupted` carrying it."""
+    t0 = time.perf_counter()
+    opt = options or BackboneOptions()
+    if not isinstance(opt, BackboneOptions):
+        raise ValueError("options must be a casadi_hbm.nma.BackboneOptions")
+    amin = check_real("amin", amin, lo=0, lo_open=True)
+    amax = check_real("amax", amax, lo=amin, lo_open=True, hint="need amax > amin")
+    epmc = residual if isinstance(residual, EPMCResidual) else EPMCResidual(residual, norm)
+    full = epmc.residual
+    p = check_array("p", p, shape=(len(epmc.system.params),))
+    epmc.system.check_params(epmc.system.param_dict(p))
+    epmc.check_autonomous(p)
+    bound, _ = bind_records(full, records)
+    y, info = epmc.linear_start(p, mode, near_hz)
+    w_gap = 2 * np.pi * max(abs(info["f_bonded_hz"] - info["f_free_hz"]),
+                            1e-6 * info["f_bonded_hz"])
+    s0, s1 = np.log(amin), np.log(amax)
+    span = s1 - s0
+    ds = opt.ds or span / 40
+    ds_min = opt.ds_min or span * 1e-5
+    ds_max = opt.ds_max or span / 20
+    ds = min(ds, ds_max)
+    counters = {"points": 0, "newton_iterations": 0, "evaluations": 0, "failed_steps": 0}
+    pts, its_all = [], []
+    status, message = "failed", ""
+
+    def make(status, message):
+        n = len(pts)
+        ys = np.array([q[1] for q in pts]) if n else np.zeros((0, epmc.ny))
+        a = np.exp(np.array([q[0] for q in pts])) if n else np.zeros(0)
+        X = ys[:, :epmc.nx] * np.where(epmc.h0[None, :], 1.0, a[:, None]) if n else \
+            np.zeros((0, epmc.nx))
+        recs = {}
+        for r in bound:
+            vals = [r(X[i], ys[i, epmc.nx], p) for i in range(n)]
+            recs[r.name] = np.array(vals) if n else np.zeros(0)
+        counters["points"] = n
+        counters["wall_s"] = time.perf_counter() - t0
+        lay = epmc.layout
+        meta = {"nh": lay.nh, "nt": lay.nt, "harmonics": list(lay.harmonics),
+                "system": epmc.system.name, "norm": epmc.norm, "ref_dof": epmc.ref_dof,
+                "mode": info["mode"], "p": epmc.system.param_dict(p), "tol": opt.tol,
+                "amin": amin, "amax": amax, "compiled": bool(getattr(full, "compiled", False)),
+                "versions": versions(), "timestamp_utc": utc_now()}
+        return Backbone(a=a, omega=ys[:, epmc.nx].copy(), xi=ys[:, epmc.nx + 1].copy(), X=X,
+                        p=p.copy(), status=status, message=message, norm=epmc.norm,
+                        f_bonded_hz=info["f_bonded_hz"], f_free_hz=info["f_free_hz"],
+                        records=recs, newton_iterations=np.array(its_all, dtype=int),
+                        counters=dict(counters), meta=meta, h0=epmc.h0.copy())
+
+    try:
+        yc, its = _newton(epmc, y, amin, p, opt, counters)
+        counters["newton_iterations"] += its
+        if yc is None:
+            return make("failed", f"Newton failed at the start amplitude a = {amin:g} from the "
+                                  f"stuck linear mode ({info['f_bonded_hz']:.6g} Hz)")
+        pts.append((s0, yc))
+        its_all.append(its)
+        s = s0
+        while s < s1 - 1e-12 * abs(span):
+            if len(pts) >= opt.max_points:
+                return make("failed", f"max_points = {opt.max_points} reached at a = "
+                                      f"{np.exp(s):g}")
+            h = min(ds, s1 - s)
+            if len(pts) >= 2:           # secant predictor in ln a
+                (sa, ya), (sb, yb) = pts[-2], pts[-1]
+                yp = yb + (yb - ya) * (h / (sb - sa))
+            else:
+                yp = pts[-1][1].copy()
+            yn, its = _newton(epmc, yp, np.exp(s + h), p, opt, counters)
+            counters["newton_iterations"] += its
+            if yn is None:
+                counters["failed_steps"] += 1
+                ds = h / 2
+                if ds < ds_min:
+                    return make("failed", f"the step in ln a fell below {ds_min:.3g} at a = "
+                                          f"{np.exp(s):g} ({pts[-1][1][epmc.nx] / 2 / np.pi:.6g}"
+                                          " Hz): no converged point beyond it")
+                continue
+            yb = pts[-1][1]
+            xi_s = max(abs(yb[epmc.nx + 1]), abs(yn[epmc.nx + 1]),
+                       2 * yb[epmc.nx] * ZETA_FLOOR)
+            dxi = abs(yn[epmc.nx + 1] - yb[epmc.nx + 1]) / xi_s
+            dw = abs(yn[epmc.nx] - yb[epmc.nx]) / w_gap
+            if max(dxi / opt.max_dxi, dw / opt.max_domega) > 1.0 and h > 2 * ds_min:
+                ds = h / 2              # resolve the curve: too large a change in one step
+                continue
+            s = s + h
+            pts.append((s, yn))
+            its_all.append(its)
+            if progress:
+                print(f"\rbackbone: {len(pts)} points, a = {np.exp(s):.3g}", end="",
+                      flush=True)
+            smooth = max(dxi / opt.max_dxi, dw / opt.max_domega) < 0.5
+            ds = min(ds_max, h * (1.5 if its <= 4 and smooth else 1.0 if its <= 8 else 0.6))
+        status, message = "complete", f"reached amax = {amax:g}"
+    except KeyboardInterrupt:
+        raise BackboneInterrupted(make("interrupted", "interrupted by the user at a = "
+                                       f"{np.exp(pts[-1][0]) if pts else amin:g}")) from None
+    finally:
+        if progress:
+            print("", flush=True)
+    return make(status, message)

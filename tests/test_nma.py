@@ -1,0 +1,213 @@
+"""Nonlinear modes (EPMC, casadi_hbm/nma.py) against independent truths: finite differences,
+the linear modes (state space, proportional damping), the Jenkins describing function, the
+frictionless limit, and the full disk against its cyclic sector."""
+import numpy as np
+import pytest
+
+import casadi_hbm as ch
+from casadi_hbm.nma import Backbone, BackboneOptions, EPMCResidual, backbone
+
+
+def jenkins_oscillator(m=1.0, k=1e4, kt=3e4, mu=0.3, n0=10.0, c=0.0):
+    return ch.MechanicalSystem(M=np.array([[m]]), C=np.array([[c]]), K=np.array([[k]]),
+                               contacts=[ch.Contact(b=np.array([1.0]), kx=kt, mu=mu, n0=n0)],
+                               forcing=[], params={})
+
+
+def two_dof(alpha=2.0, beta=1e-5, kt=5e4):
+    """2-DOF chain with a Jenkins contact to ground on DOF 1 and damping proportional to the
+    mass and to the stuck stiffness (K + kt on DOF 1): its stuck linear modes have the exact
+    damping ratio (alpha/w + beta w)/2."""
+    M = np.diag([1.0, 0.5])
+    K = np.array([[3e4, -1e4], [-1e4, 1e4]])
+    Kb = K + np.diag([0.0, kt])
+    return ch.MechanicalSystem(M=M, C=alpha * M + beta * Kb, K=K,
+                               contacts=[ch.Contact(b=np.array([0.0, 1.0]), kx="kt", mu=0.3,
+                                                    n0="N0")],
+                               forcing=[ch.Forcing(harmonic=1, cos_amp=np.array([1.0, 0.0]),
+                                                   scale="F")],
+                               params={"kt": kt, "N0": 5.0, "F": 0.0})
+
+
+@pytest.fixture(scope="module")
+def disk_backbone():
+    disk = ch.BladedDisk()
+    sysm = disk.system("cyclic")
+    res = ch.HBMResidual(sysm, nh=5, nt=120)       # the full disk: nt a multiple of 30
+    p = sysm.p(E0=0.0)
+    return disk, res, p, backbone(res, p, 1e-6, 1e-2)
+
+
+def _fd_jacobian(ep, y, a, p, h=1e-6):
+    """Central differences, each step relative to its unknown's own scale (the static
+    coefficients are displacements of ~1e-6 m, the shape ~1, omega ~3e3)."""
+    J = np.zeros((y.size, y.size))
+    floor = 1e-3 * np.abs(y[:ep.nx]).max()
+    for j in range(y.size):
+        e = np.zeros(y.size)
+        e[j] = h * max(abs(y[j]), floor if j < ep.nx else 1.0)
+        J[:, j] = (ep.evaluate(y + e, a, p)[0] - ep.evaluate(y - e, a, p)[0]) / (2 * e[j])
+    return J
+
+
+@pytest.mark.parametrize("contact", ["jenkins", "friction2d"])
+def test_jacobian_and_graph_against_finite_differences(contact):
+    kw = {} if contact == "jenkins" else {"contact": "friction2d", "kn": 2e8,
+                                          "contact_angle": 0.3}
+    disk = ch.BladedDisk(**kw)
+    sysm = disk.system("cyclic")
+    res = ch.HBMResidual(sysm, nh=3, nt=64)
+    ep = EPMCResidual(res)
+    p = sysm.p(E0=0.0)
+    bb = backbone(ep, p, 1e-6, 1e-3)
+    assert bb.success, bb.message
+    k = int(np.argmax(bb.zeta))              # stick-slip: every branch of the law active
+    a = bb.a[k]
+    y = np.r_[bb.u[k], bb.omega[k], bb.xi[k]]
+    y = y * (1 + 1e-3 * np.random.default_rng(1).standard_normal(y.size))
+    E, J, dE = ep.evaluate(y, a, p)
+    J = J.toarray() if hasattr(J, "toarray") else J
+    Jfd = _fd_jacobian(ep, y, a, p)
+    assert np.abs(J - Jfd).max() <= 1e-7 * np.abs(J).max()
+    h = 1e-6
+    dfd = (ep.evaluate(y, a * np.exp(h), p)[0] - ep.evaluate(y, a * np.exp(-h), p)[0]) / (2 * h)
+    assert np.abs(dE - dfd).max() <= 1e-6 * np.abs(dE).max()
+    Eg = np.asarray(ep.f_E(y[:ep.nx], y[ep.nx], y[ep.nx + 1], a, p)).ravel()
+    assert np.abs(Eg - E).max() <= 1e-11 * np.abs(E).max()
+    if contact == "friction2d":           # the static preload balance stays unscaled
+        assert np.any(bb.X[0][ep.h0] != 0)
+
+
+def test_proportional_damping_linear_limit_is_exact():
+    sysm = two_dof()
+    p = sysm.p()
+    res = ch.HBMResidual(sysm, nh=3, nt=64)
+    f_b, _ = ch.linear_modes(sysm, p, 1, bonded=True)
+    for mode in (0, 1):
+        bb = backbone(res, p, 1e-9, 1e-8, mode=mode)
+        w = 2 * np.pi * f_b[mode]
+        assert abs(bb.omega[0] / w - 1) <= 1e-10
+        assert abs(bb.zeta[0] / ((2.0 / w + 1e-5 * w) / 2) - 1) <= 1e-10
+
+
+def _damped_mode(disk, bonded, f_hz):
+    """The state-space eigenvalue of the sector's ND1 linear mode nearest f_hz."""
+    K, C, M = disk.sector_matrices(1, bonded=bonded)
+    n = K.shape[0]
+    A = np.block([[np.zeros((n, n)), np.eye(n)],
+                  [-np.linalg.solve(M, K), -np.linalg.solve(M, C)]])
+    lam = np.linalg.eigvals(A)
+    lam = lam[lam.imag > 0]
+    return lam[np.argmin(abs(abs(lam) / 2 / np.pi - f_hz))]
+
+
+def test_disk_small_amplitude_is_the_stuck_mode(disk_backbone):
+    disk, res, p, bb = disk_backbone
+    lam = _damped_mode(disk, True, bb.f_bonded_hz)
+    # the EPMC frequency of the linear damped mode is |lambda|; its zeta = xi / 2w equals the
+    # state-space -Re(lambda)/|lambda| to O(zeta^2) (damping not proportional)
+    assert abs(bb.omega[0] / abs(lam) - 1) <= 1e-10
+    assert abs(bb.zeta[0] / (-lam.real / abs(lam)) - 1) <= 1e-5
+    assert abs(bb.freq_hz[0] / bb.f_bonded_hz - 1) <= 1e-6
+
+
+def test_disk_large_amplitude_tends_to_the_frictionless_mode(disk_backbone):
+    disk, res, p, bb = disk_backbone
+    free = ch.natural_frequencies_hz(res.system, p, 1, bonded=False)
+    assert np.isclose(bb.f_free_hz, free, rtol=0, atol=1e-9).any()
+    lam = _damped_mode(disk, False, bb.f_free_hz)
+    more = backbone(res, p, 1e-2, 10.0)
+    gaps = np.abs(more.freq_hz - abs(lam) / 2 / np.pi)
+    # the friction force is bounded by mu N0: its effect on the mode vanishes as a grows
+    # (the stiffness share like a^-1.5, the damping share like 1/a)
+    assert np.all(np.diff(gaps) < 0)
+    assert gaps[-1] < 1e-3 * gaps[0]
+    assert abs(more.zeta[-1] / (-lam.real / abs(lam)) - 1) < 2e-3
+    assert bb.zeta.max() > 3 * bb.zeta[0]          # friction damping at intermediate a
+
+
+def test_jenkins_oscillator_single_harmonic_closed_form():
+    m, k, kt, mu, n0 = 1.0, 1e4, 3e4, 0.3, 10.0
+    sysm = jenkins_oscillator(m, k, kt, mu, n0)
+    res = ch.HBMResidual(sysm, nh=1, nt=2048)
+    bb = backbone(res, sysm.p(), 1e-5, 1.0, norm=0)
+    assert bb.success
+    A, xs = bb.a, mu * n0 / kt
+    beta = np.arccos(np.clip(1 - 2 * xs / A, -1, 1))
+    keq = np.where(A <= xs, kt, kt / np.pi * (beta - np.sin(2 * beta) / 2))
+    W = np.where(A <= xs, 0.0, 4 * mu * n0 * (A - xs))        # dissipation per cycle
+    w = np.sqrt((k + keq) / m)
+    xi = W / (np.pi * w * m * A ** 2)
+    assert np.abs(bb.omega / w - 1).max() < 1e-6
+    assert np.abs(bb.xi - xi).max() < 2e-6 * xi.max()
+    assert (A <= xs).sum() >= 3 and (A > xs).sum() >= 30
+
+
+def test_full_disk_residual_vanishes_on_the_cyclic_mode(disk_backbone):
+    disk, res, p, bb = disk_backbone
+    full = ch.HBMResidual(disk.system("full"), nh=5, nt=120)
+    ef = EPMCResidual(full)
+    for k in (0, len(bb) // 2, len(bb) - 1):
+        Xf = disk.expand_cyclic(bb.X[k], 5)
+        assert abs(ef.amplitude(Xf) / bb.a[k] - np.sqrt(disk.n_sectors)) < 1e-12
+        R = full.evaluate(Xf, bb.omega[k], p)[0] - bb.xi[k] * bb.omega[k] * (ef.Dm @ Xf)
+        assert np.linalg.norm(R) <= 1e-12 * np.linalg.norm(full.A0 @ Xf)
+
+
+def test_tip_norm_and_records(disk_backbone):
+    disk, res, p, bb = disk_backbone
+    tip = backbone(res, p, 1e-6, 1e-2, norm="tip")
+    ep = EPMCResidual(res, norm="tip")
+    assert all(abs(ep.amplitude(X) / a - 1) < 1e-9 for X, a in zip(tip.X, tip.a))
+    # the same mode in another norm: frequency at equal tip amplitude
+    at = bb.at(bb.a[len(bb) // 2])
+    a_tip = ep.amplitude(at["X"])
+    assert abs(tip.at(a_tip)["freq_hz"] / at["freq_hz"] - 1) < 1e-6
+    assert tip.records["tip_amp_m"].shape == (len(tip),)
+    # the tip's largest displacement over the period is its harmonic-1 amplitude up to the
+    # small higher harmonics of the stick-slip motion
+    assert np.allclose(tip.records["tip_amp_m"], tip.a, rtol=1e-3, atol=0)
+
+
+def test_at_save_load_csv(disk_backbone, tmp_path):
+    disk, res, p, bb = disk_backbone
+    k = len(bb) // 2
+    got = bb.at(bb.a[k])
+    assert abs(got["omega"] - bb.omega[k]) < 1e-9 * bb.omega[k]
+    assert np.allclose(got["X"], bb.X[k], rtol=0, atol=1e-12 * np.abs(bb.X[k]).max())
+    with pytest.raises(ValueError, match="a = .* out of range"):
+        bb.at(10 * bb.a[-1])
+    bb.save(tmp_path / "b.npz")
+    back = Backbone.load(tmp_path / "b.npz")
+    assert np.array_equal(back.X, bb.X) and back.status == bb.status
+    assert np.array_equal(back.records["tip_amp_m"], bb.records["tip_amp_m"])
+    bb.to_csv(tmp_path / "b.csv")
+    rows = (tmp_path / "b.csv").read_text().splitlines()
+    assert rows[0].startswith("a,freq_hz,omega,xi,zeta") and len(rows) == len(bb) + 1
+    d = bb.as_dict()
+    assert d["status"] == "complete" and len(d["zeta"]) == len(bb)
+
+
+def test_bad_input_and_failure_is_reported(disk_backbone):
+    disk, res, p, bb = disk_backbone
+    sysm = res.system
+    with pytest.raises(ValueError, match="E0"):
+        backbone(res, sysm.p(), 1e-6, 1e-3)
+    with pytest.raises(ValueError, match="a0"):
+        backbone(res, sysm.p(E0=0.0, A0=100.0), 1e-6, 1e-3)
+    with pytest.raises(ValueError, match="amax"):
+        backbone(res, p, 1e-3, 1e-6)
+    with pytest.raises(ValueError, match="amin"):
+        backbone(res, p, 0.0, 1e-6)
+    with pytest.raises(ValueError, match="norm"):
+        backbone(res, p, 1e-6, 1e-3, norm="blade")
+    with pytest.raises(ValueError, match="mode"):
+        backbone(res, p, 1e-6, 1e-3, mode=9)
+    with pytest.raises(ValueError, match="harmonic 1"):
+        EPMCResidual(ch.HBMResidual(jenkins_oscillator(), harmonics=(0, 2, 3), nt=64))
+    with pytest.raises(ValueError, match="HBMResidual"):
+        EPMCResidual(ch.condense(ch.HBMResidual(disk.system("full"), nh=1, nt=16), True))
+    # a continuation that cannot go on returns its points, never as complete
+    short = backbone(res, p, 1e-6, 1e-2, options=BackboneOptions(max_newton=2, ds_min=0.5))
+    assert short.status == "failed" and not short.success
+    assert 1 <= len(short) < len(bb) and "a =" in short.message
