@@ -23,7 +23,7 @@ and ``g = |f| / (m a)``,
 
 two branches (upper +, lower -, the lower only where its Omega^2 > 0) where D >= 0.  The
 synthesised peak is the largest amplitude with a real Omega: the largest root of D along the
-backbone (omega, xi and the shape u interpolated by cubic splines in ln a), at ``Omega = omega sqrt(1 - 2 zeta^2)``.
+backbone (``Backbone.at``: omega, xi and the shape u by cubic splines in ln a), at ``Omega = omega sqrt(1 - 2 zeta^2)``.
 The physical response is the mode shifted in time by the phase, ``x1 -> x1 e^{i h phi}`` on
 harmonic h (harmonic 0 unchanged), ``e^{i phi} = f / (m a (omega^2 - Omega^2 + i xi Omega))``;
 a time shift leaves the largest displacement over a period unchanged, so the response measure
@@ -64,11 +64,11 @@ from dataclasses import asdict, dataclass, field
 import casadi as ca
 import numpy as np
 import scipy.sparse as sp
-from scipy.interpolate import CubicSpline
 from scipy.optimize import brentq
 
 from ._validate import check_int, check_real
 from .design import IPOPT_SUCCESS, ipopt_options, plain
+from .nma import EPMCResidual, backbone
 from .records import Measure, Record, default_records
 from .solve import lin_solve, newton
 
@@ -314,32 +314,10 @@ def _phase(f, m, a, w, xi, W) -> float:
     return float(np.angle(f / (m * a * complex(w ** 2 - W ** 2, xi * W))))
 
 
-def _interpolant(backbone, residual):
-    """``s -> (omega, xi, X)`` at a = e^s: cubic splines (not-a-knot) in ln a of omega, xi and
-    the normalised shape u = X / sc(a) through the backbone's points (the shape, not X: X
-    grows like a on the harmonics >= 1, which a cubic in ln a does not reproduce, whereas u
-    is constant on a linear system, where the synthesis is then exact)."""
-    lay, n = residual.layout, residual.system.ndof
-    a = np.asarray(backbone.a, dtype=float)
-    mask = np.tile(lay.harmonic_of_coef > 0, n)
-
-    def sc(av):
-        return np.where(mask, av, 1.0)
-
-    U = np.array([X / sc(ak) for X, ak in zip(np.asarray(backbone.X, dtype=float), a)])
-    s = np.log(a)
-    fw = CubicSpline(s, np.asarray(backbone.omega, dtype=float))
-    fx = CubicSpline(s, np.asarray(backbone.xi, dtype=float))
-    fu = CubicSpline(s, U, axis=0)
-
-    def at(sv):
-        return float(fw(sv)), float(fx(sv)), fu(sv) * sc(math.exp(sv))
-
-    return at
-
-
 def _peak(backbone, residual, p_forced, rec, F1, D, disc, a_b) -> SynthesisPeak:
-    """The largest root of D along the backbone, interpolated in ln a (:func:`_interpolant`)."""
+    """The largest root of D along the backbone, interpolated in ln a (``Backbone.at``: cubic
+    splines of omega, xi and the normalised shape u; not of X, which grows like a on the
+    harmonics >= 1, so that the synthesis of a linear system stays exact)."""
     nan = float("nan")
     pos = np.flatnonzero(D >= 0)
     if pos.size == 0:
@@ -352,11 +330,10 @@ def _peak(backbone, residual, p_forced, rec, F1, D, disc, a_b) -> SynthesisPeak:
                              f"the peak lies beyond the backbone's largest amplitude a = "
                              f"{a_b[-1]:g} (extend amax)")
 
-    at = _interpolant(backbone, residual)
-
     def pt(s):
         a = math.exp(s)
-        w, xi, X = at(s)
+        q = backbone.at(a)
+        w, xi, X = float(q["omega"]), float(q["xi"]), np.asarray(q["X"], dtype=float)
         m, f = modal_quantities(residual, X, a, F1)
         return a, w, xi, X, m, f
 
@@ -429,7 +406,8 @@ def _phase_normalised(epmc, X, a):
 def _point_from_backbone(epmc, bb, a, p):
     """(y, newton result) of the EPMC point at amplitude a, started from the backbone's
     interpolant there."""
-    w, xi, X = _interpolant(bb, epmc.residual)(math.log(a))
+    q = bb.at(a)
+    w, xi, X = float(q["omega"]), float(q["xi"]), np.asarray(q["X"], dtype=float)
     X = _phase_normalised(epmc, X, a)
     y0 = np.concatenate([epmc.u(X, a), [w, xi]])
     _, J0, _ = epmc.evaluate(y0, a, p)
@@ -563,7 +541,6 @@ def modal_optimal_load(residual, p, param="N0", bounds=(600.0, 3000.0), *, objec
     ``progress``: None or a callable taking a one-line message per stage.  Failures are
     reported (``success`` False, ``message``), not raised.
     """
-    from .nma import EPMCResidual, backbone     # noqa: PLC0415 (the core of issue 16)
     t_all = time.perf_counter()
     say = progress or (lambda msg: None)
     if objective not in OBJECTIVES:
@@ -612,7 +589,7 @@ def modal_optimal_load(residual, p, param="N0", bounds=(600.0, 3000.0), *, objec
         dof = check_int("dof", dof, lo=0, hi=sysm.ndof - 1)
     rec = _bind_measure(residual, measure)
     scale = _scale_of((lo, hi))
-    bb_kw = {"norm": norm, "mode": mode, "near_hz": near_hz, "options": options}
+    bb_kw = {"mode": mode, "near_hz": near_hz, "options": options}
     settings = {"param": param, "bounds": [lo, hi], "objective": objective,
                 "amplitude": amplitude, "amin": amin, "amax": amax, "norm": norm,
                 "n_scan": n_scan, "hessian": hessian, "eps": residual.eps,
@@ -624,7 +601,7 @@ def modal_optimal_load(residual, p, param="N0", bounds=(600.0, 3000.0), *, objec
     def evaluate_at(v, res=residual, ep=epmc):
         """(quantity to minimise, row, start (y, a)) at parameter value v by a backbone."""
         pv = _with(p, index, v)
-        bb = backbone(res, pv, amin, top, **bb_kw)
+        bb = backbone(ep, pv, amin, top, records=[rec], **bb_kw)
         if objective == "damping":
             if not (bb.success and bb.a[-1] >= amplitude * (1 - 1e-9)):
                 return math.inf, {"value": v, "status": bb.status, "message": bb.message}, None
