@@ -227,7 +227,7 @@ class SynthesisResult:
         return plain(d | {"peak": pk})
 
 
-def synthesize(backbone, residual, p_forced, measure=None) -> SynthesisResult:
+def synthesize(backbone, residual, p_forced, measure=None, refine=True) -> SynthesisResult:
     """Single-nonlinear-mode synthesis of the forced response from ``backbone`` (a
     :class:`~casadi_hbm.nma.Backbone` of ``residual`` at the unforced parameters) for the
     forced parameters ``p_forced`` (the backbone's parameters with the excitation scales set,
@@ -235,8 +235,12 @@ def synthesize(backbone, residual, p_forced, measure=None) -> SynthesisResult:
     in the module docstring.  ``residual`` is the forced HBMResidual (its harmonic-1
     excitation drives the mode; an excitation of harmonics >= 2 is refused).  ``measure``: the
     response measure (default ``tip_amp_m``, the largest tip displacement over a period, or
-    ``amp_m`` over every DOF; or any ``casadi_hbm.measure(...)``).  Returns the curve and the
-    peak (:class:`SynthesisResult`)."""
+    ``amp_m`` over every DOF; or any ``casadi_hbm.measure(...)``).  ``refine``: the peak's
+    root of D, found on the interpolated backbone, is then solved exactly on the EPMC
+    equations with the peak condition (:func:`peak_point`; Newton in (u, omega, xi, ln a)),
+    so that it does not depend on the backbone's point spacing (``peak.message`` says
+    "refined" or "interpolated").  Returns the curve and the peak
+    (:class:`SynthesisResult`)."""
     t0 = time.perf_counter()
     lay, sysm = residual.layout, residual.system
     n = sysm.ndof
@@ -271,7 +275,7 @@ def synthesize(backbone, residual, p_forced, measure=None) -> SynthesisResult:
         return g ** 2 - 4 * z ** 2 * (1 - z ** 2)
 
     D = np.array([disc(a, w, xi, m, f) for a, w, xi, m, f in zip(a_b, w_b, xi_b, m_b, f_b)])
-    peak = _peak(backbone, residual, p_forced, rec, F1, D, disc, a_b)
+    peak = _peak(backbone, residual, p_forced, rec, F1, D, disc, a_b, refine)
     rows = []                                  # (order key, Omega, a, branch, phase, X)
     for k in range(a_b.size):
         if D[k] < 0:
@@ -314,7 +318,7 @@ def _phase(f, m, a, w, xi, W) -> float:
     return float(np.angle(f / (m * a * complex(w ** 2 - W ** 2, xi * W))))
 
 
-def _peak(backbone, residual, p_forced, rec, F1, D, disc, a_b) -> SynthesisPeak:
+def _peak(backbone, residual, p_forced, rec, F1, D, disc, a_b, refine=True) -> SynthesisPeak:
     """The largest root of D along the backbone, interpolated in ln a (``Backbone.at``: cubic
     splines of omega, xi and the normalised shape u; not of X, which grows like a on the
     harmonics >= 1, so that the synthesis of a linear system stays exact)."""
@@ -343,11 +347,94 @@ def _peak(backbone, residual, p_forced, rec, F1, D, disc, a_b) -> SynthesisPeak:
 
     s = brentq(fD, math.log(a_b[k]), math.log(a_b[k + 1]), xtol=1e-13, rtol=1e-14)
     a, w, xi, X, m, f = pt(s)
+    message = "interpolated"
+    if refine:
+        ref = backbone.meta.get("ref_dof") if isinstance(backbone.meta, dict) else None
+        epmc = EPMCResidual(residual, norm=backbone.norm, ref_dof=ref)
+        if epmc.ref_dof is None:
+            epmc.ref_dof = int(ref_from_shape(epmc, X))
+        X0 = _phase_normalised(epmc, X, a)
+        y0 = np.concatenate([epmc.u(X0, a), [w, xi]])
+        z, r = peak_point(epmc, np.asarray(backbone.p, dtype=float), F1, y0, math.log(a))
+        if r.success:
+            a = math.exp(z[-1])
+            w, xi = float(z[epmc.nx]), float(z[epmc.nx + 1])
+            X = epmc.X(z[:epmc.nx], a)
+            m, f = modal_quantities(residual, X, a, F1)
+            message = "refined"
+        else:
+            message = f"interpolated (the refinement on the EPMC equations failed: {r.status})"
     z = xi / (2 * w)
     W = w * math.sqrt(max(1 - 2 * z ** 2, 0.0))
     Xs = rotate(residual.layout, residual.system.ndof, X, _phase(f, m, a, w, xi, W))
     return SynthesisPeak(True, a, W / (2 * np.pi), W, w / (2 * np.pi), z,
-                         float(rec(Xs, W, p_forced)), Xs, "")
+                         float(rec(Xs, W, p_forced)), Xs, message)
+
+
+def ref_from_shape(epmc, X):
+    """The DOF of the norm with the largest harmonic-1 amplitude of X (a phase reference)."""
+    c, s = _h1(epmc.layout, epmc.system.ndof, X)
+    d = epmc.norm_dofs
+    return d[int(np.argmax(np.hypot(c[d], s[d])))]
+
+
+def peak_condition(epmc, F1, y, lna):
+    """``(P, dP/dy, dP/dln a)`` of the peak condition ``P = |f| / (m a omega^2) - 2 zeta
+    sqrt(1 - zeta^2)`` (D = 0) at the EPMC unknowns ``y = (u, omega, xi)``."""
+    nx = epmc.nx
+    u, w, xi = y[:nx], float(y[nx]), float(y[nx + 1])
+    a = math.exp(lna)
+    uc, us = u[epmc.ic], u[epmc.is_]
+    Fc, Fs = F1.real, -F1.imag
+    M = sp.csr_matrix(epmc.system.M)
+    fre, fim = uc @ Fc + us @ Fs, us @ Fc - uc @ Fs
+    af = math.hypot(fre, fim)
+    Muc, Mus = M @ uc, M @ us
+    m = float(uc @ Muc + us @ Mus)
+    g = af / (m * a * w ** 2)
+    z = xi / (2 * w)
+    sq = math.sqrt(1 - z * z)
+    P = g - 2 * z * sq
+    dh = 2 * sq - 2 * z * z / sq
+    dy = np.zeros(nx + 2)
+    dy[epmc.ic] = g * ((fre * Fc - fim * Fs) / af ** 2 - 2 * Muc / m)
+    dy[epmc.is_] = g * ((fre * Fs + fim * Fc) / af ** 2 - 2 * Mus / m)
+    dy[nx] = -2 * g / w + dh * z / w
+    dy[nx + 1] = -dh / (2 * w)
+    return P, dy, -g
+
+
+def peak_point(epmc, p, F1, y0, lna0, tol=1e-12, max_iter=30):
+    """The EPMC point where the peak condition holds: Newton on ``[E(y, a) = 0, P(y, a) = 0]``
+    in ``(y, ln a)`` from ``(y0, lna0)``; returns (z = (y, ln a), NewtonResult)."""
+    ny = epmc.ny
+
+    def fj(zz):
+        y, lna = zz[:ny], float(zz[ny])
+        E, J, dE = epmc.evaluate(y, math.exp(lna), p)
+        P, dPy, dPa = peak_condition(epmc, F1, y, lna)
+        Jz = sp.bmat([[sp.csc_matrix(J), sp.csc_matrix(dE[:, None])],
+                      [sp.csr_matrix(dPy[None, :]), sp.csr_matrix([[dPa]])]], format="csc")
+        return np.concatenate([E, [P]]), Jz
+
+    z0 = np.concatenate([y0, [lna0]])
+    rs = _row_sizes(fj(z0)[1], z0, epmc.nx)
+    r = newton(fj, z0, tol=tol, max_iter=max_iter,
+               norm=lambda R: float(np.linalg.norm(R / rs)))
+    return r.x, r
+
+
+def _row_sizes(J, z, nx):
+    """Per row, the size of its terms, sum_j |J_ij| zs_j with zs the unknowns' scales (the
+    shape's largest entry for u, |omega|, |xi| and 1 for ln a): the residual rows of a
+    Newton convergence test made of quantities of different units (forces, the amplitude and
+    phase conditions, the peak condition)."""
+    z = np.asarray(z, dtype=float)
+    zs = np.abs(z).copy()
+    zs[:nx] = max(np.abs(z[:nx]).max(), 1e-300)
+    zs[nx + 2:] = 1.0
+    rs = np.asarray(abs(sp.csr_matrix(J)) @ zs).ravel()
+    return np.where(rs > 0, rs, 1.0)
 
 
 # -- damper design on modal properties ------------------------------------------------------------
@@ -410,16 +497,13 @@ def _point_from_backbone(epmc, bb, a, p):
     w, xi, X = float(q["omega"]), float(q["xi"]), np.asarray(q["X"], dtype=float)
     X = _phase_normalised(epmc, X, a)
     y0 = np.concatenate([epmc.u(X, a), [w, xi]])
-    _, J0, _ = epmc.evaluate(y0, a, p)
-    J0 = sp.csr_matrix(J0)
-    scale = max(float(np.linalg.norm(abs(J0) @ np.abs(y0))), 1e-300)   # size of E's terms
+    rs = _row_sizes(epmc.evaluate(y0, a, p)[1], y0, epmc.nx)
 
     def fj(y):
         E, J, _ = epmc.evaluate(y, a, p)
         return E, J
 
-    r = newton(fj, y0, tol=1e-11, max_iter=30,
-               norm=lambda E: float(np.linalg.norm(E)) / scale)
+    r = newton(fj, y0, tol=1e-12, max_iter=30, norm=lambda E: float(np.linalg.norm(E / rs)))
     return r.x, r
 
 
@@ -521,7 +605,7 @@ def _scale_of(bounds):
 def modal_optimal_load(residual, p, param="N0", bounds=(600.0, 3000.0), *, objective="damping",
                        amplitude=None, p_forced=None, amin=None, amax=None, norm="modal",
                        mode=0, near_hz=None, n_scan=5, start=None, dof=None, measure=None,
-                       ipopt=None, hessian="exact", verify=True, verify_residual=None,
+                       ipopt=None, hessian="limited-memory", verify=True, verify_residual=None,
                        options=None, progress=None) -> ModalDesignResult:
     """The value of the parameter ``param`` (default the normal load ``"N0"``) in ``bounds``
     that maximises the modal damping ratio at the amplitude ``amplitude`` (``objective=
@@ -535,8 +619,11 @@ def modal_optimal_load(residual, p, param="N0", bounds=(600.0, 3000.0), *, objec
     loads evenly spaced in ``bounds`` (or at ``start`` only), the best of them.  "peak":
     minimise the peak amplitude a (norm units; with ``norm="tip"`` the tip's harmonic-1
     amplitude) or, with ``dof``, the harmonic-1 amplitude of that DOF; ``measure`` is the
-    response measure reported at the peak (as :func:`synthesize`).  ``hessian``: "exact"
-    (default) or "limited-memory".  ``verify``: a backbone (and synthesis) at the optimum,
+    response measure reported at the peak (as :func:`synthesize`).  ``hessian``:
+    "limited-memory" (default, L-BFGS: first derivatives of the EPMC graph only; on the
+    Table 1 disk at Nh = 7 12-40 Ipopt iterations) or "exact" (second derivatives of the
+    smoothed law through ``residual.f_R``: a larger NLP to build, and on the disk more
+    iterations, 100-220, at Nt = 256).  ``verify``: a backbone (and synthesis) at the optimum,
     ``verified``; ``verify_residual``: the same with another residual (the exact law).
     ``progress``: None or a callable taking a one-line message per stage.  Failures are
     reported (``success`` False, ``message``), not raised.
