@@ -51,4 +51,9 @@ __all__ = ["HarmonicLayout", "parse_harmonics", "Contact", "contact_patch", "Cub
            "blade_amplitudes", "magnification_factor", "worst_blade", "Case", "StudyResult",
            "case_grid", "case_id", "load_grid", "read_table", "run_case", "run_study",
            "summarize", "blas_threads", "set_blas_threads"]
+from .modal import (ModalDesignResult, SynthesisPeak, SynthesisResult,  # noqa: E402
+                    modal_optimal_load, synthesize)
+
+__all__ += ["synthesize", "SynthesisResult", "SynthesisPeak", "modal_optimal_load",
+            "ModalDesignResult"]
 __version__ = "0.1.0"

@@ -23,7 +23,9 @@ and ``g = |f| / (m a)``,
 
 two branches (upper +, lower -, the lower only where its Omega^2 > 0) where D >= 0.  The
 synthesised peak is the largest amplitude with a real Omega: the largest root of D along the
-backbone (``Backbone.at``: omega, xi and the shape u by cubic splines in ln a), at ``Omega = omega sqrt(1 - 2 zeta^2)``.
+backbone (``Backbone.at``: omega, xi and the shape u by cubic splines in ln a), then solved
+exactly on the EPMC equations with the peak condition, at ``Omega = omega sqrt(1 - 2
+zeta^2)``.
 The physical response is the mode shifted in time by the phase, ``x1 -> x1 e^{i h phi}`` on
 harmonic h (harmonic 0 unchanged), ``e^{i phi} = f / (m a (omega^2 - Omega^2 + i xi Omega))``;
 a time shift leaves the largest displacement over a period unchanged, so the response measure
@@ -44,7 +46,7 @@ parameter (the normal load ``"N0"``) that maximises the modal damping ratio zeta
 amplitude a (``objective="damping"``), or minimises the synthesised peak for a given excitation
 (``objective="peak"``), each one Ipopt NLP on the EPMC graph (``EPMCResidual.f_E``, built on
 ``residual.f_R``) with the smoothed contact law (eps > 0: Ipopt assumes C2 functions; the
-exact law's derivatives jump, ../docs/design-notes.md).  Damping: unknowns (u, omega, xi, n),
+exact law's derivatives jump, docs/design-notes.md).  Damping: unknowns (u, omega, xi, n),
 ``E(u, omega, xi, a, p(n)) = 0``, maximise ``xi / (2 omega)``.  Peak: unknowns
 (u, omega, xi, ln a, n), ``E = 0`` and the peak condition ``|f| / (m a omega^2) =
 2 zeta sqrt(1 - zeta^2)`` (D = 0), minimise a (or the harmonic-1 amplitude of one DOF,

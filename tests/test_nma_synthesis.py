@@ -14,7 +14,7 @@ from casadi_hbm.modal import modal_quantities, synthesize
 QUIET = ch.ContinuationOptions(progress=False)
 
 
-# -- a linear system forced on one mode: the synthesis is exact ------------------------------------
+# -- a linear system forced on one mode: the synthesis is exact -----------------------------------
 def linear_two_dof():
     """2-DOF chain, Rayleigh damping (its modes stay uncoupled), excitation F = M phi_1 (mode 1
     only): the forced response is exactly mode 1's single-DOF response."""
@@ -91,7 +91,7 @@ def test_bad_input(linear):
     assert not strong.found and "beyond the backbone" in strong.message
 
 
-# -- the 2-DOF friction oscillator against HBM -------------------------------------------------------
+# -- the 2-DOF friction oscillator against HBM ----------------------------------------------------
 ALPHA = 1e-4
 NH, NT = 5, 256
 
