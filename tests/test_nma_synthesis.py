@@ -173,3 +173,35 @@ def test_modal_quantities_of_a_mass_normalised_shape(friction):
     for X, a in zip(bb.X, bb.a):
         m, f = modal_quantities(res, X, a, F1)
         assert m == pytest.approx(1.0, rel=1e-10)
+
+
+@pytest.mark.slow
+def test_nma_synthesis_study_runs_quick(tmp_path):
+    """studies/nma_synthesis.py --quick (Nh = 3): on the Table 1 disk the synthesised ND1 peak
+    agrees with the HBM peak to within the damping ratio in amplitude (the forced shape
+    differs from the autonomous one by O(zeta) with a non-proportional friction damping; the
+    other mode families are kHz away) and to a tenth of the half-power bandwidth 2 zeta f in
+    frequency; the modal design's load gives an exact-law forced peak within 0.1 % of
+    optimal_load's (the forced peak is flat at its minimum)."""
+    import importlib.util
+    import json
+    from pathlib import Path
+    path = Path(__file__).resolve().parents[1] / "studies" / "nma_synthesis.py"
+    spec = importlib.util.spec_from_file_location("nma_synthesis", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    assert mod.main(["--quick", "--out", str(tmp_path)]) == 0
+    s = json.loads((tmp_path / "nma_synthesis.json").read_text())
+    assert [r["n0_n"] for r in s["rows"]] == [600.0, 1100.0, 3000.0]
+    for r in s["rows"]:
+        assert r["syn_found"] and r["hbm_status"] == "completed"
+        assert abs(r["d_amp_rel"]) <= r["syn_zeta"]
+        assert abs(r["d_freq_hz"]) <= 0.1 * 2 * r["syn_zeta"] * r["hbm_peak_freq_hz"]
+    d = s["designs"]
+    assert all(d[k]["success"] for k in ("optimal_load", "modal_peak", "modal_damping"))
+    best = d["optimal_load"]["exact_forced_peak_amp_m"]
+    for k in ("modal_peak", "modal_damping"):
+        # (not below it by more than the smoothed law's model error, ~1e-4 at eps = 1e-3: the
+        # NLPs optimise the smoothed model, the peaks compared are the exact law's)
+        assert best * (1 - 1e-4) <= d[k]["exact_forced_peak_amp_m"] <= best * 1.001
+    assert len((tmp_path / "nma_synthesis.csv").read_text().splitlines()) == 4
