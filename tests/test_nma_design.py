@@ -2,6 +2,7 @@
 of the same quantity over the load, and against the forced-response optimum
 (casadi_hbm.optimal_design), on the 2-DOF friction oscillator of test_design.py (the Jenkins
 contact's normal load "Nc", forcing scale "Fs")."""
+import json
 import math
 import time
 
@@ -90,6 +91,8 @@ def test_min_synthesised_peak_against_a_dense_scan(system, smooth):
                            n_scan=4)
     assert r.success, r.message
     assert r.verified["found"] and r.verified["a"] == pytest.approx(r.a, rel=1e-8)
+    d = json.loads(json.dumps(r.as_dict()))            # plain data
+    assert d["value"] == r.value and d["scan"][0]["value"] == BOUNDS[0] and "X" not in d
     grid = np.linspace(1.5, 2.4, 10)             # around the optimum, 0.1 apart
     h = grid[1] - grid[0]
     pk = np.array([peak_at(smooth, system, v) for v in grid])

@@ -2,6 +2,7 @@
 linear receptance of an isolated mode (where the synthesis is exact), and the forced HBM
 response (trace_frf + Branch.peak) of a lightly damped 2-DOF friction oscillator near its
 resonance, within the size of what the one-mode model neglects (the other mode)."""
+import json
 import math
 
 import numpy as np
@@ -66,6 +67,8 @@ def test_linear_isolated_mode_is_exact(linear, norm):
     # largest amplitude of the curve
     assert syn.freq_hz[syn.branch < 0].max() < pk.freq_hz < syn.freq_hz[syn.branch > 0].min()
     assert syn.a.max() == pk.a
+    d = json.loads(json.dumps(syn.as_dict()))          # plain data, without the coefficients
+    assert d["peak"]["a"] == pk.a and len(d["omega"]) == syn.omega.size and "X" not in d
     # and the HBM forced response's refined peak agrees
     br = ch.trace_frf(res, sysm.p(E=E), 10.0, 14.0, options=QUIET,
                       measure=ch.measure("harmonic", k=1, dof=1))
