@@ -629,6 +629,12 @@ def modal_optimal_load(residual, p, param="N0", bounds=(600.0, 3000.0), *, objec
     ``verified``; ``verify_residual``: the same with another residual (the exact law).
     ``progress``: None or a callable taking a one-line message per stage.  Failures are
     reported (``success`` False, ``message``), not raised.
+
+    The answer is a local optimum.  The damping ratio at a fixed amplitude is flat at its
+    maximum (on the Table 1 disk at Nh = 7, 0.1 % over 80 N), and the AFT's time sampling puts
+    ripples of ~1e-4 relative on it: at Nt = 240 it has two local maxima ~30 N apart (1105 and
+    1134 N, L-BFGS found the first, the exact Hessian the second), at Nt = 960 one (1120 N).
+    Take Nt large enough that the quantity optimised is smooth on the scale of its top.
     """
     t_all = time.perf_counter()
     say = progress or (lambda msg: None)

@@ -20,9 +20,13 @@ properties against the forced-response optimum.
    forced response at their N0 (trace + peak).  Timings: each design run ``--repeats`` times,
    interleaved, the minimum reported (the machine is shared).
 
-Nt: 240 (a multiple of the 30 sectors) by default: at Nt = 256 ``optimal_load`` ends with
-Ipopt's Infeasible_Problem_Detected from every start tried (found while writing this study,
-on main before issue 16), at 240 it converges in 10 iterations.
+Nt: 240 (a multiple of the 30 sectors) for part 1 (``--nt``): at Nt = 256 ``optimal_load``
+ends with Ipopt's Infeasible_Problem_Detected from every start tried (found while writing this
+study, on main before issue 16), at 240 it converges in 10 iterations.  The designs run at
+``--design-nt`` = 960 by default: at Nt = 240 the modal damping ratio at a fixed amplitude,
+flat at its top (0.1 % over 80 N), carries ripples of ~1e-4 from the AFT's time sampling
+with two local maxima ~30 N apart (1105 and 1134 N at Nh = 7); at Nt = 960 it is unimodal
+(1120 N), and the optimal loads of the three designs agree to a few N.
 
 Writes ``nma_synthesis.csv`` (one row per N0), ``nma_synthesis.json`` (the rows, the designs,
 the settings) and prints the tables.
@@ -124,7 +128,7 @@ def designs(disk, nh, nt, e0, repeats):
     return out
 
 
-def run(out_dir, n0s, nh, nt, e0, repeats=2, design=True):
+def run(out_dir, n0s, nh, nt, e0, repeats=2, design=True, design_nt=None):
     t_all = time.perf_counter()
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -136,8 +140,10 @@ def run(out_dir, n0s, nh, nt, e0, repeats=2, design=True):
         w = csv.DictWriter(fh, fieldnames=keys, extrasaction="ignore")
         w.writeheader()
         w.writerows(rows)
-    des = designs(disk, nh, nt, e0, repeats) if design else {}
-    summary = {"settings": {"nh": nh, "nt": nt, "e0_n": e0, "n0s_n": n0s, "norm": "tip",
+    design_nt = design_nt or nt
+    des = designs(disk, nh, design_nt, e0, repeats) if design else {}
+    summary = {"settings": {"nh": nh, "nt": nt, "design_nt": design_nt, "e0_n": e0,
+                            "n0s_n": n0s, "norm": "tip",
                             "amin_m": AMIN, "amax_m": AMAX, "f_range_hz": list(F_RANGE),
                             "bounds_n": list(BOUNDS), "eps": EPS, "repeats": repeats,
                             "measure": "tip_amp_m"},
@@ -161,13 +167,16 @@ def main(argv=None) -> int:
     ap.add_argument("--n0", default="600,1100,3000", help="static normal loads, N")
     ap.add_argument("--e0", type=float, default=5.0, help="excitation amplitude, N")
     ap.add_argument("--repeats", type=int, default=None, help="timing repeats (default 2)")
+    ap.add_argument("--design-nt", type=int, default=None,
+                    help="time samples of the designs (default 960; --nt with --quick)")
     ap.add_argument("--no-design", action="store_true", help="part 1 only")
     args = ap.parse_args(argv)
     nh = args.nh or (3 if args.quick else 7)
     repeats = args.repeats or (1 if args.quick else 2)
     try:
         s = run(args.out, floats(args.n0), nh, args.nt, args.e0, repeats,
-                design=not args.no_design)
+                design=not args.no_design,
+                design_nt=args.design_nt or (args.nt if args.quick else 960))
     except ValueError as e:
         print(f"nma_synthesis: {e}")
         return 2
@@ -184,6 +193,7 @@ def main(argv=None) -> int:
               f"{r['hbm_s']:>5.2f}")
     d = s["designs"]
     if d:
+        print(f"designs at Nt = {s['settings']['design_nt']}")
         print(f"{'design':>14} {'N0* (N)':>9} {'exact forced peak (mm)':>23} {'at (Hz)':>9} "
               f"{'wall s':>7} {'Ipopt it':>8}")
         for name in ("optimal_load", "modal_peak", "modal_damping"):
