@@ -470,32 +470,28 @@ class BackboneInterrupted(KeyboardInterrupt):
 
 
 def _newton(epmc, y, a, p, opt, counters):
-    """Newton on the EPMC equations at amplitude a: (y, iterations) or (None, iterations)."""
+    """Newton on the EPMC equations at amplitude a: ``(y, iterations, tangent)`` with the
+    tangent dy/dln a at the solution (from its Jacobian), or ``(None, iterations, None)``.
+    Converged when ``||E1|| <= tol ||A0 X|| / a`` and the normalisations hold to ``10 tol``."""
     nx = epmc.nx
-    X = epmc.X(y[:nx], a)
-    ref = float(np.linalg.norm((epmc.residual.A0 @ X) / epmc.scale(a)))
-    ref = max(ref, 1e-300)
-    for it in range(1, opt.max_newton + 1):
-        E, J, _ = epmc.evaluate(y, a, p)
+    ref = max(float(np.linalg.norm((epmc.residual.A0 @ epmc.X(y[:nx], a)) / epmc.scale(a))),
+              1e-300)
+    for it in range(opt.max_newton + 1):
+        E, J, dE = epmc.evaluate(y, a, p)
         counters["evaluations"] += 1
         if not np.all(np.isfinite(E)):
-            return None, it
+            return None, it, None
+        if it > 0 and (np.linalg.norm(E[:nx]) <= opt.tol * ref and abs(E[nx]) <= opt.tol * 10
+                       and abs(E[nx + 1]) <= opt.tol * 10 * np.linalg.norm(y[epmc.ic])):
+            t = lin_solve(J, -dE)
+            return y, it, t if t is not None and np.all(np.isfinite(t)) else None
+        if it == opt.max_newton:
+            break
         dy = lin_solve(J, -E)
         if dy is None or not np.all(np.isfinite(dy)):
-            return None, it
+            return None, it + 1, None
         y = y + dy
-        small = (np.linalg.norm(dy[:nx]) <= 1e-7 * max(np.linalg.norm(y[:nx]), 1e-300)
-                 and abs(dy[nx]) <= 1e-9 * abs(y[nx]))
-        if small or it == opt.max_newton:
-            E, _, _ = epmc.evaluate(y, a, p)
-            counters["evaluations"] += 1
-            ok = (np.linalg.norm(E[:nx]) <= opt.tol * ref and abs(E[nx]) <= opt.tol * 10
-                  and abs(E[nx + 1]) <= opt.tol * 10 * np.linalg.norm(y[epmc.ic]))
-            if ok:
-                return y, it
-            if it == opt.max_newton:
-                return None, it
-    return None, opt.max_newton
+    return None, opt.max_newton, None
 
 
 def backbone(residual, p, amin, amax, *, mode=0, near_hz=None, norm="modal", records=None,
@@ -561,12 +557,12 @@ def backbone(residual, p, amin, amax, *, mode=0, near_hz=None, norm="modal", rec
                         counters=dict(counters), meta=meta, h0=epmc.h0.copy())
 
     try:
-        yc, its = _newton(epmc, y, amin, p, opt, counters)
+        yc, its, tc = _newton(epmc, y, amin, p, opt, counters)
         counters["newton_iterations"] += its
         if yc is None:
             return make("failed", f"Newton failed at the start amplitude a = {amin:g} from the "
                                   f"stuck linear mode ({info['f_bonded_hz']:.6g} Hz)")
-        pts.append((s0, yc))
+        pts.append((s0, yc, tc))
         its_all.append(its)
         s = s0
         while s < s1 - 1e-12 * abs(span):
@@ -574,12 +570,15 @@ def backbone(residual, p, amin, amax, *, mode=0, near_hz=None, norm="modal", rec
                 return make("failed", f"max_points = {opt.max_points} reached at a = "
                                       f"{np.exp(s):g}")
             h = min(ds, s1 - s)
-            if len(pts) >= 2:           # secant predictor in ln a
-                (sa, ya), (sb, yb) = pts[-2], pts[-1]
+            sb, yb, tb = pts[-1]
+            if tb is not None:          # tangent predictor in ln a
+                yp = yb + h * tb
+            elif len(pts) >= 2:         # secant
+                sa, ya = pts[-2][:2]
                 yp = yb + (yb - ya) * (h / (sb - sa))
             else:
-                yp = pts[-1][1].copy()
-            yn, its = _newton(epmc, yp, np.exp(s + h), p, opt, counters)
+                yp = yb.copy()
+            yn, its, tn = _newton(epmc, yp, np.exp(s + h), p, opt, counters)
             counters["newton_iterations"] += its
             if yn is None:
                 counters["failed_steps"] += 1
@@ -589,7 +588,6 @@ def backbone(residual, p, amin, amax, *, mode=0, near_hz=None, norm="modal", rec
                                           f"{np.exp(s):g} ({pts[-1][1][epmc.nx] / 2 / np.pi:.6g}"
                                           " Hz): no converged point beyond it")
                 continue
-            yb = pts[-1][1]
             xi_s = max(abs(yb[epmc.nx + 1]), abs(yn[epmc.nx + 1]),
                        2 * yb[epmc.nx] * ZETA_FLOOR)
             dxi = abs(yn[epmc.nx + 1] - yb[epmc.nx + 1]) / xi_s
@@ -598,7 +596,7 @@ def backbone(residual, p, amin, amax, *, mode=0, near_hz=None, norm="modal", rec
                 ds = h / 2              # resolve the curve: too large a change in one step
                 continue
             s = s + h
-            pts.append((s, yn))
+            pts.append((s, yn, tn))
             its_all.append(its)
             if progress:
                 print(f"\rbackbone: {len(pts)} points, a = {np.exp(s):.3g}", end="",

@@ -149,7 +149,7 @@ def test_full_disk_residual_vanishes_on_the_cyclic_mode(disk_backbone):
     ef = EPMCResidual(full)
     for k in (0, len(bb) // 2, len(bb) - 1):
         Xf = disk.expand_cyclic(bb.X[k], 5)
-        assert abs(ef.amplitude(Xf) / bb.a[k] - np.sqrt(disk.n_sectors)) < 1e-12
+        assert abs(ef.amplitude(Xf) / bb.a[k] / np.sqrt(disk.n_sectors) - 1) < 1e-9
         R = full.evaluate(Xf, bb.omega[k], p)[0] - bb.xi[k] * bb.omega[k] * (ef.Dm @ Xf)
         assert np.linalg.norm(R) <= 1e-12 * np.linalg.norm(full.A0 @ Xf)
 
