@@ -151,7 +151,12 @@ def test_full_disk_residual_vanishes_on_the_cyclic_mode(disk_backbone):
         Xf = disk.expand_cyclic(bb.X[k], 5)
         assert abs(ef.amplitude(Xf) / bb.a[k] / np.sqrt(disk.n_sectors) - 1) < 1e-9
         R = full.evaluate(Xf, bb.omega[k], p)[0] - bb.xi[k] * bb.omega[k] * (ef.Dm @ Xf)
-        assert np.linalg.norm(R) <= 1e-12 * np.linalg.norm(full.A0 @ Xf)
+        # the full residual is the expansion of the sector's (which is at Newton tolerance)
+        ec = EPMCResidual(res)
+        Rc = res.evaluate(bb.X[k], bb.omega[k], p)[0] - bb.xi[k] * bb.omega[k] * (ec.Dm @ bb.X[k])
+        scale = np.linalg.norm(full.A0 @ Xf)
+        assert np.linalg.norm(R - disk.expand_cyclic(Rc, 5)) <= 1e-13 * scale
+        assert np.linalg.norm(R) <= 1e-9 * scale
 
 
 def test_tip_norm_and_records(disk_backbone):
