@@ -18,7 +18,8 @@ from .continuation import (ArcLengthLagrange, ContinuationOptions, FRFProblem,
                            HermitePredictor, IterationStepRule, PseudoArclength,
                            SecantPredictor, TangentPredictor, Tracer, check_frequency_range,
                            linear_modes, natural_frequencies_hz, trace_frf)
-from .nma import Backbone, BackboneInterrupted, BackboneOptions, EPMCResidual, backbone
+from .nma import (Backbone, BackboneInterrupted, BackboneOptions, BackboneTruncation,
+                  EPMCResidual, backbone, backbone_truncation)
 from .peaks import refine_peak
 from .bladed_disk import BladedDisk
 from .mistuning import blade_amplitudes, magnification_factor, worst_blade
@@ -43,6 +44,7 @@ __all__ = ["HarmonicLayout", "parse_harmonics", "Contact", "contact_patch", "Cub
            "FRFProblem", "PseudoArclength", "ArcLengthLagrange", "refine_peak",
            "natural_frequencies_hz", "linear_modes", "BladedDisk",
            "EPMCResidual", "backbone", "Backbone", "BackboneOptions", "BackboneInterrupted",
+           "backbone_truncation", "BackboneTruncation",
            "optimal_design", "robust_design", "DesignResult", "RobustDesignResult",
            "optimal_load", "robust_load", "peak_sensitivity", "OptimalLoadResult",
            "RobustLoadResult", "PeakSensitivity", "TimeOptions", "TimeResult", "compare",

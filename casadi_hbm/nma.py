@@ -611,3 +611,103 @@ def backbone(residual, p, amin, amax, *, mode=0, near_hz=None, norm="modal", rec
         if progress:
             print("", flush=True)
     return make(status, message)
+
+
+# -- the truncation error of a backbone ---------------------------------------------------------
+@dataclass(frozen=True)
+class BackboneTruncation:
+    """The harmonic-truncation error of a backbone at a few amplitudes
+    (:func:`backbone_truncation`): the retained set's frequency and damping ratio against a
+    reference set's, re-solved at the same amplitude."""
+
+    a: np.ndarray
+    """The amplitudes of the estimate."""
+    freq_rel_err: np.ndarray
+    """f(retained) / f(reference) - 1 per amplitude (NaN where the reference did not converge)."""
+    zeta_rel_err: np.ndarray
+    """zeta(retained) / zeta(reference) - 1 per amplitude."""
+    harmonic: tuple
+    """Per amplitude, the neglected harmonic with the largest contact-coordinate amplitude in
+    the reference solution (None if not converged)."""
+    harmonics: tuple
+    reference: tuple
+    reference_nt: int
+    capped: bool
+    """The physics rule (truncation.reference_harmonics) asked for more than the cap."""
+    wall_s: float
+
+    @property
+    def max_abs_zeta_err(self) -> float:
+        return float(np.nanmax(np.abs(self.zeta_rel_err))) if self.a.size else float("nan")
+
+    @property
+    def max_abs_freq_err(self) -> float:
+        return float(np.nanmax(np.abs(self.freq_rel_err))) if self.a.size else float("nan")
+
+    def as_dict(self) -> dict:
+        return jsonable({"a": self.a, "freq_rel_err": self.freq_rel_err,
+                         "zeta_rel_err": self.zeta_rel_err, "harmonic": list(self.harmonic),
+                         "harmonics": list(self.harmonics), "reference": list(self.reference),
+                         "reference_nt": self.reference_nt, "capped": self.capped,
+                         "max_abs_freq_err": self.max_abs_freq_err,
+                         "max_abs_zeta_err": self.max_abs_zeta_err, "wall_s": self.wall_s})
+
+
+def backbone_truncation(bb: Backbone, residual, amplitudes=None, *, reference=None,
+                        nt_multiple=1, cap=None) -> BackboneTruncation:
+    """Estimate the truncation error of the backbone ``bb`` traced on ``residual``: at each
+    amplitude (default: the amplitude of the largest damping ratio, a decade either side and
+    the largest amplitude, within the traced range), the EPMC is re-solved with a reference set of harmonics (default
+    the set of :func:`casadi_hbm.truncation.reference_harmonics` for the backbone's frequency:
+    up to the highest bonded natural frequency with a margin, built as ``HBMResidual(system,
+    nh_ref, auto_nt(nh_ref, nt_multiple))``), from the backbone's point padded with zeros
+    (or, if Newton fails from there, by a backbone of the reference set from the stuck
+    limit), and the relative differences of frequency and damping ratio are reported."""
+    from .harmonics import auto_nt, transfer
+    from .residual import HBMResidual
+    from .truncation import NH_REFERENCE_CAP, dominant_harmonic, reference_harmonics
+    t0 = time.perf_counter()
+    if not isinstance(bb, Backbone) or bb.n_points < 2:
+        raise ValueError("bb must be a casadi_hbm.Backbone with at least 2 points")
+    system = residual.system
+    lay = residual.layout
+    if amplitudes is None:
+        k = int(np.argmax(bb.zeta))
+        cand = np.r_[bb.a[k] * np.array([0.1, 1.0, 10.0]), bb.a[-1]]
+        amplitudes = np.unique(cand[(cand >= bb.a[0]) & (cand <= bb.a[-1])])
+    amps = np.atleast_1d(np.asarray(amplitudes, dtype=float))
+    capped = False
+    if reference is None:
+        nh_ref, capped, _ = reference_harmonics(system, bb.p, float(np.median(bb.freq_hz)),
+                                                lay.nh, cap or NH_REFERENCE_CAP)
+        if nh_ref <= lay.nh:
+            raise ValueError(f"the reference set would have Nh = {nh_ref}, not more than the "
+                             f"backbone's {lay.nh}: pass reference= a richer residual")
+        reference = HBMResidual(system, nh=nh_ref, nt=auto_nt(nh_ref, nt_multiple))
+    if reference.layout.nh <= lay.nh:
+        raise ValueError("reference must have more harmonics than the backbone's residual")
+    norm = bb.norm
+    ep = EPMCResidual(reference, norm, ref_dof=bb.meta.get("ref_dof"))
+    opt = BackboneOptions(tol=bb.meta.get("tol", 1e-10), max_newton=30)
+    counters = {"evaluations": 0}
+    fe, ze, hs = [], [], []
+    for a in amps:
+        pt = bb.at(float(a))
+        X = transfer(pt["X"], lay, reference.layout)
+        y0 = np.concatenate([ep.u(X, a), [pt["omega"], pt["xi"]]])
+        y, _, _ = _newton(ep, y0, float(a), bb.p, opt, counters)
+        if y is None and a > bb.a[0]:       # trace the reference from the stuck limit instead
+            ref_bb = backbone(ep, bb.p, float(bb.a[0]), float(a), records=[],
+                              mode=bb.meta.get("mode", 0))
+            if ref_bb.success:
+                y = np.concatenate([ep.u(ref_bb.X[-1], a), [ref_bb.omega[-1], ref_bb.xi[-1]]])
+        if y is None:
+            fe.append(np.nan), ze.append(np.nan), hs.append(None)
+            continue
+        w, xi = y[ep.nx], y[ep.nx + 1]
+        fe.append(pt["omega"] / w - 1.0)
+        ze.append((pt["xi"] / pt["omega"]) / (xi / w) - 1.0)
+        hs.append(dominant_harmonic(reference, ep.X(y[:ep.nx], a), lay.harmonics))
+    return BackboneTruncation(amps, np.array(fe), np.array(ze), tuple(hs), lay.harmonics,
+                              reference.layout.harmonics, reference.layout.nt, bool(capped),
+                              time.perf_counter() - t0)

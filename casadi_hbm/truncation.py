@@ -189,7 +189,7 @@ def estimate_truncation(residual, p, peak, *, reference=None, cap=NH_REFERENCE_C
     sol = solve_at(reference, omega, p, x0=transfer(X, residual.layout, reference.layout))
     rec = default_records(reference)[0]
     ref_amp = float(rec(sol.x, omega, p)) if sol.success else float("nan")
-    harmonic = (_dominant(reference, sol.x, residual.layout.harmonics)
+    harmonic = (dominant_harmonic(reference, sol.x, residual.layout.harmonics)
                 if sol.success else None)
     return TruncationEstimate(amp / ref_amp - 1.0 if sol.success else float("nan"), harmonic,
                               residual.layout.harmonics, reference.layout.harmonics,
@@ -198,7 +198,7 @@ def estimate_truncation(residual, p, peak, *, reference=None, cap=NH_REFERENCE_C
                               time.perf_counter() - t0, sol.x if sol.success else None)
 
 
-def _dominant(reference, x, retained):
+def dominant_harmonic(reference, x, retained):
     """The neglected harmonic (in the reference set, not in ``retained``) with the largest
     amplitude of the contacts' relative displacement (of any DOF if there are no contacts)."""
     Xd = reference.reshape(x)

@@ -216,3 +216,33 @@ def test_bad_input_and_failure_is_reported(disk_backbone):
     short = backbone(res, p, 1e-6, 1e-2, options=BackboneOptions(max_newton=2, ds_min=0.5))
     assert short.status == "failed" and not short.success
     assert 1 <= len(short) < len(bb) and "a =" in short.message
+
+
+def test_truncation_estimate_flags_nh7_at_the_damping_peak():
+    """Nh = 7 underestimates the friction damping of the Table 1 disk's ND1 mode by ~3 % at
+    its peak (the stuck root-disk modes near harmonic 28, as for the forced peak): the
+    estimate against the physics' reference set says so; the converged set (slow test)
+    agrees with its own reference to 0.5 %."""
+    disk = ch.BladedDisk()
+    sysm = disk.system("cyclic")
+    res = ch.HBMResidual(sysm, nh=7, nt=270)
+    bb = backbone(res, sysm.p(E0=0.0, N0=600.0), 1e-6, 1e-2)
+    k = int(np.argmax(bb.zeta))
+    tr = ch.backbone_truncation(bb, res, amplitudes=[bb.a[k]], nt_multiple=30)
+    assert tr.reference[-1] >= 28 and not tr.capped
+    assert -0.04 < tr.zeta_rel_err[0] < -0.02
+    assert abs(tr.freq_rel_err[0]) < 1e-3
+    assert tr.harmonic[0] > 7
+
+
+@pytest.mark.slow
+def test_truncation_estimate_accepts_nh31():
+    disk = ch.BladedDisk()
+    sysm = disk.system("cyclic")
+    res = ch.HBMResidual(sysm, nh=31, nt=540)
+    for n0 in (600.0, 3000.0):
+        bb = backbone(res, sysm.p(E0=0.0, N0=n0), 1e-6, 1e-2)
+        k = int(np.argmax(bb.zeta))
+        tr = ch.backbone_truncation(bb, res, amplitudes=[bb.a[k], bb.a[-1]], nt_multiple=30)
+        assert np.all(np.abs(tr.zeta_rel_err) < 5e-3)
+        assert np.all(np.abs(tr.freq_rel_err) < 1e-5)
