@@ -19,7 +19,7 @@ from .continuation import (ArcLengthLagrange, ContinuationOptions, FRFProblem,
                            SecantPredictor, TangentPredictor, Tracer, check_frequency_range,
                            linear_modes, natural_frequencies_hz, trace_frf)
 from .nma import (Backbone, BackboneInterrupted, BackboneOptions, BackboneTruncation,
-                  EPMCResidual, backbone, backbone_truncation)
+                  CondensedEPMC, EPMCResidual, backbone, backbone_truncation)
 from .peaks import refine_peak
 from .bladed_disk import BladedDisk
 from .mistuning import blade_amplitudes, magnification_factor, worst_blade
@@ -43,7 +43,7 @@ __all__ = ["HarmonicLayout", "parse_harmonics", "Contact", "contact_patch", "Cub
            "HermitePredictor", "SecantPredictor", "TangentPredictor", "Tracer", "trace_frf", "check_frequency_range",
            "FRFProblem", "PseudoArclength", "ArcLengthLagrange", "refine_peak",
            "natural_frequencies_hz", "linear_modes", "BladedDisk",
-           "EPMCResidual", "backbone", "Backbone", "BackboneOptions", "BackboneInterrupted",
+           "EPMCResidual", "CondensedEPMC", "backbone", "Backbone", "BackboneOptions", "BackboneInterrupted",
            "backbone_truncation", "BackboneTruncation",
            "optimal_design", "robust_design", "DesignResult", "RobustDesignResult",
            "optimal_load", "robust_load", "peak_sensitivity", "OptimalLoadResult",

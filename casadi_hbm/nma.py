@@ -102,11 +102,35 @@ class EPMCResidual:
         """The x' operator on M: ``omega Dm X`` are the harmonics of ``M x'``."""
         self.h0 = np.tile(np.asarray(lay.harmonic_of_coef) == 0, n)
         """True on the static coefficients (harmonic 0) of X."""
+        self.h0_full = self.h0
         c1, s1 = lay.columns(1)
         self.ic = np.arange(n) * lay.ncoef + c1
         self.is_ = np.arange(n) * lay.ncoef + s1
         self.ref_dof = None if ref_dof is None else check_int("ref_dof", ref_dof, lo=0,
                                                                hi=n - 1)
+
+    condensed = False
+    """The unknowns are the full coefficients (scaled); :class:`CondensedEPMC` condenses."""
+
+    @cached_property
+    def shape_scale(self) -> float:
+        """The size of a normalised shape's entries, ``1 / sqrt(mean weight of the norm)``
+        (the phase condition's tolerance scale)."""
+        w = self.W.diagonal()[self.norm_dofs]
+        return float(1.0 / np.sqrt(max(np.mean(np.abs(w)), 1e-300)))
+
+    def force_scale(self, y, a, p) -> float:
+        """``||A0 X|| / a``: the size of E1's terms (its Newton tolerance scale)."""
+        return max(float(np.linalg.norm((self.residual.A0 @ self.X(y[:self.nx], a))
+                                        / self.scale(a))), 1e-300)
+
+    def full_X(self, y, a, p) -> np.ndarray:
+        """Full coefficients X of the unknowns y at amplitude a."""
+        return self.X(y[:self.nx], a)
+
+    def start(self, p, mode=0, near_hz=None):
+        """:meth:`linear_start` in this residual's unknowns."""
+        return self.linear_start(p, mode, near_hz)
 
     # -- scaling --------------------------------------------------------------------------
     def scale(self, a) -> np.ndarray:
@@ -273,6 +297,253 @@ class EPMCResidual:
             u[i0] = lin_solve(sp.csc_matrix(K), Fe[i0])
         y0 = np.concatenate([u, [2 * np.pi * fb[k], xi0]])
         return y0, {"mode": k, "f_bonded_hz": float(fb[k]), "f_free_hz": f_free}
+
+
+class CondensedEPMC:
+    """The EPMC equations condensed onto the contact coordinates (as
+    :class:`~casadi_hbm.CondensedResidual` for the forced response): the linear part is
+    solved exactly per harmonic h with the EPMC's damping,
+
+        A_h = K_h + s (C_h - xi M) + s^2 M,   s = i h w,    X_h = A_h^-1 (Fs_h - B^T F_h(Z)),
+
+    and the unknowns are ``v = Z / sc(a)`` (the contact coordinates, scaled as in
+    :class:`EPMCResidual`), omega and xi, with
+
+        E1 = [F(Z) + D(w, xi) (Z - z)] / sc,   D_h = (B A_h^-1 B^T)^-1,  z = B A_0^-1 Fs_0,
+
+    and the amplitude and phase conditions on the recovered harmonic 1, ``X_1 = -A_1^-1 B^T
+    F_1(Z)`` (exact for any Z, not only at a solution).  E1 vanishes exactly when the
+    recovered X solves the full EPMC equations, so both give the same backbone, with nc
+    (2Nh+1) + 2 unknowns instead of ndof (2Nh+1) + 2.  The derivatives in omega and xi are
+    exact (``dD = -D dG D``, ``dG = -(A^-1 B^T)^T dA (A^-1 B^T)``: A is complex symmetric).
+    The linear solves are dense up to ``DENSE_SOLVE`` DOFs, sparse LU beyond."""
+
+    condensed = True
+
+    def __init__(self, epmc: "EPMCResidual"):
+        res = epmc.residual
+        if not getattr(res, "local_contacts", False):
+            raise ValueError("condensation needs a residual with contacts, jacobian='kernel' "
+                             "and no cubic springs (the nonlinearity local to the contacts)")
+        self.full = epmc
+        self.residual, self.system, self.layout = res, epmc.system, epmc.layout
+        self.norm, self.norm_dofs, self.W = epmc.norm, epmc.norm_dofs, epmc.W
+        sysm, lay = self.system, self.layout
+        self.B = sysm.contact_matrix().toarray()
+        self.nc = self.B.shape[0]
+        rank = np.linalg.matrix_rank(self.B)
+        if rank < self.nc:
+            raise ValueError(f"the {self.nc} contact coordinates are linearly dependent (rank "
+                             f"{rank}): condensation needs independent coordinates (e.g. "
+                             "the inclined 2D joint's u and v are both multiples of one "
+                             "relative displacement); use condense=False")
+        ncoef = lay.ncoef
+        self.nx = self.nc * ncoef
+        self.ny = self.nx + 2
+        self.h0 = np.tile(np.asarray(lay.harmonic_of_coef) == 0, self.nc)
+        self.h0_full = epmc.h0
+        self.hs = [h for h in lay.harmonics]
+        self.cols = {h: lay.columns(h) for h in self.hs}
+        offs = np.cumsum((0,) + sysm.contact_ncoords) * ncoef
+        self._blocks = list(zip(offs[:-1], offs[1:]))
+        self._mats = self._harmonic_matrices()
+        self._key, self._lin = None, None
+
+    @property
+    def ref_dof(self):
+        return self.full.ref_dof
+
+    @property
+    def shape_scale(self) -> float:
+        return self.full.shape_scale
+
+    def scale(self, a) -> np.ndarray:
+        return np.where(self.h0, 1.0, float(a))
+
+    def _harmonic_matrices(self):
+        """(K_h, C_h) of every harmonic (harmonic_terms included) and M, dense or sparse."""
+        sysm = self.system
+        dense = sysm.ndof <= DENSE_SOLVE
+        conv = (lambda A: sp.csr_matrix(A).toarray()) if dense else \
+            (lambda A: sp.csc_matrix(A, dtype=complex))
+        out = {}
+        for h in self.hs:
+            K = sp.csr_matrix(sysm.K) + sum(t[2](h) * sp.csr_matrix(t[0])
+                                            for t in sysm.harmonic_terms)
+            C = sp.csr_matrix(sysm.C) + sum(t[2](h) * sp.csr_matrix(t[1])
+                                            for t in sysm.harmonic_terms)
+            out[h] = (conv(K), conv(C))
+        return out, conv(sp.csr_matrix(sysm.M)), dense
+
+    def _linear(self, w, xi, p):
+        """Per harmonic: (HBt = A^-1 B^T, D, dD/dw, dD/dxi, solve with A), and z, cached for
+        the last (w, xi, p)."""
+        key = (float(w), float(xi), p.tobytes())
+        if key == self._key:
+            return self._lin
+        import scipy.linalg as sla
+        import scipy.sparse.linalg as spla
+        mats, M, dense = self._mats
+        BT = self.B.T
+        per = {}
+        for h in self.hs:
+            K, C = mats[h]
+            s_ = 1j * h * w
+            A = K + s_ * (C - xi * M) + s_ * s_ * M if h else K
+            if dense:
+                lu = sla.lu_factor(A, check_finite=False)
+                solve = lambda b, lu=lu: sla.lu_solve(lu, b, check_finite=False)   # noqa: E731
+            else:
+                f = spla.splu(sp.csc_matrix(A))
+                solve = f.solve
+            HBt = solve(BT.astype(A.dtype))
+            G = self.B @ HBt
+            D = np.linalg.inv(G)
+            if h:
+                dA_w = 1j * h * (C - xi * M) + 2 * s_ * 1j * h * M
+                dA_xi = -s_ * M
+                Gw = -HBt.T @ (dA_w @ HBt)
+                Gxi = -HBt.T @ (dA_xi @ HBt)
+                per[h] = (HBt, D, -D @ Gw @ D, -D @ Gxi @ D, solve, dA_w, dA_xi)
+            else:
+                per[h] = (HBt, D, None, None, solve, None, None)
+        fs = self._static_load(p)
+        x0 = per[0][4](fs) if (0 in per and np.any(fs)) else np.zeros(self.system.ndof)
+        z0 = self.B @ x0 if 0 in per else np.zeros(self.nc)
+        self._key, self._lin = key, (per, x0, z0)
+        return self._lin
+
+    def _static_load(self, p):
+        Fe = self.residual.excitation(p)
+        n, ncoef = self.system.ndof, self.layout.ncoef
+        if 0 not in self.hs:
+            return np.zeros(n)
+        return Fe.reshape(n, ncoef)[:, self.cols[0][0]]
+
+    def _real(self, per, which):
+        """The real (nz, nz) matrix in the Z layout of the complex per-harmonic D (which=1),
+        dD/dw (2) or dD/dxi (3)."""
+        ncoef = self.layout.ncoef
+        out = np.zeros((self.nc, ncoef, self.nc, ncoef))
+        for h in self.hs:
+            Dh = per[h][which]
+            if Dh is None:
+                continue
+            if h == 0:
+                c0 = self.cols[0][0]
+                out[:, c0, :, c0] = Dh.real
+                continue
+            c, s_ = self.cols[h]
+            P, Q = Dh.real, Dh.imag
+            out[:, c, :, c] = P
+            out[:, c, :, s_] = Q
+            out[:, s_, :, c] = -Q
+            out[:, s_, :, s_] = P
+        return out.reshape(self.nx, self.nx)
+
+    def _forces(self, Z, p):
+        F, dF = self.residual.contact_forces(Z.reshape(self.nc, -1), p)
+        J = np.zeros((self.nx, self.nx))
+        blocks = dF if isinstance(dF, list) else list(dF)
+        for (lo, hi), b in zip(self._blocks, blocks):
+            J[lo:hi, lo:hi] = b
+        return F, J
+
+    def evaluate(self, y, a, p):
+        """``(E, J, dE/dln a)`` as :meth:`EPMCResidual.evaluate` (J dense)."""
+        nx, ncoef = self.nx, self.layout.ncoef
+        v, w, xi = y[:nx], float(y[nx]), float(y[nx + 1])
+        sc = self.scale(a)
+        Z = sc * v
+        per, x0, z0 = self._linear(w, xi, p)
+        F, dF = self._forces(Z, p)
+        D, Dw, Dxi = (self._real(per, k) for k in (1, 2, 3))
+        zfull = np.zeros((self.nc, ncoef))
+        if 0 in self.hs:
+            zfull[:, self.cols[0][0]] = z0
+        zfull = zfull.ravel()
+        Rc = F.ravel() + D @ (Z - zfull)
+        E1 = Rc / sc
+        Jz = dF + D
+        g = ~self.h0
+        J11 = Jz * (sc[None, :] / sc[:, None])
+        dE1 = (Jz @ (Z * g)) / sc - E1 * g
+        # the recovered harmonic 1 and its derivatives
+        c1, s1 = self.cols[1]
+        HBt1, _, _, _, solve1, dA_w, dA_xi = per[1]
+        F1c = F[:, c1] - 1j * F[:, s1]
+        X1 = -HBt1 @ F1c
+        dF3 = dF.reshape(self.nc, ncoef, nx)
+        dX1_dZ = -HBt1 @ (dF3[:, c1, :] - 1j * dF3[:, s1, :])
+        dX1_w = -solve1(dA_w @ X1)
+        dX1_xi = -solve1(dA_xi @ X1)
+        dX1_lna = dX1_dZ @ (Z * g)
+        W = self.W
+        WX1 = W @ X1
+        nrm = float(np.real(np.vdot(X1, WX1)))
+        E2 = nrm / a ** 2 - 1.0
+        ref = self.ref_dof
+        E3 = -X1[ref].imag / a
+        E = np.concatenate([E1, [E2, E3]])
+        J = np.zeros((self.ny, self.ny))
+        J[:nx, :nx] = J11
+        J[:nx, nx] = (Dw @ Z) / sc
+        J[:nx, nx + 1] = (Dxi @ Z) / sc
+        d2 = lambda dX: 2 * np.real(np.conj(WX1) @ dX) / a ** 2          # noqa: E731
+        J[nx, :nx] = d2(dX1_dZ) * sc
+        J[nx, nx], J[nx, nx + 1] = d2(dX1_w), d2(dX1_xi)
+        J[nx + 1, :nx] = -dX1_dZ[ref].imag / a * sc
+        J[nx + 1, nx], J[nx + 1, nx + 1] = -dX1_w[ref].imag / a, -dX1_xi[ref].imag / a
+        dE = np.concatenate([dE1, [d2(dX1_lna) - 2 * nrm / a ** 2,
+                                   -dX1_lna[ref].imag / a - E3]])
+        return E, J, dE
+
+    def force_scale(self, y, a, p) -> float:
+        """``||D Z|| / a``: the size of E1's terms."""
+        per = self._linear(float(y[self.nx]), float(y[self.nx + 1]), p)[0]
+        Z = self.scale(a) * y[:self.nx]
+        return max(float(np.linalg.norm(self._real(per, 1) @ Z / self.scale(a))), 1e-300)
+
+    def full_X(self, y, a, p) -> np.ndarray:
+        """The recovered full coefficients ``X_h = A_h^-1 (Fs_h - B^T F_h(Z))`` (DOF-major)."""
+        nx, lay = self.nx, self.layout
+        Z = self.scale(a) * y[:nx]
+        per, x0, _ = self._linear(float(y[nx]), float(y[nx + 1]), p)
+        F, _ = self.residual.contact_forces(Z.reshape(self.nc, -1), p)
+        X = np.zeros((self.system.ndof, lay.ncoef))
+        for h in self.hs:
+            HBt = per[h][0]
+            if h == 0:
+                c0 = self.cols[0][0]
+                X[:, c0] = x0 - (HBt @ F[:, c0]).real
+                continue
+            c, s_ = self.cols[h]
+            xh = -HBt @ (F[:, c] - 1j * F[:, s_])
+            X[:, c], X[:, s_] = xh.real, -xh.imag
+        return X.ravel()
+
+    def start(self, p, mode=0, near_hz=None):
+        """The full EPMC's linear start, condensed (Z = B X)."""
+        y, info = self.full.linear_start(p, mode, near_hz)
+        X = self.full.X(y[:self.full.nx], 1.0)
+        Z = (self.B @ X.reshape(self.system.ndof, -1)).ravel()
+        return np.concatenate([Z, y[-2:]]), info
+
+    def check_autonomous(self, p):
+        self.full.check_autonomous(p)
+
+
+CONDENSE_MIN_DOF = 1000
+"""``backbone(condense="auto")`` condenses only above this many DOFs: below it the full
+equations are faster (measured, Nh 7: the Table 1 sector 0.16 s full against 0.86 s condensed,
+the mistuned 120-DOF disk 2.2 s against 8.9 s; the per-harmonic complex solves of the
+condensation cost more than the sparse LU of the full Jacobian at this size)."""
+
+CONDENSE_MAX = 1500
+"""``backbone(condense="auto")`` condenses up to this many contact unknowns (dense Newton)."""
+
+DENSE_SOLVE = 2000
+""":class:`CondensedEPMC` solves the per-harmonic linear systems densely up to this many DOFs."""
 
 
 # -- the backbone ------------------------------------------------------------------------------
@@ -472,17 +743,18 @@ class BackboneInterrupted(KeyboardInterrupt):
 def _newton(epmc, y, a, p, opt, counters):
     """Newton on the EPMC equations at amplitude a: ``(y, iterations, tangent)`` with the
     tangent dy/dln a at the solution (from its Jacobian), or ``(None, iterations, None)``.
-    Converged when ``||E1|| <= tol ||A0 X|| / a`` and the normalisations hold to ``10 tol``."""
+    Converged when ``||E1|| <= tol force_scale`` and the normalisations hold to ``10 tol``
+    (the phase relative to the shape's scale)."""
     nx = epmc.nx
-    ref = max(float(np.linalg.norm((epmc.residual.A0 @ epmc.X(y[:nx], a)) / epmc.scale(a))),
-              1e-300)
+    ref = epmc.force_scale(y, a, p)
     for it in range(opt.max_newton + 1):
-        E, J, dE = epmc.evaluate(y, a, p)
+        with np.errstate(all="ignore"):       # a diverging iterate is caught just below
+            E, J, dE = epmc.evaluate(y, a, p)
         counters["evaluations"] += 1
         if not np.all(np.isfinite(E)):
             return None, it, None
         if it > 0 and (np.linalg.norm(E[:nx]) <= opt.tol * ref and abs(E[nx]) <= opt.tol * 10
-                       and abs(E[nx + 1]) <= opt.tol * 10 * np.linalg.norm(y[epmc.ic])):
+                       and abs(E[nx + 1]) <= opt.tol * 10 * epmc.shape_scale):
             t = lin_solve(J, -dE)
             return y, it, t if t is not None and np.all(np.isfinite(t)) else None
         if it == opt.max_newton:
@@ -495,7 +767,8 @@ def _newton(epmc, y, a, p, opt, counters):
 
 
 def backbone(residual, p, amin, amax, *, mode=0, near_hz=None, norm="modal", records=None,
-             options: BackboneOptions | None = None, progress=False) -> Backbone:
+             options: BackboneOptions | None = None, progress=False,
+             condense=False) -> Backbone:
     """The backbone of one nonlinear mode from amplitude ``amin`` to ``amax`` (the norm's
     units, :class:`EPMCResidual`) by continuation in ln a, started from the stuck linear mode
     ``mode`` of harmonic 1 (ascending frequency; or the one nearest ``near_hz``).
@@ -504,6 +777,9 @@ def backbone(residual, p, amin, amax, *, mode=0, near_hz=None, norm="modal", rec
     tuned disk the cyclic sector of engine order k gives the nodal-diameter-k travelling-wave
     mode).  ``p``: its parameter vector with the excitation zero (``ValueError`` otherwise).
     ``records``: as for a trace (default ``records.default_records``), evaluated per point.
+    ``condense``: solve the condensed equations (:class:`CondensedEPMC`, the same backbone;
+    ``"auto"``: above ``CONDENSE_MIN_DOF`` DOFs, when the contact coordinates are independent,
+    at most a quarter of the unknowns and at most ``CONDENSE_MAX``).
     Step control on the Newton iterations; a failure ends the backbone with what it has
     (status ``failed``, the message says where); Ctrl-C raises
     :class:`BackboneInterrupted` carrying it."""
@@ -513,13 +789,27 @@ def backbone(residual, p, amin, amax, *, mode=0, near_hz=None, norm="modal", rec
         raise ValueError("options must be a casadi_hbm.nma.BackboneOptions")
     amin = check_real("amin", amin, lo=0, lo_open=True)
     amax = check_real("amax", amax, lo=amin, lo_open=True, hint="need amax > amin")
-    epmc = residual if isinstance(residual, EPMCResidual) else EPMCResidual(residual, norm)
+    if condense not in (True, False, "auto"):
+        raise ValueError(f"condense = {condense!r} is not allowed; allowed True, False or "
+                         "'auto'")
+    epmc = residual if isinstance(residual, (EPMCResidual, CondensedEPMC)) else \
+        EPMCResidual(residual, norm)
+    if condense and not epmc.condensed:
+        res0 = epmc.residual
+        nz = res0.system.n_coords * res0.layout.ncoef
+        if condense is True or (getattr(res0, "local_contacts", False)
+                                and res0.system.ndof > CONDENSE_MIN_DOF
+                                and 4 * nz <= res0.nx and nz <= CONDENSE_MAX
+                                and np.linalg.matrix_rank(
+                                    res0.system.contact_matrix().toarray()) == nz
+                                // res0.layout.ncoef):
+            epmc = CondensedEPMC(epmc)
     full = epmc.residual
     p = check_array("p", p, shape=(len(epmc.system.params),))
     epmc.system.check_params(epmc.system.param_dict(p))
     epmc.check_autonomous(p)
     bound, _ = bind_records(full, records)
-    y, info = epmc.linear_start(p, mode, near_hz)
+    y, info = epmc.start(p, mode, near_hz)
     w_gap = 2 * np.pi * max(abs(info["f_bonded_hz"] - info["f_free_hz"]),
                             1e-6 * info["f_bonded_hz"])
     s0, s1 = np.log(amin), np.log(amax)
@@ -536,8 +826,8 @@ def backbone(residual, p, amin, amax, *, mode=0, near_hz=None, norm="modal", rec
         n = len(pts)
         ys = np.array([q[1] for q in pts]) if n else np.zeros((0, epmc.ny))
         a = np.exp(np.array([q[0] for q in pts])) if n else np.zeros(0)
-        X = ys[:, :epmc.nx] * np.where(epmc.h0[None, :], 1.0, a[:, None]) if n else \
-            np.zeros((0, epmc.nx))
+        X = np.array([epmc.full_X(ys[i], a[i], p) for i in range(n)]) if n else \
+            np.zeros((0, full.nx))
         recs = {}
         for r in bound:
             vals = [r(X[i], ys[i, epmc.nx], p) for i in range(n)]
@@ -554,7 +844,7 @@ def backbone(residual, p, amin, amax, *, mode=0, near_hz=None, norm="modal", rec
                         p=p.copy(), status=status, message=message, norm=epmc.norm,
                         f_bonded_hz=info["f_bonded_hz"], f_free_hz=info["f_free_hz"],
                         records=recs, newton_iterations=np.array(its_all, dtype=int),
-                        counters=dict(counters), meta=meta, h0=epmc.h0.copy())
+                        counters=dict(counters), meta=meta, h0=epmc.h0_full.copy())
 
     try:
         yc, its, tc = _newton(epmc, y, amin, p, opt, counters)

@@ -246,3 +246,68 @@ def test_truncation_estimate_accepts_nh31():
         tr = ch.backbone_truncation(bb, res, amplitudes=[bb.a[k], bb.a[-1]], nt_multiple=30)
         assert np.all(np.abs(tr.zeta_rel_err) < 5e-3)
         assert np.all(np.abs(tr.freq_rel_err) < 1e-5)
+
+
+def _condensed_point_solves_full(ce, ep, bb, k):
+    """The condensed backbone's recovered X at point k solves the full EPMC equations."""
+    a = bb.a[k]
+    y = np.r_[ep.u(bb.X[k], a), bb.omega[k], bb.xi[k]]
+    E = ep.evaluate(y, a, bb.p)[0]
+    return np.linalg.norm(E[:ep.nx]) / ep.force_scale(y, a, bb.p), abs(E[ep.nx]), \
+        abs(E[ep.nx + 1]) / ep.shape_scale
+
+
+def test_condensed_epmc_equals_the_full_one():
+    from casadi_hbm.nma import CondensedEPMC
+    disk = ch.BladedDisk()
+    sysm = disk.system("cyclic")
+    res = ch.HBMResidual(sysm, nh=5, nt=120)
+    p = sysm.p(E0=0.0)
+    ep = EPMCResidual(res)
+    ce = CondensedEPMC(ep)
+    bc = backbone(ce, p, 1e-6, 1e-2)
+    bf = backbone(ep, p, 1e-6, 1e-2)
+    assert bc.success and len(bc) == len(bf)
+    assert np.allclose(bc.a, bf.a, rtol=1e-12, atol=0)       # the same steps were taken
+    assert np.abs(bc.omega / bf.omega - 1).max() < 1e-10
+    assert np.abs(bc.zeta / bf.zeta - 1).max() < 1e-6
+    assert np.abs(bc.X - bf.X).max() < 1e-7 * np.abs(bf.X).max()
+    for k in (0, int(np.argmax(bc.zeta)), len(bc) - 1):
+        e1, e2, e3 = _condensed_point_solves_full(ce, ep, bc, k)
+        assert e1 < 1e-9 and e2 < 1e-8 and e3 < 1e-8
+    # its Jacobian against central differences, mid stick-slip
+    k = int(np.argmax(bc.zeta))
+    a = bc.a[k]
+    Z = (ce.B @ bc.X[k].reshape(4, -1)).ravel()
+    y = np.r_[Z / ce.scale(a), bc.omega[k], bc.xi[k]]
+    y = y * (1 + 1e-3 * np.random.default_rng(2).standard_normal(y.size))
+    E, J, dE = ce.evaluate(y, a, p)
+    assert np.abs(J - _fd_jacobian(ce, y, a, p)).max() <= 1e-6 * np.abs(J).max()
+    h = 1e-6
+    dfd = (ce.evaluate(y, a * np.exp(h), p)[0] - ce.evaluate(y, a * np.exp(-h), p)[0]) / (2 * h)
+    assert np.abs(dE - dfd).max() <= 1e-7 * np.abs(dE).max()
+
+
+def test_condensed_epmc_on_the_mistuned_full_disk():
+    disk = ch.BladedDisk.mistuned(0.02, seed=1)
+    sysm = disk.system("full")
+    res = ch.HBMResidual(sysm, nh=1, nt=30)
+    p = sysm.p(E0=0.0)
+    bc = backbone(res, p, 1e-5, 1e-2, near_hz=551.0, condense=True)
+    bf = backbone(res, p, 1e-5, 1e-2, near_hz=551.0)
+    assert bc.success and bf.success
+    assert bc.f_bonded_hz == bf.f_bonded_hz
+    ac = bc.a[(bc.a >= bf.a[0]) & (bc.a <= bf.a[-1])]
+    assert np.abs(bf.at(ac[:1])["omega"] / bc.omega[:1] - 1).max() < 1e-10
+    ep = EPMCResidual(res, ref_dof=bc.meta["ref_dof"])
+    for k in (0, int(np.argmax(bc.zeta)), len(bc) - 1):
+        e1, e2, e3 = _condensed_point_solves_full(None, ep, bc, k)
+        assert e1 < 1e-9 and e2 < 1e-8 and e3 < 1e-8
+
+
+def test_condensation_refuses_dependent_coordinates():
+    from casadi_hbm.nma import CondensedEPMC
+    disk = ch.BladedDisk(contact="friction2d", kn=2e8, contact_angle=0.3)
+    res = ch.HBMResidual(disk.system("cyclic"), nh=1, nt=16)
+    with pytest.raises(ValueError, match="linearly dependent"):
+        CondensedEPMC(EPMCResidual(res))
