@@ -263,6 +263,14 @@ class EPMCResidual:
         else:
             k = check_int("mode", mode, lo=0, hi=fb.size - 1,
                           hint="the index of the stuck linear mode, ascending frequency")
+        twins = np.flatnonzero(np.abs(fb - fb[k]) <= DOUBLE_MODE_RTOL * fb[k])
+        if twins.size > 1:
+            raise ValueError(
+                f"the stuck mode {k} at {fb[k]:.6g} Hz is a multiple mode ({twins.size} modes "
+                "at one frequency, e.g. the pair of a nodal diameter of a tuned cyclic disk): "
+                "its nonlinear mode is not isolated and the EPMC has no unique start there; "
+                "trace the travelling wave on the cyclic sector (BladedDisk(engine_order=k)."
+                "system('cyclic')) or a mistuned disk")
         phi = Vb[:, k].copy()
         ff, _ = linear_modes(sysm, p, 1, bonded=False, near_hz=fb[k] if big else None)
         # stiffening by the stuck contacts raises every mode (interlacing): mode k's
@@ -532,6 +540,9 @@ class CondensedEPMC:
     def check_autonomous(self, p):
         self.full.check_autonomous(p)
 
+
+DOUBLE_MODE_RTOL = 1e-8
+"""Stuck linear modes this close (relative) are one multiple mode: no isolated start."""
 
 CONDENSE_MIN_DOF = 1000
 """``backbone(condense="auto")`` condenses only above this many DOFs: below it the full

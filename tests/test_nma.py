@@ -305,6 +305,13 @@ def test_condensed_epmc_on_the_mistuned_full_disk():
         assert e1 < 1e-9 and e2 < 1e-8 and e3 < 1e-8
 
 
+def test_a_double_mode_is_refused_with_the_way_out():
+    disk = ch.BladedDisk()
+    res = ch.HBMResidual(disk.system("full"), nh=1, nt=30)
+    with pytest.raises(ValueError, match="multiple mode.*cyclic sector"):
+        backbone(res, res.system.p(E0=0.0), 1e-6, 1e-3, near_hz=551.0)
+
+
 def test_condensation_refuses_dependent_coordinates():
     from casadi_hbm.nma import CondensedEPMC
     disk = ch.BladedDisk(contact="friction2d", kn=2e8, contact_angle=0.3)
