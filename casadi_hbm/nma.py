@@ -742,6 +742,20 @@ class Backbone:
                        counters=head["counters"], meta=head["meta"], h0=z["h0"])
 
 
+def backbone_records(residual) -> list:
+    """The default records of a backbone: those of a trace
+    (:func:`~casadi_hbm.records.default_records`: the response measure, the hysteresis of
+    contact 0) and, if contact 0's law reports its status, its stick / slip / open fractions
+    of the period (:func:`~casadi_hbm.records.contact_status`)."""
+    from .laws import get_law, reports_status
+    from .records import contact_status, default_records
+    recs = list(default_records(residual))
+    sysm = residual.system
+    if sysm.contacts and reports_status(get_law(sysm.contacts[0].law)):
+        recs.append(contact_status(residual, 0))
+    return recs
+
+
 class BackboneInterrupted(KeyboardInterrupt):
     """Ctrl-C during :func:`backbone`: ``.backbone`` holds the points traced so far (status
     ``interrupted``)."""
@@ -787,7 +801,7 @@ def backbone(residual, p, amin, amax, *, mode=0, near_hz=None, norm="modal", rec
     ``residual``: an :class:`~casadi_hbm.HBMResidual` (compiled or not, any contact law; for a
     tuned disk the cyclic sector of engine order k gives the nodal-diameter-k travelling-wave
     mode).  ``p``: its parameter vector with the excitation zero (``ValueError`` otherwise).
-    ``records``: as for a trace (default ``records.default_records``), evaluated per point.
+    ``records``: Record objects evaluated per point (default :func:`backbone_records`).
     ``condense``: solve the condensed equations (:class:`CondensedEPMC`, the same backbone;
     ``"auto"``: above ``CONDENSE_MIN_DOF`` DOFs, when the contact coordinates are independent,
     at most a quarter of the unknowns and at most ``CONDENSE_MAX``).
@@ -819,6 +833,8 @@ def backbone(residual, p, amin, amax, *, mode=0, near_hz=None, norm="modal", rec
     p = check_array("p", p, shape=(len(epmc.system.params),))
     epmc.system.check_params(epmc.system.param_dict(p))
     epmc.check_autonomous(p)
+    if records is None:
+        records = backbone_records(full)
     bound, _ = bind_records(full, records)
     y, info = epmc.start(p, mode, near_hz)
     w_gap = 2 * np.pi * max(abs(info["f_bonded_hz"] - info["f_free_hz"]),

@@ -169,6 +169,9 @@ def test_tip_norm_and_records(disk_backbone):
     a_tip = ep.amplitude(at["X"])
     assert abs(tip.at(a_tip)["freq_hz"] / at["freq_hz"] - 1) < 1e-6
     assert tip.records["tip_amp_m"].shape == (len(tip),)
+    st = tip.records["contact0_status"]          # stick / slip / open fractions
+    assert st.shape == (len(tip), 3) and np.allclose(st.sum(axis=1), 1.0)
+    assert st[0, 0] == 1.0 and st[-1, 1] > 0.8 and np.all(st[:, 2] == 0.0)
     # the tip's largest displacement over the period is its harmonic-1 amplitude up to the
     # small higher harmonics of the stick-slip motion
     assert np.allclose(tip.records["tip_amp_m"], tip.a, rtol=1e-3, atol=0)
