@@ -272,12 +272,14 @@ class EPMCResidual:
                 "trace the travelling wave on the cyclic sector (BladedDisk(engine_order=k)."
                 "system('cyclic')) or a mistuned disk")
         phi = Vb[:, k].copy()
-        ff, _ = linear_modes(sysm, p, 1, bonded=False, near_hz=fb[k] if big else None)
-        # stiffening by the stuck contacts raises every mode (interlacing): mode k's
-        # frictionless limit is free mode k (of the nearest ones: the highest below it)
-        below = ff[ff <= fb[k] * (1 + 1e-12)]
-        f_free = float(ff[k] if not big else below.max() if below.size else np.nan)
+        ff, Vf = linear_modes(sysm, p, 1, bonded=False, near_hz=fb[k] if big else None)
         M = sp.csr_matrix(sysm.M)
+        if not big:
+            # stiffening by the stuck contacts raises every mode (interlacing): mode k's
+            # frictionless limit is free mode k
+            f_free = float(ff[k])
+        else:           # of the few nearest modes: the one of the most similar shape
+            f_free = float(ff[int(np.argmax(np.abs(Vf.T @ (M @ phi))))])
         wn = np.sqrt(np.abs(phi @ (self.W @ phi)))
         if wn == 0.0:
             raise ValueError(f"the stuck mode {k} ({fb[k]:.6g} Hz) has no motion in the "
@@ -293,16 +295,21 @@ class EPMCResidual:
         xi0 = float(phi @ (sp.csr_matrix(C1) @ phi)) / float(phi @ (M @ phi))
         u = np.zeros(self.nx)
         u[self.ic] = phi
-        # the static deflection under the static loads, every contact stuck
-        Fe = self.residual.excitation(p)
-        if np.any(Fe[self.h0] != 0):
-            K = sp.csr_matrix(sysm.K) + sum(t[2](0) * sp.csr_matrix(t[0])
-                                            for t in sysm.harmonic_terms)
-            if sysm.contacts:
-                B = sysm.contact_matrix()
-                K = K + B.T @ sp.diags(coordinate_stiffnesses(sysm, p)) @ B
-            i0 = np.flatnonzero(self.h0)
-            u[i0] = lin_solve(sp.csc_matrix(K), Fe[i0])
+        # the static deflection, every contact stuck: one Newton step of the static rows
+        # from rest, X0 = -K_bonded^-1 R0(0) (R0(0): the static loads less the contacts'
+        # forces at rest, e.g. a preload in equilibrium with its balance gives X0 = 0)
+        i0 = np.flatnonzero(self.h0)
+        if i0.size:
+            R0 = self.residual.evaluate(np.zeros(self.nx), 2 * np.pi * fb[k], p)[0][i0]
+            if np.any(R0 != 0):
+                K = sp.csr_matrix(sysm.K) + sum(t[2](0) * sp.csr_matrix(t[0])
+                                                for t in sysm.harmonic_terms)
+                if sysm.contacts:
+                    B = sysm.contact_matrix()
+                    K = K + B.T @ sp.diags(coordinate_stiffnesses(sysm, p)) @ B
+                x0 = lin_solve(sp.csc_matrix(K), -R0)
+                if x0 is not None:
+                    u[i0] = x0
         y0 = np.concatenate([u, [2 * np.pi * fb[k], xi0]])
         return y0, {"mode": k, "f_bonded_hz": float(fb[k]), "f_free_hz": f_free}
 
@@ -337,6 +344,12 @@ class CondensedEPMC:
         self.residual, self.system, self.layout = res, epmc.system, epmc.layout
         self.norm, self.norm_dofs, self.W = epmc.norm, epmc.norm_dofs, epmc.W
         sysm, lay = self.system, self.layout
+        mats = [sysm.K, sysm.C, sysm.M] + [m for t in sysm.harmonic_terms for m in t[:2]]
+        for A in mats:
+            A = sp.csr_matrix(A)
+            if abs(A - A.T).max() > 1e-12 * max(abs(A).max(), 1e-300):
+                raise ValueError("condensation needs symmetric K, C, M (and harmonic_terms): "
+                                 "its derivatives use A_h^T = A_h; use condense=False")
         self.B = sysm.contact_matrix().toarray()
         self.nc = self.B.shape[0]
         rank = np.linalg.matrix_rank(self.B)
@@ -573,7 +586,7 @@ class BackboneOptions:
     ds_max: float | None = None
     """Largest step (default the range / 20: at least 20 points)."""
     max_points: int = 2000
-    max_dxi: float = 0.2
+    max_dxi: float = 0.1
     """Largest relative change of xi in one step (resolution of the damping curve; an
     absolute one below the damping ratio ``ZETA_FLOOR``)."""
     max_domega: float = 0.1
@@ -619,6 +632,11 @@ class Backbone:
     meta: dict = field(default_factory=dict)
     h0: np.ndarray | None = None
     """True on the static coefficients of X (those not scaled by a)."""
+    tangent: np.ndarray | None = None
+    """(n, 2) the exact derivatives d omega / d ln a and d xi / d ln a at each point (from
+    the converged Jacobian; NaN where not computed), for :meth:`at`."""
+    tangent_u: np.ndarray | None = None
+    """(n, nx) d u / d ln a of the normalised shapes (the full equations only, else None)."""
 
     def __post_init__(self):
         if self.status not in STATUSES:
@@ -652,10 +670,16 @@ class Backbone:
         return self.X / sc
 
     def at(self, a) -> dict:
-        """omega, freq_hz, xi, zeta and X at amplitude(s) ``a`` inside the traced range:
-        cubic splines in ln a (linear for fewer than 4 points) of omega, xi and the
-        normalised shape u."""
-        from scipy.interpolate import CubicSpline
+        """omega, freq_hz, xi, zeta and X at amplitude(s) ``a`` inside the traced range,
+        interpolated in ln a: piecewise cubic Hermite on the exact tangents of every point
+        (:attr:`tangent`, :attr:`tangent_u`), else shape-preserving PCHIP (also with fewer
+        than 2 tangents).  Between points the error is that of the curve's smoothness: small
+        where it is smooth (the Table 1 disk, Nh 7: < 1e-4 in xi against a re-solved point
+        while stuck), larger in the one interval holding the stick-slip onset of a Jenkins
+        contact, where xi has a kink (up to a few %): re-solve there (``backbone`` between
+        two points) when that interval matters."""
+        from scipy.interpolate import PchipInterpolator
+        from .continuation import hermite
         a_arr = np.atleast_1d(np.asarray(a, dtype=float))
         if self.n_points < 2:
             raise ValueError("the backbone has fewer than 2 points")
@@ -666,12 +690,21 @@ class Backbone:
                              f"[{lo:g}, {hi:g}] (the traced amplitudes)")
         s = np.log(self.a)
         t = np.log(np.clip(a_arr, lo, hi))
-        if self.n_points >= 4:
-            f = lambda v: CubicSpline(s, v, axis=0)(t)          # noqa: E731
-        else:
-            f = lambda v: np.stack([np.interp(t, s, v[:, j]) for j in range(v.shape[1])],  # noqa: E731
-                                   axis=1) if v.ndim == 2 else np.interp(t, s, v)
-        w, xi, u = f(self.omega), f(self.xi), f(self.u)
+        i = np.clip(np.searchsorted(s, t, side="right") - 1, 0, s.size - 2)
+        hseg = s[i + 1] - s[i]
+        off = (t - s[i])[:, None]
+
+        def interp(v, dv):
+            v2 = v.reshape(v.shape[0], -1)
+            if dv is None or not np.all(np.isfinite(dv)):
+                return PchipInterpolator(s, v2, axis=0)(t)
+            d2 = dv.reshape(v2.shape)
+            return hermite(v2[i], v2[i + 1], d2[i], d2[i + 1], hseg[:, None], off)
+
+        tg = self.tangent
+        w = interp(self.omega, None if tg is None else tg[:, 0])[:, 0]
+        xi = interp(self.xi, None if tg is None else tg[:, 1])[:, 0]
+        u = interp(self.u, self.tangent_u)
         X = u * np.where(self.h0[None, :], 1.0, a_arr[:, None])
         out = {"a": a_arr, "omega": w, "freq_hz": w / (2 * np.pi), "xi": xi,
                "zeta": xi / (2 * w), "X": X}
@@ -687,8 +720,7 @@ class Backbone:
 
     def as_dict(self) -> dict:
         """JSON-ready summary: the curves (no X), the limits, status, counters, meta."""
-        recs = {k: np.asarray(v) for k, v in self.records.items()
-                if np.asarray(v).ndim == 1}
+        recs = self._scalar_records()
         return jsonable({"status": self.status, "success": self.success,
                          "message": self.message, "norm": self.norm, "a": self.a,
                          "freq_hz": self.freq_hz, "omega": self.omega, "xi": self.xi,
@@ -700,11 +732,22 @@ class Backbone:
     def csv_columns(self) -> dict:
         cols = {"a": self.a, "freq_hz": self.freq_hz, "omega": self.omega, "xi": self.xi,
                 "zeta": self.zeta}
+        cols.update(self._scalar_records())
+        return cols
+
+    def _scalar_records(self) -> dict:
+        """The scalar records, and the columns of a record with named columns (e.g.
+        ``contact0_status`` as ``contact0_status_stick``, ``_slip``, ``_open``)."""
+        names = self.meta.get("record_columns", {})
+        out = {}
         for k, v in self.records.items():
             v = np.asarray(v)
             if v.ndim == 1:
-                cols[k] = v
-        return cols
+                out[k] = v
+            elif v.ndim == 2 and names.get(k) and len(names[k]) == v.shape[1]:
+                for j, c in enumerate(names[k]):
+                    out[f"{k}_{c}"] = v[:, j]
+        return out
 
     def to_csv(self, path):
         """Write the scalar columns (a, freq_hz, omega, xi, zeta, scalar records)."""
@@ -723,9 +766,11 @@ class Backbone:
                 "f_free_hz": self.f_free_hz, "counters": self.counters, "meta": self.meta,
                 "saved_utc": utc_now(), "saved_by": versions()}
         with atomic_path(path) as tmp, open(tmp, "wb") as fh:
+            extra = {k: v for k, v in (("tangent", self.tangent),
+                                       ("tangent_u", self.tangent_u)) if v is not None}
             np.savez_compressed(fh, a=self.a, omega=self.omega, xi=self.xi, X=self.X, p=self.p,
                                 h0=self.h0, newton_iterations=self.newton_iterations,
-                                header=np.array(to_json(head)), **arrays)
+                                header=np.array(to_json(head)), **extra, **arrays)
 
     @classmethod
     def load(cls, path) -> "Backbone":
@@ -739,7 +784,9 @@ class Backbone:
                        status=head["status"], message=head["message"], norm=head["norm"],
                        f_bonded_hz=head["f_bonded_hz"], f_free_hz=head["f_free_hz"],
                        records=recs, newton_iterations=z["newton_iterations"],
-                       counters=head["counters"], meta=head["meta"], h0=z["h0"])
+                       counters=head["counters"], meta=head["meta"], h0=z["h0"],
+                       tangent=z["tangent"] if "tangent" in z.files else None,
+                       tangent_u=z["tangent_u"] if "tangent_u" in z.files else None)
 
 
 def backbone_records(residual) -> list:
@@ -846,18 +893,28 @@ def backbone(residual, p, amin, amax, *, mode=0, near_hz=None, norm="modal", rec
     ds_max = opt.ds_max or span / 20
     ds = min(ds, ds_max)
     counters = {"points": 0, "newton_iterations": 0, "evaluations": 0, "failed_steps": 0}
-    pts, its_all = [], []
+    pts, its_all = [], []       # pts: (s, y, tangent) in the current equations' unknowns
+    acc = []                    # per point: (a, X full, omega, xi, d(omega, xi)/ds, du/ds)
     status, message = "failed", ""
+    col_names = {r.name: list(r.columns) for r in bound if getattr(r, "columns", None)}
+
+    def accept(sv, yv, tv):
+        a = float(np.exp(sv))
+        X = epmc.full_X(yv, a, p)
+        nx = epmc.nx
+        dwx = tv[nx:nx + 2].copy() if tv is not None else np.full(2, np.nan)
+        du = tv[:nx].copy() if tv is not None and not epmc.condensed else None
+        acc.append((a, X, yv[nx], yv[nx + 1], dwx, du))
 
     def make(status, message):
-        n = len(pts)
-        ys = np.array([q[1] for q in pts]) if n else np.zeros((0, epmc.ny))
-        a = np.exp(np.array([q[0] for q in pts])) if n else np.zeros(0)
-        X = np.array([epmc.full_X(ys[i], a[i], p) for i in range(n)]) if n else \
-            np.zeros((0, full.nx))
+        n = len(acc)
+        a = np.array([q[0] for q in acc]) if n else np.zeros(0)
+        X = np.array([q[1] for q in acc]) if n else np.zeros((0, full.nx))
+        w = np.array([q[2] for q in acc], dtype=float)
+        xi = np.array([q[3] for q in acc], dtype=float)
         recs = {}
         for r in bound:
-            vals = [r(X[i], ys[i, epmc.nx], p) for i in range(n)]
+            vals = [r(X[k], w[k], p) for k in range(n)]
             recs[r.name] = np.array(vals) if n else np.zeros(0)
         counters["points"] = n
         counters["wall_s"] = time.perf_counter() - t0
@@ -866,13 +923,19 @@ def backbone(residual, p, amin, amax, *, mode=0, near_hz=None, norm="modal", rec
                 "system": epmc.system.name, "norm": epmc.norm, "ref_dof": epmc.ref_dof,
                 "mode": info["mode"], "p": epmc.system.param_dict(p), "tol": opt.tol,
                 "amin": amin, "amax": amax, "compiled": bool(getattr(full, "compiled", False)),
+                "condensed": condensed_used, "record_columns": col_names,
                 "versions": versions(), "timestamp_utc": utc_now()}
-        return Backbone(a=a, omega=ys[:, epmc.nx].copy(), xi=ys[:, epmc.nx + 1].copy(), X=X,
-                        p=p.copy(), status=status, message=message, norm=epmc.norm,
-                        f_bonded_hz=info["f_bonded_hz"], f_free_hz=info["f_free_hz"],
-                        records=recs, newton_iterations=np.array(its_all, dtype=int),
-                        counters=dict(counters), meta=meta, h0=epmc.h0_full.copy())
+        du = [q[5] for q in acc]
+        return Backbone(a=a, omega=w, xi=xi, X=X, p=p.copy(), status=status, message=message,
+                        norm=epmc.norm, f_bonded_hz=info["f_bonded_hz"],
+                        f_free_hz=info["f_free_hz"], records=recs,
+                        newton_iterations=np.array(its_all, dtype=int),
+                        counters=dict(counters), meta=meta, h0=epmc.h0_full.copy(),
+                        tangent=np.array([q[4] for q in acc]) if n else np.zeros((0, 2)),
+                        tangent_u=np.array(du) if n and all(d is not None for d in du)
+                        else None)
 
+    condensed_used = bool(epmc.condensed)
     try:
         yc, its, tc = _newton(epmc, y, amin, p, opt, counters)
         counters["newton_iterations"] += its
@@ -880,10 +943,11 @@ def backbone(residual, p, amin, amax, *, mode=0, near_hz=None, norm="modal", rec
             return make("failed", f"Newton failed at the start amplitude a = {amin:g} from the "
                                   f"stuck linear mode ({info['f_bonded_hz']:.6g} Hz)")
         pts.append((s0, yc, tc))
+        accept(s0, yc, tc)
         its_all.append(its)
         s = s0
         while s < s1 - 1e-12 * abs(span):
-            if len(pts) >= opt.max_points:
+            if len(acc) >= opt.max_points:
                 return make("failed", f"max_points = {opt.max_points} reached at a = "
                                       f"{np.exp(s):g}")
             h = min(ds, s1 - s)
@@ -900,9 +964,19 @@ def backbone(residual, p, amin, amax, *, mode=0, near_hz=None, norm="modal", rec
             if yn is None:
                 counters["failed_steps"] += 1
                 ds = h / 2
+                if ds < ds_min and epmc.condensed:
+                    # near the frictionless limit A_1(w, xi) of the condensation tends to a
+                    # singular matrix: go on with the full equations from the last point
+                    ab = float(np.exp(sb))
+                    epmc = epmc.full
+                    yf = np.concatenate([epmc.u(acc[-1][1], ab), yb[-2:]])
+                    pts = [(sb, yf, None)]
+                    ds = max(h, 4 * ds_min)
+                    counters["switched_to_full_at_a"] = ab
+                    continue
                 if ds < ds_min:
                     return make("failed", f"the step in ln a fell below {ds_min:.3g} at a = "
-                                          f"{np.exp(s):g} ({pts[-1][1][epmc.nx] / 2 / np.pi:.6g}"
+                                          f"{np.exp(s):g} ({yb[epmc.nx] / 2 / np.pi:.6g}"
                                           " Hz): no converged point beyond it")
                 continue
             xi_s = max(abs(yb[epmc.nx + 1]), abs(yn[epmc.nx + 1]),
@@ -914,16 +988,18 @@ def backbone(residual, p, amin, amax, *, mode=0, near_hz=None, norm="modal", rec
                 continue
             s = s + h
             pts.append((s, yn, tn))
+            pts = pts[-2:]
+            accept(s, yn, tn)
             its_all.append(its)
             if progress:
-                print(f"\rbackbone: {len(pts)} points, a = {np.exp(s):.3g}", end="",
+                print(f"\rbackbone: {len(acc)} points, a = {np.exp(s):.3g}", end="",
                       flush=True)
             smooth = max(dxi / opt.max_dxi, dw / opt.max_domega) < 0.5
             ds = min(ds_max, h * (1.5 if its <= 4 and smooth else 1.0 if its <= 8 else 0.6))
         status, message = "complete", f"reached amax = {amax:g}"
     except KeyboardInterrupt:
         raise BackboneInterrupted(make("interrupted", "interrupted by the user at a = "
-                                       f"{np.exp(pts[-1][0]) if pts else amin:g}")) from None
+                                       f"{acc[-1][0] if acc else amin:g}")) from None
     finally:
         if progress:
             print("", flush=True)
@@ -1008,14 +1084,23 @@ def backbone_truncation(bb: Backbone, residual, amplitudes=None, *, reference=No
     opt = BackboneOptions(tol=bb.meta.get("tol", 1e-10), max_newton=30)
     counters = {"evaluations": 0}
     fe, ze, hs = [], [], []
+    own = EPMCResidual(residual, norm, ref_dof=bb.meta.get("ref_dof"))
+    big = system.ndof > MODES_DENSE_LIMIT
     for a in amps:
         pt = bb.at(float(a))
+        # the retained set's own solution at a (re-solved: between the backbone's points
+        # at() interpolates, and that error is not truncation)
+        y, _, _ = _newton(own, np.concatenate([own.u(pt["X"], a), [pt["omega"], pt["xi"]]]),
+                          float(a), bb.p, opt, counters)
+        if y is not None:
+            pt = {"X": own.X(y[:own.nx], a), "omega": y[own.nx], "xi": y[own.nx + 1]}
         X = transfer(pt["X"], lay, reference.layout)
         y0 = np.concatenate([ep.u(X, a), [pt["omega"], pt["xi"]]])
         y, _, _ = _newton(ep, y0, float(a), bb.p, opt, counters)
         if y is None and a > bb.a[0]:       # trace the reference from the stuck limit instead
             ref_bb = backbone(ep, bb.p, float(bb.a[0]), float(a), records=[],
-                              mode=bb.meta.get("mode", 0))
+                              mode=bb.meta.get("mode", 0),
+                              near_hz=bb.f_bonded_hz if big else None)
             if ref_bb.success:
                 y = np.concatenate([ep.u(ref_bb.X[-1], a), [ref_bb.omega[-1], ref_bb.xi[-1]]])
         if y is None:

@@ -74,8 +74,9 @@ def test_jacobian_and_graph_against_finite_differences(contact):
     assert np.abs(dE - dfd).max() <= 1e-6 * np.abs(dE).max()
     Eg = np.asarray(ep.f_E(y[:ep.nx], y[ep.nx], y[ep.nx + 1], a, p)).ravel()
     assert np.abs(Eg - E).max() <= 1e-11 * np.abs(E).max()
-    if contact == "friction2d":           # the static preload balance stays unscaled
-        assert np.any(bb.X[0][ep.h0] != 0)
+    if contact == "friction2d":      # stick-slip drifts the static part (unscaled by a)
+        assert np.abs(bb.X[k][ep.h0]).max() > 1e-8
+        assert np.abs(bb.X[0][ep.h0]).max() < 1e-20      # at rest: the preload balanced
 
 
 def test_proportional_damping_linear_limit_is_exact():
@@ -114,7 +115,7 @@ def test_disk_small_amplitude_is_the_stuck_mode(disk_backbone):
 def test_disk_large_amplitude_tends_to_the_frictionless_mode(disk_backbone):
     disk, res, p, bb = disk_backbone
     free = ch.natural_frequencies_hz(res.system, p, 1, bonded=False)
-    assert np.isclose(bb.f_free_hz, free, rtol=0, atol=1e-9).any()
+    assert bb.f_free_hz == free[bb.meta["mode"]]
     lam = _damped_mode(disk, False, bb.f_free_hz)
     more = backbone(res, p, 1e-2, 10.0)
     gaps = np.abs(more.freq_hz - abs(lam) / 2 / np.pi)
@@ -321,3 +322,74 @@ def test_condensation_refuses_dependent_coordinates():
     res = ch.HBMResidual(disk.system("cyclic"), nh=1, nt=16)
     with pytest.raises(ValueError, match="linearly dependent"):
         CondensedEPMC(EPMCResidual(res))
+
+
+def test_at_between_points_against_re_solved_points(disk_backbone):
+    """at() interpolates on the exact tangents: to rounding while stuck, to the curve's
+    smoothness in slip; the one interval with the stick-slip onset (a kink of xi) is the
+    exception the docstring names."""
+    from casadi_hbm.nma import _newton
+    disk, res, p, bb = disk_backbone
+    ep = EPMCResidual(res, ref_dof=bb.meta["ref_dof"])
+    slip = bb.records["contact0_status"][:, 1] > 0
+    errs = {"stuck": [], "slip": []}
+    for i in range(len(bb) - 1):
+        if slip[i] != slip[i + 1]:
+            continue                                   # the kink's interval
+        am = np.sqrt(bb.a[i] * bb.a[i + 1])
+        pt = bb.at(am)
+        y, _, _ = _newton(ep, np.r_[ep.u(pt["X"], am), pt["omega"], pt["xi"]], am, p,
+                          BackboneOptions(), {"evaluations": 0})
+        errs["slip" if slip[i] else "stuck"].append(
+            (abs(pt["xi"] / y[-1] - 1), abs(pt["omega"] / y[-2] - 1)))
+    st, sl = np.array(errs["stuck"]), np.array(errs["slip"])
+    assert len(st) >= 5 and len(sl) >= 10
+    assert st.max() < 1e-10
+    assert sl[:, 0].max() < 1e-2 and np.median(sl[:, 0]) < 1e-3 and sl[:, 1].max() < 1e-5
+
+
+def test_condensed_goes_on_with_the_full_equations_near_the_frictionless_limit():
+    disk = ch.BladedDisk()
+    sysm = disk.system("cyclic")
+    res = ch.HBMResidual(sysm, nh=3, nt=60)
+    p = sysm.p(E0=0.0)
+    bb = backbone(res, p, 1e-6, 1e3, condense=True)
+    # A_1(w, xi) of the condensation tends to a singular matrix as the mode tends to the
+    # frictionless one: the backbone switches, completes, and says where
+    assert bb.success and bb.meta["condensed"]
+    assert 1e-2 < bb.counters["switched_to_full_at_a"] < 1e3
+    full = backbone(res, p, 1e-6, 1e3)
+    assert abs(bb.freq_hz[-1] / full.freq_hz[-1] - 1) < 1e-9
+
+
+def test_interrupt_and_max_points_keep_the_points(disk_backbone):
+    from casadi_hbm.nma import BackboneInterrupted
+
+    class Stop(EPMCResidual):
+        calls = 0
+
+        def evaluate(self, y, a, p):
+            Stop.calls += 1
+            if Stop.calls > 40:
+                raise KeyboardInterrupt
+            return super().evaluate(y, a, p)
+
+    disk, res, p, bb = disk_backbone
+    with pytest.raises(BackboneInterrupted) as info:
+        backbone(Stop(res), p, 1e-6, 1e-2)
+    got = info.value.backbone
+    assert got.status == "interrupted" and not got.success and 1 <= len(got) < len(bb)
+    assert np.allclose(got.omega, bb.omega[:len(got)], rtol=1e-12)
+    short = backbone(res, p, 1e-6, 1e-2, options=BackboneOptions(max_points=5))
+    assert short.status == "failed" and len(short) == 5 and "max_points" in short.message
+
+
+def test_status_columns_in_json_and_csv(disk_backbone, tmp_path):
+    import json
+    disk, res, p, bb = disk_backbone
+    d = json.loads(json.dumps(bb.as_dict(), allow_nan=False))
+    st = np.array(d["records"]["contact0_status_slip"])
+    assert st.shape == (len(bb),) and st[0] == 0.0 and st[-1] > 0.5
+    bb.to_csv(tmp_path / "b.csv")
+    head = (tmp_path / "b.csv").read_text().splitlines()[0].split(",")
+    assert {"contact0_status_stick", "contact0_status_slip", "contact0_status_open"} <= set(head)
