@@ -170,9 +170,8 @@ class EPMCResidual:
         E1 = (R - xi * w * DmX) / sc
         gX = ~self.h0                           # dX/dln a = X on the harmonics h >= 1
         if sp.issparse(J):
-            Jx = sp.csc_matrix(J - (xi * w) * self.Dm)
-            J1 = sp.diags(1.0 / sc) @ Jx @ sp.diags(sc)
-            dE1 = (Jx @ (X * gX)) / sc - E1 * gX
+            J = sp.csc_matrix(J)
+            dE1 = (J @ (X * gX) - (xi * w) * (self.Dm @ (X * gX))) / sc - E1 * gX
         else:
             Jx = np.asarray(J) - (xi * w) * self._Dm_dense
             J1 = Jx * (sc[None, :] / sc[:, None])
@@ -186,11 +185,8 @@ class EPMCResidual:
         row2[self.ic], row2[self.is_] = 2 * Wc, 2 * Ws
         cw = (Jw - xi * DmX) / sc
         cxi = -w * DmX / sc
-        if sp.issparse(J1):
-            row3 = sp.csr_matrix(([1.0], ([0], [ref])), shape=(1, nx))
-            Jy = sp.bmat([[J1, cw[:, None], cxi[:, None]],
-                          [sp.csr_matrix(row2[None, :]), None, None],
-                          [row3, None, None]], format="csc")
+        if sp.issparse(J):
+            Jy = self._assemble(J, xi * w, sc, cw, cxi, row2, ref)
         else:
             Jy = np.zeros((self.ny, self.ny))
             Jy[:nx, :nx] = J1
@@ -198,6 +194,38 @@ class EPMCResidual:
             Jy[nx, :nx] = row2
             Jy[nx + 1, ref] = 1.0
         return E, Jy, np.concatenate([dE1, [0.0, 0.0]])
+
+    def _assemble(self, J, xw, sc, cw, cxi, row2, ref):
+        """The sparse (ny, ny) Jacobian ``[[S^-1 (J - xw Dm) S, cw, cxi], [row2], [e_ref]]``
+        (S = diag(sc)) by filling the data of a pattern built once per pattern of J: the
+        same numbers as assembling it with scipy's bmat, without its cost per call."""
+        key = (J.indptr.tobytes(), J.indices.tobytes())
+        if getattr(self, "_pat_key", None) != key:
+            nx, ny = self.nx, self.ny
+            Jc = J.tocoo()
+            Dc = self.Dm.tocoo()
+            rows = np.concatenate([Jc.row, Dc.row, np.arange(nx), np.arange(nx),
+                                   np.full(nx, nx), [nx + 1]])
+            cols = np.concatenate([Jc.col, Dc.col, np.full(nx, nx), np.full(nx, nx + 1),
+                                   np.arange(nx), [ref]])
+            pat = sp.csc_matrix((np.ones(rows.size), (rows, cols)), shape=(ny, ny))
+            pat.sum_duplicates()
+            # each source entry's position in pat.data (CSC: column-major, rows sorted)
+            lin = cols.astype(np.int64) * ny + rows
+            order = np.argsort(lin, kind="stable")
+            uniq, first = np.unique(lin[order], return_index=True)
+            pos_sorted = np.repeat(np.arange(uniq.size), np.diff(np.r_[first, lin.size]))
+            pos = np.empty(rows.size, dtype=np.int64)
+            pos[order] = pos_sorted
+            # J.data is in the order of J.tocoo() (CSC order), as the rows above
+            self._pat = (pat.indptr, pat.indices, pos, Jc.row, Jc.col, Dc.row, Dc.col,
+                         Dc.data)
+            self._pat_key = key
+        indptr, indices, pos, jr, jc, dr, dcol, dd = self._pat
+        vals = np.concatenate([J.data * (sc[jc] / sc[jr]), -xw * dd * (sc[dcol] / sc[dr]),
+                               cw, cxi, row2, [1.0]])
+        data = np.bincount(pos, weights=vals, minlength=indptr[-1])
+        return sp.csc_matrix((data, indices, indptr), shape=(self.ny, self.ny))
 
     @cached_property
     def _Dm_dense(self):

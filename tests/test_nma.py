@@ -393,3 +393,29 @@ def test_status_columns_in_json_and_csv(disk_backbone, tmp_path):
     bb.to_csv(tmp_path / "b.csv")
     head = (tmp_path / "b.csv").read_text().splitlines()[0].split(",")
     assert {"contact0_status_stick", "contact0_status_slip", "contact0_status_open"} <= set(head)
+
+
+def test_sparse_jacobian_of_the_full_disk_against_finite_differences():
+    """Above solve.DENSE_UNKNOWNS the Jacobian is assembled sparse (one pattern, data filled
+    per call): its columns against central differences, on a stick-slip point."""
+    import scipy.sparse as sp
+    disk = ch.BladedDisk.mistuned(0.02, seed=1)
+    sysm = disk.system("full")
+    res = ch.HBMResidual(sysm, nh=2, nt=30)
+    p = sysm.p(E0=0.0)
+    ep = EPMCResidual(res)
+    bb = backbone(ep, p, 1e-5, 1e-3, near_hz=551.0)
+    k = int(np.argmax(bb.zeta))
+    a = bb.a[k]
+    y = np.r_[bb.u[k], bb.omega[k], bb.xi[k]]
+    E, J, dE = ep.evaluate(y, a, p)
+    assert sp.issparse(J) and J.shape == (ep.ny, ep.ny)
+    J = J.toarray()
+    floor = 1e-3 * np.abs(y[:ep.nx]).max()
+    rng = np.random.default_rng(3)
+    cols = np.r_[rng.choice(ep.nx, 25, replace=False), ep.nx, ep.nx + 1]
+    for j in cols:
+        e = np.zeros(y.size)
+        e[j] = 1e-6 * max(abs(y[j]), floor if j < ep.nx else 1.0)
+        fd = (ep.evaluate(y + e, a, p)[0] - ep.evaluate(y - e, a, p)[0]) / (2 * e[j])
+        assert np.abs(J[:, j] - fd).max() <= 1e-6 * np.abs(J).max(), j
