@@ -25,6 +25,7 @@ way.  :func:`backbone` continues the solution in ``ln a`` from the stuck linear 
 """
 from __future__ import annotations
 
+import sys
 import time
 from dataclasses import dataclass, field
 from functools import cached_property
@@ -1021,7 +1022,7 @@ def backbone(residual, p, amin, amax, *, mode=0, near_hz=None, norm="modal", rec
             its_all.append(its)
             if progress:
                 print(f"\rbackbone: {len(acc)} points, a = {np.exp(s):.3g}", end="",
-                      flush=True)
+                      file=sys.stderr, flush=True)
             smooth = max(dxi / opt.max_dxi, dw / opt.max_domega) < 0.5
             ds = min(ds_max, h * (1.5 if its <= 4 and smooth else 1.0 if its <= 8 else 0.6))
         status, message = "complete", f"reached amax = {amax:g}"
@@ -1030,7 +1031,7 @@ def backbone(residual, p, amin, amax, *, mode=0, near_hz=None, norm="modal", rec
                                        f"{acc[-1][0] if acc else amin:g}")) from None
     finally:
         if progress:
-            print("", flush=True)
+            print("", file=sys.stderr, flush=True)
     return make(status, message)
 
 
