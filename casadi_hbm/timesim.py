@@ -98,7 +98,7 @@ neighbours).  The run stops when its relative change between consecutive periods
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from functools import lru_cache
 
 import casadi as ca
@@ -629,6 +629,16 @@ def integrate(system: MechanicalSystem, p, omega, seed=None, options: TimeOption
     Jenkins contacts' steps are solved as an exact QP, any other law's by Newton on its own
     step (``options.contact_solver``, module docstring).  Returns a :class:`TimeResult`."""
     t_wall = time.perf_counter()
+    p, omega, opt, newton = _checked(system, p, omega, options)
+    amp_dofs = _dof_set(system, amp_dofs)
+    if newton:
+        return _integrate_newton(system, p, omega, seed, opt, amp_dofs, t_wall)
+    return _integrate_qp(system, p, omega, seed, opt, amp_dofs, t_wall)
+
+
+def _checked(system, p, omega, options):
+    """The checked arguments of :func:`integrate` and :func:`free_decay`: ``(p, omega,
+    options, newton)``, ``newton`` True where the run takes the Newton path."""
     if not isinstance(system, MechanicalSystem):
         raise ValueError("system must be a casadi_hbm.MechanicalSystem")
     if system.harmonic_terms:
@@ -648,9 +658,12 @@ def integrate(system: MechanicalSystem, p, omega, seed=None, options: TimeOption
     omega = check_real("omega", omega, lo=0, lo_open=True)
     p = check_array("p", p, shape=(len(system.params),))
     system.check_params(system.param_dict(p))
-    amp_dofs = _dof_set(system, amp_dofs)
-    if opt.contact_solver == "newton" or not jenkins:
-        return _integrate_newton(system, p, omega, seed, opt, amp_dofs, t_wall)
+    return p, omega, opt, opt.contact_solver == "newton" or not jenkins
+
+
+def _integrate_qp(system, p, omega, seed, opt, amp_dofs, t_wall, recorder=None):
+    """:func:`integrate` on the QP path (Jenkins contacts, module docstring); ``recorder``
+    (a :class:`_Recorder`) keeps every period's samples (:func:`free_decay`)."""
     ns = opt.steps_per_period
     mdl = _Model(system, p, omega, ns)
     n, nc = mdl.n, mdl.nc
@@ -685,6 +698,8 @@ def integrate(system: MechanicalSystem, p, omega, seed=None, options: TimeOption
     X_buf = np.empty((ns, n))
     Q_buf = np.empty((ns, n))
     F_buf = np.empty((ns, nc))
+    if recorder is not None:
+        recorder.start(x, v, f, mdl.keep, mdl.n_all)
     hist = []
     count = 0
     status, message = "max_periods", f"stopped at max_periods = {opt.max_periods}"
@@ -711,6 +726,8 @@ def integrate(system: MechanicalSystem, p, omega, seed=None, options: TimeOption
         if nc:
             gscale = float(np.max(a0 * inv_kx)
                            + np.abs(mdl.B @ X_buf[0]).max() + np.abs(F_buf).max() * inv_kx.max())
+        if recorder is not None:
+            recorder.period(X_buf, Q_buf - c2 * X_buf, F_buf)
         A = peak_measure(X_buf[:, amp_dofs])
         if not np.isfinite(A):
             status, message = "not_finite", f"the solution is not finite in period {period}"
@@ -1193,8 +1210,9 @@ def _newton_period(mdl, nst, w2, r_prev, z, F, Qgx, X_buf, Q_buf, F_buf, Z_buf):
     return w2, r_prev, z, F
 
 
-def _integrate_newton(system, p, omega, seed, opt, amp_dofs, t_wall):
-    """:func:`integrate` on the Newton path (every law, module docstring)."""
+def _integrate_newton(system, p, omega, seed, opt, amp_dofs, t_wall, recorder=None):
+    """:func:`integrate` on the Newton path (every law, module docstring); ``recorder`` as in
+    :func:`_integrate_qp`."""
     ns = opt.steps_per_period
     mdl = _Model(system, p, omega, ns, general=True)
     n, nco = mdl.n, mdl.nc
@@ -1217,6 +1235,8 @@ def _integrate_newton(system, p, omega, seed, opt, amp_dofs, t_wall):
     Qgx = list(np.hstack([Qg, Qg @ mdl.Bnl.T.toarray()]) if mdl.dense else Qg)
     X_buf, Q_buf = np.empty((ns, n)), np.empty((ns, n))
     F_buf, Z_buf = np.empty((ns, nco)), np.empty((ns, nst.nstate))
+    if recorder is not None:
+        recorder.start(x, v, F[:nco], np.arange(nco), nco)
     hist, count = [], 0
     status, message = "max_periods", f"stopped at max_periods = {opt.max_periods}"
     period = 0
@@ -1231,6 +1251,8 @@ def _integrate_newton(system, p, omega, seed, opt, amp_dofs, t_wall):
                 f"of its 3 starts (best relative residual {exc.best:.3g}, tolerance "
                 f"{NEWTON_RTOL:g}); the law's step is discontinuous or not monotone there, or "
                 "steps_per_period is too small") from None
+        if recorder is not None:
+            recorder.period(X_buf, Q_buf - mdl.c2 * X_buf, F_buf)
         A = peak_measure(X_buf[:, amp_dofs])
         if not np.isfinite(A):
             status, message = "not_finite", f"the solution is not finite in period {period}"
@@ -1342,3 +1364,247 @@ def compare(system: MechanicalSystem, residual, p, freqs_hz, *, group="tip",
                      "steps_per_period": tr.steps_per_period, "last_change": tr.last_change,
                      "time_wall_s": tr.wall_s, "hbm_X": sol.x, "time_result": tr})
     return rows
+
+
+# -- free decay of the unforced system ----------------------------------------------------------
+class _Recorder:
+    """The whole time history of a run (:func:`free_decay`): the initial state, then each
+    period's step-end samples in time order (the buffers hold the period's end in row 0)."""
+
+    def __init__(self):
+        self.x, self.v, self.f = [], [], []
+        self.keep, self.ncoords = None, 0
+
+    def start(self, x, v, f, keep, ncoords):
+        self.keep, self.ncoords = np.asarray(keep, dtype=int), int(ncoords)
+        self._add(x[None, :], v[None, :], np.asarray(f, dtype=float)[None, :])
+
+    def period(self, X, V, F):
+        order = np.r_[1:X.shape[0], 0]
+        self._add(X[order], V[order], F[order])
+
+    def _add(self, x, v, f):
+        full = np.zeros((x.shape[0], self.ncoords))
+        full[:, self.keep] = f
+        self.x.append(x.copy())
+        self.v.append(v.copy())
+        self.f.append(full)
+
+
+@dataclass
+class FreeDecay:
+    """The free decay of the unforced system (:func:`free_decay`): every step-end sample from
+    t = 0 (the HBM state at phase 0) to ``periods`` periods of ``2 pi / omega``."""
+
+    omega: float
+    """The reference frequency (rad/s) that set the step, h = 2 pi / (omega steps_per_period)."""
+    steps_per_period: int
+    periods: int
+    status: str
+    """``complete`` (all periods integrated) or ``not_finite``."""
+    message: str
+    t: np.ndarray
+    """(nt,) sample times, nt = periods * steps_per_period + 1, t[0] = 0."""
+    x: np.ndarray
+    """(nt, ndof) displacements."""
+    v: np.ndarray
+    """(nt, ndof) velocities."""
+    r: np.ndarray
+    """(nt, ncoords) contact relative displacements (the rows of ``system.contact_matrix()``)."""
+    f: np.ndarray
+    """(nt, ncoords) contact forces on those coordinates (0 for a Jenkins contact with kx = 0,
+    which the QP path leaves out)."""
+    final_state: TimeState
+    """The state at the last sample (a seed for :func:`integrate` or a longer run)."""
+    wall_s: float
+    stats: dict = field(default_factory=dict)
+    """The integrator's counters (:attr:`TimeResult.stats`)."""
+
+    def coordinate(self, y) -> np.ndarray:
+        """The response coordinate y(t): ``y`` a DOF index or a weight vector w of ndof values
+        (y = x(t) . w, e.g. ``M phi`` for the modal coordinate of an M-orthonormal shape
+        phi)."""
+        n = self.x.shape[1]
+        if np.ndim(y) == 0:
+            return self.x[:, check_int("dof", y, lo=0, hi=n - 1)].copy()
+        w = check_array("coordinate weights", y, shape=(n,))
+        return self.x @ w
+
+    def analysis(self, y=0, level=None) -> DecayAnalysis:
+        """:func:`decay_analysis` of the coordinate ``y`` (:meth:`coordinate`)."""
+        return decay_analysis(self.t, self.coordinate(y), level=level)
+
+
+@dataclass
+class DecayAnalysis:
+    """Per cycle of a free decay y(t) (:func:`decay_analysis`).  Cycle k runs from extremum k
+    to extremum k + 2 of the same kind (maxima and minima both start cycles: consecutive cycles
+    overlap by half a period)."""
+
+    t: np.ndarray
+    """(ncycles,) mid-cycle times (the middle extremum's)."""
+    amplitude: np.ndarray
+    """(ncycles,) the cycle's amplitude sqrt(A_k A_{k+2}) (the swing amplitude at mid-cycle
+    under an exponential decay)."""
+    period: np.ndarray
+    """(ncycles,) T_k = t_{k+2} - t_k, s."""
+    omega_d: np.ndarray
+    """(ncycles,) observed (damped) angular frequency 2 pi / T_k, rad/s."""
+    sigma: np.ndarray
+    """(ncycles,) decay rate -d ln A / dt = ln(A_k / A_{k+2}) / T_k, 1/s."""
+    omega: np.ndarray
+    """(ncycles,) the undamped-equivalent frequency sqrt(omega_d^2 + sigma^2), rad/s: the
+    natural frequency of the linear oscillator with this decay (the EPMC's omega)."""
+    zeta: np.ndarray
+    """(ncycles,) damping ratio sigma / omega = delta / sqrt(4 pi^2 + delta^2), delta =
+    ln(A_k / A_{k+2}) (the EPMC's xi / (2 omega))."""
+    t_ext: np.ndarray
+    """(next,) times of the extrema (parabola-refined), alternating maxima and minima."""
+    y_ext: np.ndarray
+    """(next,) their values."""
+    amp_ext: np.ndarray
+    """(next,) swing amplitude at each extremum, A_k = (|y_k - y_{k-1}| + |y_k - y_{k+1}|) / 4
+    (NaN at the first and last)."""
+    level: float
+    """The level whose crossings separate the half-cycles."""
+
+    @property
+    def freq_hz(self) -> np.ndarray:
+        """omega / (2 pi)."""
+        return self.omega / (2 * np.pi)
+
+    @property
+    def n_cycles(self) -> int:
+        return int(self.t.size)
+
+
+def _vertex(t0, t1, t2, y0, y1, y2):
+    """The vertex (t, y) of the parabola through three points (t1 the middle sample)."""
+    h1, h2 = t0 - t1, t2 - t1
+    d1, d2 = y0 - y1, y2 - y1
+    det = h1 * h2 * (h2 - h1)
+    c = (d2 * h1 - d1 * h2) / det
+    b = (d1 * h2 * h2 - d2 * h1 * h1) / det
+    if c == 0:
+        return t1, y1
+    s = -b / (2 * c)
+    s = min(max(s, h1), h2)                 # the vertex within the three samples
+    return t1 + s, y1 + b * s + c * s * s
+
+
+def decay_analysis(t, y, level=None) -> DecayAnalysis:
+    """Instantaneous frequency and decay rate of a free decay y(t), per cycle.
+
+    The half-cycles are the runs of samples on one side of ``level`` (default the median of
+    y); in each the extreme sample is refined to the vertex of the parabola through it and its
+    two neighbours (an extreme at the first or last sample is not an extremum and is left
+    out).  At each extremum k the swing amplitude is ``A_k = (|y_k - y_{k-1}| + |y_k -
+    y_{k+1}|) / 4`` (independent of a static offset), and cycle k runs from extremum k to
+    k + 2: ``T_k = t_{k+2} - t_k``, ``delta_k = ln(A_k / A_{k+2})``.
+
+    The relation used, exact for a viscously damped linear oscillator ``y = c + Y
+    exp(-zeta omega t) cos(omega_d t + phi)``: its extrema are half a damped period apart and
+    successive values shrink by ``exp(-zeta omega T_d / 2)``, so ``A_k / A_{k+2} = exp(zeta
+    omega T_d)`` exactly, whatever c; hence ``sigma = zeta omega = delta / T``, ``omega_d =
+    2 pi / T``, ``omega = sqrt(omega_d^2 + sigma^2)`` (``omega_d = omega sqrt(1 - zeta^2)``)
+    and ``zeta = sigma / omega = delta / sqrt(4 pi^2 + delta^2)`` (~ delta / 2 pi for light
+    damping), i.e. ``zeta = -d ln A / d(omega t)``.  For a nonlinear decay these are the
+    cycle's equivalent linear values at its amplitude ``sqrt(A_k A_{k+2})``: under a slow
+    decay, the EPMC's omega(a) and xi / (2 omega) (Krack 2015), whose artificial damping
+    ``-xi M x'`` is exactly the linear mode's ``2 zeta omega M x'``."""
+    t = check_array("t", t)
+    y = check_array("y", y)
+    if t.ndim != 1 or y.shape != t.shape or t.size < 8:
+        raise ValueError(f"t and y must be 1-D of the same length >= 8, got shapes {t.shape} "
+                         f"and {y.shape}")
+    if np.any(np.diff(t) <= 0):
+        raise ValueError("t must be strictly increasing")
+    lev = float(np.median(y)) if level is None else check_real("level", level)
+    side = y >= lev
+    cut = np.flatnonzero(side[1:] != side[:-1]) + 1            # first sample of each run
+    starts, stops = np.r_[0, cut], np.r_[cut, y.size]
+    te, ye = [], []
+    N = y.size
+    for a, b in zip(starts, stops):
+        seg = y[a:b]
+        j = a + int(np.argmax(seg) if side[a] else np.argmin(seg))
+        if j == 0 or j == N - 1:
+            continue
+        tv, yv = _vertex(t[j - 1], t[j], t[j + 1], y[j - 1], y[j], y[j + 1])
+        te.append(tv)
+        ye.append(yv)
+    te, ye = np.array(te), np.array(ye)
+    amp = np.full(te.size, np.nan)
+    if te.size >= 3:
+        amp[1:-1] = (np.abs(ye[1:-1] - ye[:-2]) + np.abs(ye[1:-1] - ye[2:])) / 4
+    k = np.arange(1, max(te.size - 3, 1))                      # cycles k -> k + 2, A known
+    k = k[k + 2 <= te.size - 2]
+    T = te[k + 2] - te[k]
+    delta = np.log(amp[k] / amp[k + 2])
+    sigma = delta / T
+    omega_d = 2 * np.pi / T
+    omega = np.sqrt(omega_d ** 2 + sigma ** 2)
+    return DecayAnalysis(t=te[k + 1], amplitude=np.sqrt(amp[k] * amp[k + 2]), period=T,
+                         omega_d=omega_d, sigma=sigma, omega=omega, zeta=sigma / omega,
+                         t_ext=te, y_ext=ye, amp_ext=amp, level=lev)
+
+
+def _unforced(system, p):
+    """``system`` without its excitation (the forcing terms at harmonics >= 1; the static
+    harmonic-0 loads kept); a ValueError if a contact's load varies over the period (a normal
+    load fluctuation a0: a forcing at the response frequency, not a free motion)."""
+    th = 2 * np.pi * np.arange(16) / 16
+    for i, c in enumerate(system.contacts):
+        law = get_law(c.law)
+        q = system.contact_law_values(p, i)
+        w = sample_loads(law, q, th)
+        if np.ptp(w) > 1e-12 * (np.abs(w).max() + 1e-300):
+            a0 = (f" (a0 = {q[list(law.params).index('a0')]:g})" if "a0" in law.params
+                  else "")
+            raise ValueError(f"contacts[{i}] (law {c.law!r}) has a load that varies over the "
+                             f"period{a0}: a forcing at the response frequency; a free decay "
+                             "needs the autonomous system (set the normal-load fluctuation "
+                             "a0 = 0)")
+    return replace(system, forcing=[f for f in system.forcing if f.harmonic == 0])
+
+
+@limit_blas
+def free_decay(system: MechanicalSystem, p, X, omega, periods: int,
+               options: TimeOptions | None = None, harmonics=None) -> FreeDecay:
+    """Integrate the UNFORCED ``system`` for ``periods`` periods of ``2 pi / omega`` from the
+    state of the HBM coefficients ``X`` at phase 0 (e.g. a nonlinear mode's: a backbone point
+    at frequency omega).
+
+    The excitation (every forcing term at harmonics >= 1) is removed and the static
+    (harmonic-0) loads kept; a contact whose load varies over the period (a0 != 0) is refused.
+    The start is :func:`hbm_state`'s, as for ``integrate(..., seed=X)``: x(0) and x'(0) of the
+    Fourier series at frequency omega, and each contact's state at phase 0 of its steady loop
+    under the periodic motion of X (``harmonics``: X in that harmonic set's layout; a cyclic
+    model's X expanded first, e.g. ``BladedDisk.expand_cyclic``).  The same fixed-step scheme
+    and contact solvers as :func:`integrate` (``options.steps_per_period`` steps per period,
+    ``options.contact_solver``; its steady-state settings are not used).  Returns a
+    :class:`FreeDecay` with every sample; :meth:`FreeDecay.analysis` gives the per-cycle
+    frequency and damping (:func:`decay_analysis`)."""
+    t_wall = time.perf_counter()
+    p, omega, opt, newton = _checked(system, p, omega, options)
+    periods = check_int("periods", periods, lo=1, hi=1_000_000)
+    sys0 = _unforced(system, p)
+    ns = opt.steps_per_period
+    run = replace(opt, min_periods=periods, max_periods=periods)
+    st = hbm_state(sys0, X, omega, p, ns=max(ns, 256), harmonics=harmonics)
+    rec = _Recorder()
+    go = _integrate_newton if newton else _integrate_qp
+    tr = go(sys0, p, omega, st, run, _dof_set(sys0, None), t_wall, recorder=rec)
+    x, v, f = (np.concatenate(a) for a in (rec.x, rec.v, rec.f))
+    if tr.status == "not_finite":
+        status, message = "not_finite", tr.message
+    else:
+        status, message = "complete", f"{tr.periods} periods of {ns} steps"
+    nt = x.shape[0]
+    t = np.arange(nt) * (2 * np.pi / omega / ns)
+    r = np.asarray((sys0.contact_matrix() @ x.T).T) if sys0.contacts else np.zeros((nt, 0))
+    z = tr.final_state.f
+    return FreeDecay(omega=omega, steps_per_period=ns, periods=tr.periods, status=status,
+                     message=message, t=t, x=x, v=v, r=r, f=f,
+                     final_state=TimeState(x[-1].copy(), v[-1].copy(), z.copy()),
+                     wall_s=time.perf_counter() - t_wall, stats=tr.stats)
