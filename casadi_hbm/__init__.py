@@ -25,7 +25,7 @@ from .mistuning import blade_amplitudes, magnification_factor, worst_blade
 from .study import (Case, StudyResult, case_grid, case_id, load_grid, read_table, run_case,
                     run_study, summarize)
 from .timesim import TimeOptions, TimeResult, compare, integrate
-from .timesim import DecayAnalysis, FreeDecay, decay_analysis, free_decay
+from .timesim import DecayAnalysis, FreeDecay, compare_backbone, decay_analysis, free_decay
 from .stability import (HillSpectrum, StabilityEvent, floquet_exponents, folds, hill_exponents,
                         is_stable, stability_events, stability_record)
 from .design import DesignResult, RobustDesignResult, optimal_design, robust_design
@@ -48,6 +48,7 @@ __all__ = ["HarmonicLayout", "parse_harmonics", "Contact", "contact_patch", "Cub
            "optimal_load", "robust_load", "peak_sensitivity", "OptimalLoadResult",
            "RobustLoadResult", "PeakSensitivity", "TimeOptions", "TimeResult", "compare",
            "integrate", "free_decay", "FreeDecay", "decay_analysis", "DecayAnalysis",
+           "compare_backbone",
            "floquet_exponents", "folds", "is_stable", "stability_record",
            "hill_exponents", "HillSpectrum", "stability_events", "StabilityEvent",
            "blade_amplitudes", "magnification_factor", "worst_blade", "Case", "StudyResult",

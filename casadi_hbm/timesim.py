@@ -1430,9 +1430,9 @@ class FreeDecay:
         w = check_array("coordinate weights", y, shape=(n,))
         return self.x @ w
 
-    def analysis(self, y=0, level=None) -> DecayAnalysis:
+    def analysis(self, y=0, level=None, measure=None) -> DecayAnalysis:
         """:func:`decay_analysis` of the coordinate ``y`` (:meth:`coordinate`)."""
-        return decay_analysis(self.t, self.coordinate(y), level=level)
+        return decay_analysis(self.t, self.coordinate(y), level=level, measure=measure)
 
 
 @dataclass
@@ -1492,7 +1492,7 @@ def _vertex(t0, t1, t2, y0, y1, y2):
     return t1 + s, y1 + b * s + c * s * s
 
 
-def decay_analysis(t, y, level=None) -> DecayAnalysis:
+def decay_analysis(t, y, level=None, measure=None) -> DecayAnalysis:
     """Instantaneous frequency and decay rate of a free decay y(t), per cycle.
 
     The half-cycles are the runs of samples on one side of ``level`` (default the median of
@@ -1511,7 +1511,13 @@ def decay_analysis(t, y, level=None) -> DecayAnalysis:
     damping), i.e. ``zeta = -d ln A / d(omega t)``.  For a nonlinear decay these are the
     cycle's equivalent linear values at its amplitude ``sqrt(A_k A_{k+2})``: under a slow
     decay, the EPMC's omega(a) and xi / (2 omega) (Krack 2015), whose artificial damping
-    ``-xi M x'`` is exactly the linear mode's ``2 zeta omega M x'``."""
+    ``-xi M x'`` is exactly the linear mode's ``2 zeta omega M x'``.
+
+    ``measure``: optional, a monotone function applied to the swing amplitudes A_k (an array)
+    before the decrement is taken: the amplitude in another measure, e.g. a backbone's
+    amplitude a as a function of the swing of y on its periodic motions
+    (:func:`compare_backbone`), so that ``zeta = -d ln a / d(omega t)``; ``amplitude`` and
+    ``amp_ext`` are then in that measure."""
     t = check_array("t", t)
     y = check_array("y", y)
     if t.ndim != 1 or y.shape != t.shape or t.size < 8:
@@ -1537,6 +1543,8 @@ def decay_analysis(t, y, level=None) -> DecayAnalysis:
     amp = np.full(te.size, np.nan)
     if te.size >= 3:
         amp[1:-1] = (np.abs(ye[1:-1] - ye[:-2]) + np.abs(ye[1:-1] - ye[2:])) / 4
+        if measure is not None:
+            amp[1:-1] = np.asarray(measure(amp[1:-1]), dtype=float).reshape(-1)
     k = np.arange(1, max(te.size - 3, 1))                      # cycles k -> k + 2, A known
     k = k[k + 2 <= te.size - 2]
     T = te[k + 2] - te[k]
@@ -1608,3 +1616,67 @@ def free_decay(system: MechanicalSystem, p, X, omega, periods: int,
                      message=message, t=t, x=x, v=v, r=r, f=f,
                      final_state=TimeState(x[-1].copy(), v[-1].copy(), z.copy()),
                      wall_s=time.perf_counter() - t_wall, stats=tr.stats)
+
+
+def compare_backbone(system: MechanicalSystem, backbone, a, periods: int, *, y=0, expand=None,
+                     options: TimeOptions | None = None, swing_samples: int = 4096) -> dict:
+    """The free decay started on a nonlinear mode against the mode's backbone.
+
+    ``backbone``: a :class:`~casadi_hbm.nma.Backbone` of a model of ``system`` (``expand``
+    maps its X to ``system``'s coefficients, e.g. ``lambda X: disk.expand_cyclic(X, nh)`` for
+    the cyclic sector; its parameters are passed to ``system`` by name).  The decay is
+    :func:`free_decay` from the backbone's X at amplitude ``a`` (``Backbone.at``) at its
+    frequency, for ``periods`` periods; ``y`` the response coordinate (a DOF index or a weight
+    vector, :meth:`FreeDecay.coordinate`).  Each cycle's amplitude is carried to the
+    backbone's measure through the swing amplitude of y on the backbone's own periodic motions
+    (``(max y - min y) / 2`` over ``swing_samples`` phases, interpolated monotonically in
+    ln-ln; it must increase along the backbone), so the decay's zeta is ``-d ln a / d(omega
+    t)`` in the backbone's amplitude a (:func:`decay_analysis`).  Cycles outside the traced
+    amplitudes are left out.
+
+    Returns a dict of per-cycle arrays ``t, a, omega, omega_backbone, zeta, zeta_backbone,
+    omega_rel_err, zeta_rel_err`` (decay / backbone - 1) and the objects ``decay``
+    (:class:`FreeDecay`) and ``analysis`` (:class:`DecayAnalysis`)."""
+    from scipy.interpolate import PchipInterpolator
+
+    names = dict(backbone.meta.get("p", {}))
+    missing = sorted(set(system.params) - set(names))
+    if missing:
+        raise ValueError(f"parameters {missing} of the time-domain system are not parameters "
+                         "of the backbone's system")
+    p_sys = system.p(**{k: float(names[k]) for k in system.params})
+    hs = harmonic_set(list(backbone.meta["harmonics"]))
+    swing_samples = check_int("swing_samples", swing_samples, lo=64, hi=1 << 20)
+    a = check_real("a", a, lo=0, lo_open=True)
+    pt = backbone.at(a)
+
+    def full(X):
+        return np.asarray(expand(X) if expand is not None else X, dtype=float)
+
+    n = system.ndof
+    th = 2 * np.pi * np.arange(swing_samples) / swing_samples
+    E = basis(hs, th)
+    w = np.zeros(n)
+    if np.ndim(y) == 0:
+        w[check_int("y", y, lo=0, hi=n - 1)] = 1.0
+    else:
+        w = check_array("y", y, shape=(n,))
+    swing = np.empty(backbone.a.size)
+    for i, X in enumerate(backbone.X):
+        yt = E @ (w @ full(X).reshape(n, -1))
+        swing[i] = (yt.max() - yt.min()) / 2
+    if np.any(np.diff(swing) <= 0):
+        raise ValueError("the swing amplitude of y does not increase along the backbone; "
+                         "choose another response coordinate y")
+    to_a = PchipInterpolator(np.log(swing), np.log(backbone.a), extrapolate=True)
+    fd = free_decay(system, p_sys, full(pt["X"]), float(pt["omega"]), periods,
+                    options=options, harmonics=hs)
+    an = fd.analysis(w, measure=lambda A: np.exp(to_a(np.log(A))))
+    inside = (an.amplitude >= backbone.a[0]) & (an.amplitude <= backbone.a[-1])
+    ref = backbone.at(an.amplitude[inside]) if inside.any() else {
+        "omega": np.zeros(0), "zeta": np.zeros(0)}
+    om, ze = an.omega[inside], an.zeta[inside]
+    return {"t": an.t[inside], "a": an.amplitude[inside], "omega": om,
+            "omega_backbone": ref["omega"], "zeta": ze, "zeta_backbone": ref["zeta"],
+            "omega_rel_err": om / ref["omega"] - 1, "zeta_rel_err": ze / ref["zeta"] - 1,
+            "decay": fd, "analysis": an}

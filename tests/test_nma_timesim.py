@@ -1,13 +1,17 @@
-"""Free decay by the time integration (timesim.free_decay, decay_analysis) against independent
-truths: a proportionally damped linear 2-DOF system (closed-form damped modes, and the exact
-eigenvalues of the trapezoidal scheme), and the 1-DOF Jenkins oscillator (the exact energy
-balance of each half-cycle, and the describing function of the Jenkins element)."""
+"""Free decay by the time integration (timesim.free_decay, decay_analysis, compare_backbone)
+against independent truths: a proportionally damped linear 2-DOF system (closed-form damped
+modes, and the exact eigenvalues of the trapezoidal scheme), the 1-DOF Jenkins oscillator (the
+exact energy balance of each half-cycle, and the describing function of the Jenkins element),
+and started on nonlinear modes (EPMC backbones, nma.backbone) of the Jenkins oscillator, a
+2-DOF friction oscillator and the Table 1 disk: the instantaneous frequency and the decay rate
+against omega(a) and zeta(a)."""
 import numpy as np
 import pytest
 import scipy.linalg as sla
 
 import casadi_hbm as ch
-from casadi_hbm import decay_analysis, free_decay
+from casadi_hbm import compare_backbone, decay_analysis, free_decay
+from casadi_hbm.nma import backbone
 from casadi_hbm.timesim import TimeOptions
 
 from conftest import jenkins_oscillator
@@ -170,6 +174,115 @@ def test_jenkins_free_decay_against_the_describing_function():
     assert np.all(rel > 0) and np.all(rel <= 1.05 * keq / KJ)
 
 
+# -- started on the nonlinear mode: against the backbone ---------------------------------------
+def test_jenkins_decay_on_the_backbone():
+    """The 1-DOF Jenkins oscillator's backbone (Nh = 7, norm: the DOF's harmonic-1 amplitude),
+    the decay started on it at a = 4 FS / kt: per cycle the frequency is omega(a) to 1e-5
+    (measured 4e-6: the scheme's 3e-6), and zeta_decay = zeta(a) omega(a)^2 / omega_free^2
+    to 1e-3 (measured 6e-4; omega_free = sqrt(k / m), the backbone's slipping limit): the
+    exact slow-decay factor (k + k_eq) / k derived in the describing-function test above,
+    which the EPMC's energy balance (like the describing function's) leaves out."""
+    kt = 200.0
+    s = jenkins_oscillator(m=MJ, c=0.0, k=KJ, kx=kt, mu=0.5, n0=2 * FS)
+    p = s.p(E0=0.0)
+    bb = backbone(ch.HBMResidual(s, nh=7, nt=256), p, 0.3 * FS / kt, 6 * FS / kt, norm=0)
+    assert bb.success
+    w_free = 2 * np.pi * bb.f_free_hz
+    assert w_free == pytest.approx(np.sqrt(KJ / MJ), rel=1e-12)
+    out = compare_backbone(s, bb, 4 * FS / kt, 150)
+    u = out["a"] * kt / FS
+    cyc = u > 1.1
+    assert cyc.sum() >= 100 and u.max() > 3.8
+    assert np.abs(out["omega_rel_err"][cyc]).max() < 1e-5
+    factor = (out["omega_backbone"][cyc] / w_free) ** 2
+    np.testing.assert_allclose(out["zeta"][cyc], out["zeta_backbone"][cyc] * factor, rtol=1e-3)
+    assert out["zeta_rel_err"][cyc].max() > 0.015        # the factor matters: up to 2 % here
+
+
+def friction2():
+    """2-DOF chain, a light Jenkins contact to ground on DOF 1 (kt = 300 against k = 1e4;
+    the mode 15.9 -> 16.2 Hz from slipping to stuck), mass-proportional damping 0.2 M."""
+    M = np.diag([1.0, 0.5])
+    K = np.array([[3e4, -1e4], [-1e4, 1e4]])
+    return ch.MechanicalSystem(
+        M=M, C=0.2 * M, K=K,
+        contacts=[ch.Contact(b=np.array([0.0, 1.0]), kx="kt", mu=0.5, n0="N0")],
+        forcing=[ch.Forcing(harmonic=1, cos_amp=np.array([1.0, 0.0]), scale="F")],
+        params={"kt": 300.0, "N0": 2.0, "F": 1.0})
+
+
+def test_two_dof_friction_decay_on_the_backbone():
+    """The first mode's backbone (Nh = 7, norm: DOF 1's amplitude, from 0.2 to 8 times the
+    stick limit FS / kt), the decay started at 4 FS / kt for 40 periods: per slipping cycle
+    the frequency is omega(a) to 1e-4 (measured 4.3e-5), and zeta_decay / zeta(a) - 1 lies
+    between g and 1.25 g, g = omega(a)^2 / omega_free^2 - 1 (the 1-DOF's exact factor;
+    measured 1.14 g .. 1.18 g, 1 % .. 4.3 %)."""
+    s = friction2()
+    p = s.p(F=0.0)
+    xs = FS / 300.0
+    bb = backbone(ch.HBMResidual(s, nh=7, nt=224), p, 0.2 * xs, 8 * xs, norm=1)
+    assert bb.success
+    out = compare_backbone(s, bb, 4 * xs, 40, y=1)
+    cyc = out["a"] > 1.1 * xs
+    assert cyc.sum() >= 50
+    assert np.abs(out["omega_rel_err"][cyc]).max() < 1e-4
+    g = (out["omega_backbone"][cyc] / (2 * np.pi * bb.f_free_hz)) ** 2 - 1
+    ez = out["zeta_rel_err"][cyc]
+    assert np.all(ez > g) and np.all(ez < 1.25 * g)
+
+
+def test_table1_disk_decay_on_the_nd1_backbone(disk):
+    """The Table 1 disk's ND1 travelling-wave backbone (cyclic sector, Nh = 11, tip norm),
+    the full disk's free decay (120 DOFs, 30 Jenkins contacts, the expanded mode at phase 0)
+    measured on the ND1 coordinate of the tips: over the first 10 cycles omega(a) to 1e-4 and
+    zeta(a) to 1.5 % (measured: N0 = 600 N at a = 0.7 mm, 2.5e-5 and -0.4 .. +0.2 %; 1100 N
+    at 1.3 mm, 2.2e-5 and -0.4 .. +0.3 %; from the Nh = 5 backbone 2.1e-4 and +3 .. +6 %:
+    its truncation).  The tolerance: the slow-decay factor of the tests above and the
+    truncation at Nh = 11."""
+    cyc_sys = disk.system("cyclic")
+    nh = 11
+    res = ch.HBMResidual(cyc_sys, nh=nh, nt=360)
+    full = disk.system("full")
+    tips = np.asarray(full.dof_groups["tip"])
+    w = np.zeros(full.ndof)
+    w[tips] = np.cos([disk.sector_phase(j) for j in range(disk.n_sectors)])
+    for n0, a0 in ((600.0, 7e-4), (1100.0, 1.3e-3)):
+        bb = backbone(res, cyc_sys.p(E0=0.0, N0=n0), 1e-6, 1e-2, norm="tip")
+        assert bb.success
+        out = compare_backbone(full, bb, a0, 12, y=w,
+                               expand=lambda X: disk.expand_cyclic(X, nh),
+                               options=TimeOptions(steps_per_period=1024))
+        assert out["decay"].status == "complete" and out["a"].size >= 10
+        assert np.abs(out["omega_rel_err"][:10]).max() < 1e-4
+        assert np.abs(out["zeta_rel_err"][:10]).max() < 1.5e-2
+        # friction damping: well above the linear damping of the stuck mode
+        assert out["zeta"][:10].min() > 2.5 * bb.zeta[0]
+
+
+def test_inclined_2d_joint_disk_decay_on_the_nd1_backbone():
+    """The same on the disk with the inclined 2D joint (Friction2D, kn = 2e8 N/m, angle 0.3:
+    the Newton path of the time integration, 60 contact coordinates, the static preload
+    balance at harmonic 0 kept), N0 = 1100 N at the amplitude of the largest zeta: over the
+    first 10 cycles omega(a) to 1e-4 (measured 5e-5) and zeta_decay above zeta(a) by at most
+    3 % (measured 1.1 .. 2.2 %, the slow-decay factor of the tests above)."""
+    disk = ch.BladedDisk(contact="friction2d", kn=2e8, contact_angle=0.3)
+    cyc_sys = disk.system("cyclic")
+    nh = 11
+    bb = backbone(ch.HBMResidual(cyc_sys, nh=nh, nt=360), cyc_sys.p(E0=0.0), 1e-6, 1e-2,
+                  norm="tip")
+    assert bb.success
+    full = disk.system("full")
+    tips = np.asarray(full.dof_groups["tip"])
+    w = np.zeros(full.ndof)
+    w[tips] = np.cos([disk.sector_phase(j) for j in range(disk.n_sectors)])
+    out = compare_backbone(full, bb, float(bb.a[np.argmax(bb.zeta)]), 12, y=w,
+                           expand=lambda X: disk.expand_cyclic(X, nh))
+    assert out["decay"].stats["solver"] == "newton" and out["a"].size >= 10
+    assert np.abs(out["omega_rel_err"][:10]).max() < 1e-4
+    ez = out["zeta_rel_err"][:10]
+    assert np.all(ez > 0) and np.all(ez < 0.03)
+
+
 # -- input errors -------------------------------------------------------------------------------
 def test_free_decay_and_analysis_input_errors(disk):
     s = linear2()
@@ -196,3 +309,11 @@ def test_free_decay_and_analysis_input_errors(disk):
         decay_analysis(fd.t, fd.x[:-1, 0])
     with pytest.raises(ValueError, match="increasing"):
         decay_analysis(fd.t[::-1], fd.x[:, 0])
+    kt = 200.0
+    jo = jenkins_oscillator(m=MJ, c=0.0, k=KJ, kx=kt, mu=0.5, n0=2 * FS)
+    bb = backbone(ch.HBMResidual(jo, nh=1, nt=64), jo.p(E0=0.0), 0.5 * FS / kt, 4 * FS / kt,
+                  norm=0)
+    with pytest.raises(ValueError, match=r"parameters \['E'\]"):
+        compare_backbone(s, bb, 2 * FS / kt, 2)
+    with pytest.raises(ValueError, match="out of range"):
+        compare_backbone(jo, bb, 8 * FS / kt, 2)
