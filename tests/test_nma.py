@@ -169,6 +169,9 @@ def test_tip_norm_and_records(disk_backbone):
     a_tip = ep.amplitude(at["X"])
     assert abs(tip.at(a_tip)["freq_hz"] / at["freq_hz"] - 1) < 1e-6
     assert tip.records["tip_amp_m"].shape == (len(tip),)
+    st = tip.records["contact0_status"]          # stick / slip / open fractions
+    assert st.shape == (len(tip), 3) and np.allclose(st.sum(axis=1), 1.0)
+    assert st[0, 0] == 1.0 and st[-1, 1] > 0.8 and np.all(st[:, 2] == 0.0)
     # the tip's largest displacement over the period is its harmonic-1 amplitude up to the
     # small higher harmonics of the stick-slip motion
     assert np.allclose(tip.records["tip_amp_m"], tip.a, rtol=1e-3, atol=0)
@@ -216,3 +219,105 @@ def test_bad_input_and_failure_is_reported(disk_backbone):
     short = backbone(res, p, 1e-6, 1e-2, options=BackboneOptions(max_newton=2, ds_min=0.5))
     assert short.status == "failed" and not short.success
     assert 1 <= len(short) < len(bb) and "a =" in short.message
+
+
+def test_truncation_estimate_flags_nh7_at_the_damping_peak():
+    """Nh = 7 underestimates the friction damping of the Table 1 disk's ND1 mode by ~3 % at
+    its peak (the stuck root-disk modes near harmonic 28, as for the forced peak): the
+    estimate against the physics' reference set says so; the converged set (slow test)
+    agrees with its own reference to 0.5 %."""
+    disk = ch.BladedDisk()
+    sysm = disk.system("cyclic")
+    res = ch.HBMResidual(sysm, nh=7, nt=270)
+    bb = backbone(res, sysm.p(E0=0.0, N0=600.0), 1e-6, 1e-2)
+    k = int(np.argmax(bb.zeta))
+    tr = ch.backbone_truncation(bb, res, amplitudes=[bb.a[k]], nt_multiple=30)
+    assert tr.reference[-1] >= 28 and not tr.capped
+    assert -0.04 < tr.zeta_rel_err[0] < -0.02
+    assert abs(tr.freq_rel_err[0]) < 1e-3
+    assert tr.harmonic[0] > 7
+
+
+@pytest.mark.slow
+def test_truncation_estimate_accepts_nh31():
+    disk = ch.BladedDisk()
+    sysm = disk.system("cyclic")
+    res = ch.HBMResidual(sysm, nh=31, nt=540)
+    for n0 in (600.0, 3000.0):
+        bb = backbone(res, sysm.p(E0=0.0, N0=n0), 1e-6, 1e-2)
+        k = int(np.argmax(bb.zeta))
+        tr = ch.backbone_truncation(bb, res, amplitudes=[bb.a[k], bb.a[-1]], nt_multiple=30)
+        assert np.all(np.abs(tr.zeta_rel_err) < 5e-3)
+        assert np.all(np.abs(tr.freq_rel_err) < 1e-5)
+
+
+def _condensed_point_solves_full(ce, ep, bb, k):
+    """The condensed backbone's recovered X at point k solves the full EPMC equations."""
+    a = bb.a[k]
+    y = np.r_[ep.u(bb.X[k], a), bb.omega[k], bb.xi[k]]
+    E = ep.evaluate(y, a, bb.p)[0]
+    return np.linalg.norm(E[:ep.nx]) / ep.force_scale(y, a, bb.p), abs(E[ep.nx]), \
+        abs(E[ep.nx + 1]) / ep.shape_scale
+
+
+def test_condensed_epmc_equals_the_full_one():
+    from casadi_hbm.nma import CondensedEPMC
+    disk = ch.BladedDisk()
+    sysm = disk.system("cyclic")
+    res = ch.HBMResidual(sysm, nh=5, nt=120)
+    p = sysm.p(E0=0.0)
+    ep = EPMCResidual(res)
+    ce = CondensedEPMC(ep)
+    bc = backbone(ce, p, 1e-6, 1e-2)
+    bf = backbone(ep, p, 1e-6, 1e-2)
+    assert bc.success and len(bc) == len(bf)
+    assert np.allclose(bc.a, bf.a, rtol=1e-12, atol=0)       # the same steps were taken
+    assert np.abs(bc.omega / bf.omega - 1).max() < 1e-10
+    assert np.abs(bc.zeta / bf.zeta - 1).max() < 1e-6
+    assert np.abs(bc.X - bf.X).max() < 1e-7 * np.abs(bf.X).max()
+    for k in (0, int(np.argmax(bc.zeta)), len(bc) - 1):
+        e1, e2, e3 = _condensed_point_solves_full(ce, ep, bc, k)
+        assert e1 < 1e-9 and e2 < 1e-8 and e3 < 1e-8
+    # its Jacobian against central differences, mid stick-slip
+    k = int(np.argmax(bc.zeta))
+    a = bc.a[k]
+    Z = (ce.B @ bc.X[k].reshape(4, -1)).ravel()
+    y = np.r_[Z / ce.scale(a), bc.omega[k], bc.xi[k]]
+    y = y * (1 + 1e-3 * np.random.default_rng(2).standard_normal(y.size))
+    E, J, dE = ce.evaluate(y, a, p)
+    assert np.abs(J - _fd_jacobian(ce, y, a, p)).max() <= 1e-6 * np.abs(J).max()
+    h = 1e-6
+    dfd = (ce.evaluate(y, a * np.exp(h), p)[0] - ce.evaluate(y, a * np.exp(-h), p)[0]) / (2 * h)
+    assert np.abs(dE - dfd).max() <= 1e-7 * np.abs(dE).max()
+
+
+def test_condensed_epmc_on_the_mistuned_full_disk():
+    disk = ch.BladedDisk.mistuned(0.02, seed=1)
+    sysm = disk.system("full")
+    res = ch.HBMResidual(sysm, nh=1, nt=30)
+    p = sysm.p(E0=0.0)
+    bc = backbone(res, p, 1e-5, 1e-2, near_hz=551.0, condense=True)
+    bf = backbone(res, p, 1e-5, 1e-2, near_hz=551.0)
+    assert bc.success and bf.success
+    assert bc.f_bonded_hz == bf.f_bonded_hz
+    ac = bc.a[(bc.a >= bf.a[0]) & (bc.a <= bf.a[-1])]
+    assert np.abs(bf.at(ac[:1])["omega"] / bc.omega[:1] - 1).max() < 1e-10
+    ep = EPMCResidual(res, ref_dof=bc.meta["ref_dof"])
+    for k in (0, int(np.argmax(bc.zeta)), len(bc) - 1):
+        e1, e2, e3 = _condensed_point_solves_full(None, ep, bc, k)
+        assert e1 < 1e-9 and e2 < 1e-8 and e3 < 1e-8
+
+
+def test_a_double_mode_is_refused_with_the_way_out():
+    disk = ch.BladedDisk()
+    res = ch.HBMResidual(disk.system("full"), nh=1, nt=30)
+    with pytest.raises(ValueError, match="multiple mode.*cyclic sector"):
+        backbone(res, res.system.p(E0=0.0), 1e-6, 1e-3, near_hz=551.0)
+
+
+def test_condensation_refuses_dependent_coordinates():
+    from casadi_hbm.nma import CondensedEPMC
+    disk = ch.BladedDisk(contact="friction2d", kn=2e8, contact_angle=0.3)
+    res = ch.HBMResidual(disk.system("cyclic"), nh=1, nt=16)
+    with pytest.raises(ValueError, match="linearly dependent"):
+        CondensedEPMC(EPMCResidual(res))
