@@ -94,6 +94,20 @@ neighbours).  The run stops when its relative change between consecutive periods
 ``max_periods``).  The last period is returned sampled at ``theta_k = 2 pi k / Ns``
 (k = 0..Ns-1, the AFT's phase grid).  A seed (HBM coefficients, DOF-major, or the final
 :class:`TimeState` of another run) shortens the transient; the default is rest.
+
+Free decay
+----------
+:func:`free_decay` runs the same steps on the unforced system (the forcing at harmonics >= 1
+removed, the static loads kept) from an HBM state at phase 0 -- a nonlinear mode's point, for
+instance -- for a given number of periods, and keeps every sample.  :func:`decay_analysis`
+reads the frequency and the damping ratio of each cycle off the parabola-refined extrema
+(exact for a linear viscously damped oscillator), and :func:`compare_backbone` sets them beside
+a backbone's omega(a) and zeta(a) (:mod:`casadi_hbm.nma`).  They agree in frequency (1e-5 ..
+1e-4 measured); the decay's zeta exceeds the EPMC's by the friction element's share of the
+stiffness, exactly (k + k_eq) / k = omega^2 / omega_free^2 for the 1-DOF Jenkins oscillator
+(the EPMC's energy balance counts m omega^2 a^2 / 2 as the energy that decays, the element
+stores only (mu N)^2 / 2 kt at a turning point); on the Table 1 disk (ND1, Nh = 11) within
+1 % (the inclined 2D joint 2 %) except near the onset of slip (+7 %).
 """
 from __future__ import annotations
 

@@ -83,6 +83,7 @@ def test_static_equilibrium_stays_at_rest_without_the_excitation():
     np.testing.assert_allclose(fd.x, np.broadcast_to(X[:, 0], fd.x.shape), rtol=1e-12,
                                atol=1e-15)
     np.testing.assert_allclose(fd.v, 0.0, atol=1e-12)
+    assert fd.analysis(0).n_cycles == 0                  # no extrema: no cycles
 
 
 # -- the 1-DOF Jenkins oscillator -----------------------------------------------------------------
