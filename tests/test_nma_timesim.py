@@ -263,9 +263,11 @@ def test_table1_disk_decay_on_the_nd1_backbone(disk):
 def test_inclined_2d_joint_disk_decay_on_the_nd1_backbone():
     """The same on the disk with the inclined 2D joint (Friction2D, kn = 2e8 N/m, angle 0.3:
     the Newton path of the time integration, 60 contact coordinates, the static preload
-    balance at harmonic 0 kept), N0 = 1100 N at the amplitude of the largest zeta: over the
-    first 10 cycles omega(a) to 1e-4 (measured 5e-5) and zeta_decay above zeta(a) by at most
-    3 % (measured 1.1 .. 2.2 %, the slow-decay factor of the tests above)."""
+    balance at harmonic 0 kept), N0 = 1100 N, from a tip amplitude of 1 mm (near the largest
+    zeta, 1.09 mm): over the first 10 cycles omega(a) to 1e-4 (measured 6e-5) and zeta_decay
+    above zeta(a) by at most 3 % (measured 1.7 .. 2.6 %; the excess grows towards the slip
+    onset, 3.1 .. 6.5 % from 0.7 mm, and falls above it, 1.0 .. 1.7 % from 1.5 mm: the
+    slow-decay factor of the tests above)."""
     disk = ch.BladedDisk(contact="friction2d", kn=2e8, contact_angle=0.3)
     cyc_sys = disk.system("cyclic")
     nh = 11
@@ -276,7 +278,7 @@ def test_inclined_2d_joint_disk_decay_on_the_nd1_backbone():
     tips = np.asarray(full.dof_groups["tip"])
     w = np.zeros(full.ndof)
     w[tips] = np.cos([disk.sector_phase(j) for j in range(disk.n_sectors)])
-    out = compare_backbone(full, bb, float(bb.a[np.argmax(bb.zeta)]), 12, y=w,
+    out = compare_backbone(full, bb, 1e-3, 12, y=w,
                            expand=lambda X: disk.expand_cyclic(X, nh))
     assert out["decay"].stats["solver"] == "newton" and out["a"].size >= 10
     assert np.abs(out["omega_rel_err"][:10]).max() < 1e-4
