@@ -18,13 +18,15 @@ from .continuation import (ArcLengthLagrange, ContinuationOptions, FRFProblem,
                            HermitePredictor, IterationStepRule, PseudoArclength,
                            SecantPredictor, TangentPredictor, Tracer, check_frequency_range,
                            linear_modes, natural_frequencies_hz, trace_frf)
-from .nma import Backbone, BackboneInterrupted, BackboneOptions, EPMCResidual, backbone
+from .nma import (Backbone, BackboneInterrupted, BackboneOptions, BackboneTruncation,
+                  CondensedEPMC, EPMCResidual, backbone, backbone_truncation)
 from .peaks import refine_peak
 from .bladed_disk import BladedDisk
 from .mistuning import blade_amplitudes, magnification_factor, worst_blade
 from .study import (Case, StudyResult, case_grid, case_id, load_grid, read_table, run_case,
                     run_study, summarize)
 from .timesim import TimeOptions, TimeResult, compare, integrate
+from .timesim import DecayAnalysis, FreeDecay, compare_backbone, decay_analysis, free_decay
 from .stability import (HillSpectrum, StabilityEvent, floquet_exponents, folds, hill_exponents,
                         is_stable, stability_events, stability_record)
 from .design import DesignResult, RobustDesignResult, optimal_design, robust_design
@@ -42,11 +44,14 @@ __all__ = ["HarmonicLayout", "parse_harmonics", "Contact", "contact_patch", "Cub
            "HermitePredictor", "SecantPredictor", "TangentPredictor", "Tracer", "trace_frf", "check_frequency_range",
            "FRFProblem", "PseudoArclength", "ArcLengthLagrange", "refine_peak",
            "natural_frequencies_hz", "linear_modes", "BladedDisk",
-           "EPMCResidual", "backbone", "Backbone", "BackboneOptions", "BackboneInterrupted",
+           "EPMCResidual", "CondensedEPMC", "backbone", "Backbone", "BackboneOptions", "BackboneInterrupted",
+           "backbone_truncation", "BackboneTruncation",
            "optimal_design", "robust_design", "DesignResult", "RobustDesignResult",
            "optimal_load", "robust_load", "peak_sensitivity", "OptimalLoadResult",
            "RobustLoadResult", "PeakSensitivity", "TimeOptions", "TimeResult", "compare",
-           "integrate", "floquet_exponents", "folds", "is_stable", "stability_record",
+           "integrate", "free_decay", "FreeDecay", "decay_analysis", "DecayAnalysis",
+           "compare_backbone",
+           "floquet_exponents", "folds", "is_stable", "stability_record",
            "hill_exponents", "HillSpectrum", "stability_events", "StabilityEvent",
            "blade_amplitudes", "magnification_factor", "worst_blade", "Case", "StudyResult",
            "case_grid", "case_id", "load_grid", "read_table", "run_case", "run_study",

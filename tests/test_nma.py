@@ -74,8 +74,9 @@ def test_jacobian_and_graph_against_finite_differences(contact):
     assert np.abs(dE - dfd).max() <= 1e-6 * np.abs(dE).max()
     Eg = np.asarray(ep.f_E(y[:ep.nx], y[ep.nx], y[ep.nx + 1], a, p)).ravel()
     assert np.abs(Eg - E).max() <= 1e-11 * np.abs(E).max()
-    if contact == "friction2d":           # the static preload balance stays unscaled
-        assert np.any(bb.X[0][ep.h0] != 0)
+    if contact == "friction2d":      # stick-slip drifts the static part (unscaled by a)
+        assert np.abs(bb.X[k][ep.h0]).max() > 1e-8
+        assert np.abs(bb.X[0][ep.h0]).max() < 1e-20      # at rest: the preload balanced
 
 
 def test_proportional_damping_linear_limit_is_exact():
@@ -114,7 +115,7 @@ def test_disk_small_amplitude_is_the_stuck_mode(disk_backbone):
 def test_disk_large_amplitude_tends_to_the_frictionless_mode(disk_backbone):
     disk, res, p, bb = disk_backbone
     free = ch.natural_frequencies_hz(res.system, p, 1, bonded=False)
-    assert np.isclose(bb.f_free_hz, free, rtol=0, atol=1e-9).any()
+    assert bb.f_free_hz == free[bb.meta["mode"]]
     lam = _damped_mode(disk, False, bb.f_free_hz)
     more = backbone(res, p, 1e-2, 10.0)
     gaps = np.abs(more.freq_hz - abs(lam) / 2 / np.pi)
@@ -149,9 +150,14 @@ def test_full_disk_residual_vanishes_on_the_cyclic_mode(disk_backbone):
     ef = EPMCResidual(full)
     for k in (0, len(bb) // 2, len(bb) - 1):
         Xf = disk.expand_cyclic(bb.X[k], 5)
-        assert abs(ef.amplitude(Xf) / bb.a[k] - np.sqrt(disk.n_sectors)) < 1e-12
+        assert abs(ef.amplitude(Xf) / bb.a[k] / np.sqrt(disk.n_sectors) - 1) < 1e-9
         R = full.evaluate(Xf, bb.omega[k], p)[0] - bb.xi[k] * bb.omega[k] * (ef.Dm @ Xf)
-        assert np.linalg.norm(R) <= 1e-12 * np.linalg.norm(full.A0 @ Xf)
+        # the full residual is the expansion of the sector's (which is at Newton tolerance)
+        ec = EPMCResidual(res)
+        Rc = res.evaluate(bb.X[k], bb.omega[k], p)[0] - bb.xi[k] * bb.omega[k] * (ec.Dm @ bb.X[k])
+        scale = np.linalg.norm(full.A0 @ Xf)
+        assert np.linalg.norm(R - disk.expand_cyclic(Rc, 5)) <= 1e-13 * scale
+        assert np.linalg.norm(R) <= 1e-9 * scale
 
 
 def test_tip_norm_and_records(disk_backbone):
@@ -164,6 +170,9 @@ def test_tip_norm_and_records(disk_backbone):
     a_tip = ep.amplitude(at["X"])
     assert abs(tip.at(a_tip)["freq_hz"] / at["freq_hz"] - 1) < 1e-6
     assert tip.records["tip_amp_m"].shape == (len(tip),)
+    st = tip.records["contact0_status"]          # stick / slip / open fractions
+    assert st.shape == (len(tip), 3) and np.allclose(st.sum(axis=1), 1.0)
+    assert st[0, 0] == 1.0 and st[-1, 1] > 0.8 and np.all(st[:, 2] == 0.0)
     # the tip's largest displacement over the period is its harmonic-1 amplitude up to the
     # small higher harmonics of the stick-slip motion
     assert np.allclose(tip.records["tip_amp_m"], tip.a, rtol=1e-3, atol=0)
@@ -211,3 +220,202 @@ def test_bad_input_and_failure_is_reported(disk_backbone):
     short = backbone(res, p, 1e-6, 1e-2, options=BackboneOptions(max_newton=2, ds_min=0.5))
     assert short.status == "failed" and not short.success
     assert 1 <= len(short) < len(bb) and "a =" in short.message
+
+
+def test_truncation_estimate_flags_nh7_at_the_damping_peak():
+    """Nh = 7 underestimates the friction damping of the Table 1 disk's ND1 mode by ~3 % at
+    its peak (the stuck root-disk modes near harmonic 28, as for the forced peak): the
+    estimate against the physics' reference set says so; the converged set (slow test)
+    agrees with its own reference to 0.5 %."""
+    disk = ch.BladedDisk()
+    sysm = disk.system("cyclic")
+    res = ch.HBMResidual(sysm, nh=7, nt=270)
+    bb = backbone(res, sysm.p(E0=0.0, N0=600.0), 1e-6, 1e-2)
+    k = int(np.argmax(bb.zeta))
+    tr = ch.backbone_truncation(bb, res, amplitudes=[bb.a[k]], nt_multiple=30)
+    assert tr.reference[-1] >= 28 and not tr.capped
+    assert -0.04 < tr.zeta_rel_err[0] < -0.02
+    assert abs(tr.freq_rel_err[0]) < 1e-3
+    assert tr.harmonic[0] > 7
+
+
+@pytest.mark.slow
+def test_truncation_estimate_accepts_nh31():
+    disk = ch.BladedDisk()
+    sysm = disk.system("cyclic")
+    res = ch.HBMResidual(sysm, nh=31, nt=540)
+    for n0 in (600.0, 3000.0):
+        bb = backbone(res, sysm.p(E0=0.0, N0=n0), 1e-6, 1e-2)
+        k = int(np.argmax(bb.zeta))
+        tr = ch.backbone_truncation(bb, res, amplitudes=[bb.a[k], bb.a[-1]], nt_multiple=30)
+        assert np.all(np.abs(tr.zeta_rel_err) < 5e-3)
+        assert np.all(np.abs(tr.freq_rel_err) < 1e-5)
+
+
+def _condensed_point_solves_full(ce, ep, bb, k):
+    """The condensed backbone's recovered X at point k solves the full EPMC equations."""
+    a = bb.a[k]
+    y = np.r_[ep.u(bb.X[k], a), bb.omega[k], bb.xi[k]]
+    E = ep.evaluate(y, a, bb.p)[0]
+    return np.linalg.norm(E[:ep.nx]) / ep.force_scale(y, a, bb.p), abs(E[ep.nx]), \
+        abs(E[ep.nx + 1]) / ep.shape_scale
+
+
+def test_condensed_epmc_equals_the_full_one():
+    from casadi_hbm.nma import CondensedEPMC
+    disk = ch.BladedDisk()
+    sysm = disk.system("cyclic")
+    res = ch.HBMResidual(sysm, nh=5, nt=120)
+    p = sysm.p(E0=0.0)
+    ep = EPMCResidual(res)
+    ce = CondensedEPMC(ep)
+    bc = backbone(ce, p, 1e-6, 1e-2)
+    bf = backbone(ep, p, 1e-6, 1e-2)
+    assert bc.success and len(bc) == len(bf)
+    assert np.allclose(bc.a, bf.a, rtol=1e-12, atol=0)       # the same steps were taken
+    assert np.abs(bc.omega / bf.omega - 1).max() < 1e-10
+    assert np.abs(bc.zeta / bf.zeta - 1).max() < 1e-6
+    assert np.abs(bc.X - bf.X).max() < 1e-7 * np.abs(bf.X).max()
+    for k in (0, int(np.argmax(bc.zeta)), len(bc) - 1):
+        e1, e2, e3 = _condensed_point_solves_full(ce, ep, bc, k)
+        assert e1 < 1e-9 and e2 < 1e-8 and e3 < 1e-8
+    # its Jacobian against central differences, mid stick-slip
+    k = int(np.argmax(bc.zeta))
+    a = bc.a[k]
+    Z = (ce.B @ bc.X[k].reshape(4, -1)).ravel()
+    y = np.r_[Z / ce.scale(a), bc.omega[k], bc.xi[k]]
+    y = y * (1 + 1e-3 * np.random.default_rng(2).standard_normal(y.size))
+    E, J, dE = ce.evaluate(y, a, p)
+    assert np.abs(J - _fd_jacobian(ce, y, a, p)).max() <= 1e-6 * np.abs(J).max()
+    h = 1e-6
+    dfd = (ce.evaluate(y, a * np.exp(h), p)[0] - ce.evaluate(y, a * np.exp(-h), p)[0]) / (2 * h)
+    assert np.abs(dE - dfd).max() <= 1e-7 * np.abs(dE).max()
+
+
+def test_condensed_epmc_on_the_mistuned_full_disk():
+    disk = ch.BladedDisk.mistuned(0.02, seed=1)
+    sysm = disk.system("full")
+    res = ch.HBMResidual(sysm, nh=1, nt=30)
+    p = sysm.p(E0=0.0)
+    bc = backbone(res, p, 1e-5, 1e-2, near_hz=551.0, condense=True)
+    bf = backbone(res, p, 1e-5, 1e-2, near_hz=551.0)
+    assert bc.success and bf.success
+    assert bc.f_bonded_hz == bf.f_bonded_hz
+    ac = bc.a[(bc.a >= bf.a[0]) & (bc.a <= bf.a[-1])]
+    assert np.abs(bf.at(ac[:1])["omega"] / bc.omega[:1] - 1).max() < 1e-10
+    ep = EPMCResidual(res, ref_dof=bc.meta["ref_dof"])
+    for k in (0, int(np.argmax(bc.zeta)), len(bc) - 1):
+        e1, e2, e3 = _condensed_point_solves_full(None, ep, bc, k)
+        assert e1 < 1e-9 and e2 < 1e-8 and e3 < 1e-8
+
+
+def test_a_double_mode_is_refused_with_the_way_out():
+    disk = ch.BladedDisk()
+    res = ch.HBMResidual(disk.system("full"), nh=1, nt=30)
+    with pytest.raises(ValueError, match="multiple mode.*cyclic sector"):
+        backbone(res, res.system.p(E0=0.0), 1e-6, 1e-3, near_hz=551.0)
+
+
+def test_condensation_refuses_dependent_coordinates():
+    from casadi_hbm.nma import CondensedEPMC
+    disk = ch.BladedDisk(contact="friction2d", kn=2e8, contact_angle=0.3)
+    res = ch.HBMResidual(disk.system("cyclic"), nh=1, nt=16)
+    with pytest.raises(ValueError, match="linearly dependent"):
+        CondensedEPMC(EPMCResidual(res))
+
+
+def test_at_between_points_against_re_solved_points(disk_backbone):
+    """at() interpolates on the exact tangents: to rounding while stuck, to the curve's
+    smoothness in slip; the one interval with the stick-slip onset (a kink of xi) is the
+    exception the docstring names."""
+    from casadi_hbm.nma import _newton
+    disk, res, p, bb = disk_backbone
+    ep = EPMCResidual(res, ref_dof=bb.meta["ref_dof"])
+    slip = bb.records["contact0_status"][:, 1] > 0
+    errs = {"stuck": [], "slip": []}
+    for i in range(len(bb) - 1):
+        if slip[i] != slip[i + 1]:
+            continue                                   # the kink's interval
+        am = np.sqrt(bb.a[i] * bb.a[i + 1])
+        pt = bb.at(am)
+        y, _, _ = _newton(ep, np.r_[ep.u(pt["X"], am), pt["omega"], pt["xi"]], am, p,
+                          BackboneOptions(), {"evaluations": 0})
+        errs["slip" if slip[i] else "stuck"].append(
+            (abs(pt["xi"] / y[-1] - 1), abs(pt["omega"] / y[-2] - 1)))
+    st, sl = np.array(errs["stuck"]), np.array(errs["slip"])
+    assert len(st) >= 5 and len(sl) >= 10
+    assert st.max() < 1e-10
+    assert sl[:, 0].max() < 1e-2 and np.median(sl[:, 0]) < 1e-3 and sl[:, 1].max() < 1e-5
+
+
+def test_condensed_goes_on_with_the_full_equations_near_the_frictionless_limit():
+    disk = ch.BladedDisk()
+    sysm = disk.system("cyclic")
+    res = ch.HBMResidual(sysm, nh=3, nt=60)
+    p = sysm.p(E0=0.0)
+    bb = backbone(res, p, 1e-6, 1e3, condense=True)
+    # A_1(w, xi) of the condensation tends to a singular matrix as the mode tends to the
+    # frictionless one: the backbone switches, completes, and says where
+    assert bb.success and bb.meta["condensed"]
+    assert 1e-2 < bb.counters["switched_to_full_at_a"] < 1e3
+    full = backbone(res, p, 1e-6, 1e3)
+    assert abs(bb.freq_hz[-1] / full.freq_hz[-1] - 1) < 1e-9
+
+
+def test_interrupt_and_max_points_keep_the_points(disk_backbone):
+    from casadi_hbm.nma import BackboneInterrupted
+
+    class Stop(EPMCResidual):
+        calls = 0
+
+        def evaluate(self, y, a, p):
+            Stop.calls += 1
+            if Stop.calls > 40:
+                raise KeyboardInterrupt
+            return super().evaluate(y, a, p)
+
+    disk, res, p, bb = disk_backbone
+    with pytest.raises(BackboneInterrupted) as info:
+        backbone(Stop(res), p, 1e-6, 1e-2)
+    got = info.value.backbone
+    assert got.status == "interrupted" and not got.success and 1 <= len(got) < len(bb)
+    assert np.allclose(got.omega, bb.omega[:len(got)], rtol=1e-12)
+    short = backbone(res, p, 1e-6, 1e-2, options=BackboneOptions(max_points=5))
+    assert short.status == "failed" and len(short) == 5 and "max_points" in short.message
+
+
+def test_status_columns_in_json_and_csv(disk_backbone, tmp_path):
+    import json
+    disk, res, p, bb = disk_backbone
+    d = json.loads(json.dumps(bb.as_dict(), allow_nan=False))
+    st = np.array(d["records"]["contact0_status_slip"])
+    assert st.shape == (len(bb),) and st[0] == 0.0 and st[-1] > 0.5
+    bb.to_csv(tmp_path / "b.csv")
+    head = (tmp_path / "b.csv").read_text().splitlines()[0].split(",")
+    assert {"contact0_status_stick", "contact0_status_slip", "contact0_status_open"} <= set(head)
+
+
+def test_sparse_jacobian_of_the_full_disk_against_finite_differences():
+    """Above solve.DENSE_UNKNOWNS the Jacobian is assembled sparse (one pattern, data filled
+    per call): its columns against central differences, on a stick-slip point."""
+    import scipy.sparse as sp
+    disk = ch.BladedDisk.mistuned(0.02, seed=1)
+    sysm = disk.system("full")
+    res = ch.HBMResidual(sysm, nh=2, nt=30)
+    p = sysm.p(E0=0.0)
+    ep = EPMCResidual(res)
+    bb = backbone(ep, p, 1e-5, 1e-3, near_hz=551.0)
+    k = int(np.argmax(bb.zeta))
+    a = bb.a[k]
+    y = np.r_[bb.u[k], bb.omega[k], bb.xi[k]]
+    E, J, dE = ep.evaluate(y, a, p)
+    assert sp.issparse(J) and J.shape == (ep.ny, ep.ny)
+    J = J.toarray()
+    floor = 1e-3 * np.abs(y[:ep.nx]).max()
+    rng = np.random.default_rng(3)
+    cols = np.r_[rng.choice(ep.nx, 25, replace=False), ep.nx, ep.nx + 1]
+    for j in cols:
+        e = np.zeros(y.size)
+        e[j] = 1e-6 * max(abs(y[j]), floor if j < ep.nx else 1.0)
+        fd = (ep.evaluate(y + e, a, p)[0] - ep.evaluate(y - e, a, p)[0]) / (2 * e[j])
+        assert np.abs(J[:, j] - fd).max() <= 1e-6 * np.abs(J).max(), j
