@@ -171,11 +171,19 @@ def test_p_forced_must_match_the_backbone(friction):
 
 def test_modal_quantities_of_a_mass_normalised_shape(friction):
     sysm, res = friction
-    bb = ch.backbone(res, sysm.p(Nc=16.0, Fs=0.0), 1e-6, 1e-4)         # norm "modal"
+    p = sysm.p(Nc=16.0, Fs=0.0)
+    bb = ch.backbone(res, p, 1e-6, 1e-4)                                 # norm "modal"
+    ep = ch.EPMCResidual(res, ref_dof=bb.meta["ref_dof"])
     F1 = np.array([1.0, 0.0], dtype=complex)
-    for X, a in zip(bb.X, bb.a):
+    for X, a, w, xi in zip(bb.X, bb.a, bb.omega, bb.xi):
         m, f = modal_quantities(res, X, a, F1)
-        assert m == pytest.approx(1.0, rel=1e-10)
+        # m - 1 is the EPMC's amplitude condition (mass norm), which the backbone solved
+        E = ep.evaluate(np.concatenate([ep.u(X, a), [w, xi]]), a, p)[0]
+        assert m - 1 == pytest.approx(E[ep.nx], abs=1e-14)
+        assert abs(m - 1) < 1e-8
+        # the modal force of F1 = e_0 is the shape's harmonic 1 at DOF 0, conjugated
+        c, s = X[ep.ic[0]] / a, X[ep.is_[0]] / a
+        assert f == pytest.approx(c + 1j * s, abs=1e-15)
 
 
 @pytest.mark.slow
