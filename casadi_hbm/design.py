@@ -468,9 +468,9 @@ def _new_candidates(reso, X, omega, p_s, p, delta, scenario, skip=(), fraction=0
             for j, v in enumerate(vals) if (v >= fraction * top or v == top) and j not in skip]
 
 
-def _make_candidates(reso, branch, name, p, delta, scenario, fraction=0.8):
+def _make_candidates(reso, branch, name, p, delta, scenario, fraction=0.8, refine=False):
     """Start candidates at the prominent maxima of a traced (smoothed-law) branch, or
-    (None, message)."""
+    (None, message); ``refine``: the global maximum's from its refined peak."""
     if not branch.converged:
         return None, f"start trace failed ({branch.status}: {branch.message})"
     idx, end_max = _branch_candidates(branch, name, fraction)
@@ -478,8 +478,21 @@ def _make_candidates(reso, branch, name, p, delta, scenario, fraction=0.8):
         return None, (f"no resonance peak inside {branch.f_range_hz[0]:g}-"
                       f"{branch.f_range_hz[1]:g} Hz (the response is largest at the end of the "
                       "range); widen f_range_hz")
+    k = int(np.argmax(np.asarray(branch.records[name])))
+    starts = {i: (branch.X[i], branch.omega[i]) for i in idx}
+    if refine and k in starts and branch.problem is not None:
+        # the global maximum from its refined peak (Branch.peak: the stationary point or the
+        # top of the highest AFT tooth), not from the best traced point: at Nt = 256 the
+        # disk's measure is a sawtooth near the peak, and Ipopt started 0.01 Hz off it (the
+        # best point of the Hermite-predicted trace) ended Infeasible_Problem_Detected
+        try:
+            pk = branch.peak(name)
+            if np.isfinite(pk.value) and pk.value >= np.asarray(branch.records[name])[k]:
+                starts[k] = (pk.X, pk.omega)
+        except (ValueError, RuntimeError, np.linalg.LinAlgError):
+            pass
     cands = [c for i in idx
-             for c in _new_candidates(reso, branch.X[i], branch.omega[i], p, p, delta, scenario)]
+             for c in _new_candidates(reso, starts[i][0], starts[i][1], p, p, delta, scenario)]
     msg = "the largest response is at an end of the range" if end_max else ""
     return cands, msg
 
@@ -897,7 +910,7 @@ def optimal_design(model, param, bounds, f_range_hz, measure=None, *, p=None, nh
                     + "; ".join(f"{param}={r['value']:g}: {r['status']}" for r in scan),
                     scan=scan)
     row, br, pv = best
-    cands, msg = _make_candidates(reso, br, name, pv, 0.0, 0)
+    cands, msg = _make_candidates(reso, br, name, pv, 0.0, 0, refine=True)
     if cands is None:
         return fail("no_peak_in_range", f"at {param} = {row['value']:g}: {msg}", row["value"],
                     scan)

@@ -184,3 +184,14 @@ def test_cli_bad_arguments(argv):
     p = subprocess.run([sys.executable, "-m", "casadi_hbm", *argv], capture_output=True, text=True)
     assert p.returncode == 2 and "Traceback" not in p.stderr
     assert len(p.stderr.strip().splitlines()) == 1
+
+
+def test_default_settings_converge():
+    """The command's defaults (Nh = 7, Nt = 256): the NLP starts from the start trace's refined
+    peak and converges (from the best traced point it ended Infeasible_Problem_Detected at
+    607.9 N after 297 iterations); the exact-law peak at N0* is within 0.05 % of the refined
+    sweep's best (1.039583 mm at 1124.1 N, README): the peak is flat around the optimum."""
+    r = optimal_load()
+    assert r.success, r.message
+    assert 1050.0 < r.n0_opt < 1200.0
+    assert abs(r.verified_peak_amp_m / 1.039583e-3 - 1) < 5e-4
