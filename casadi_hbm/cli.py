@@ -269,6 +269,16 @@ def _nh_arg(text):
                                          "'auto'") from None
 
 
+def _nt_arg(text):
+    """--nt: an integer or "auto" (None: harmonics.auto_nt's rule)."""
+    if text == "auto":
+        return None
+    try:
+        return int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be an integer or 'auto', got {text!r}") from None
+
+
 def _cmd_frf(args):
     _check_frf_args(args)
     t0 = time.perf_counter()
@@ -437,6 +447,135 @@ def _cmd_robust_load(args):
     return 0
 
 
+NMA_AMIN_M, NMA_AMAX_M = 1e-5, 1e-2
+"""Default tip-amplitude range of ``casadi-hbm nma``, m: from well inside the stuck range to
+well into slipping for the Table 1 disk (slip starts where the root joint's relative amplitude
+reaches mu N0 / kx, 1.65 um at 1100 N; the ND1 mode's tip moves ~330x the joint)."""
+NMA_TABLE_ROWS = 10
+"""Rows of the text table of ``casadi-hbm nma``: log-spaced amplitudes over the backbone."""
+
+
+def _check_nma_args(args):
+    """Every nma argument by the library's rules, named by its flag."""
+    disk = BladedDisk()
+    check_int("--nd", args.nd, lo=0, hi=disk.n_sectors // 2)
+    check_int("--mode", args.mode, lo=0, hi=3, hint="the mode family of the 4-DOF sector, "
+              "0 = first bending")
+    check_contact_param("n0", args.n0, "--n0")
+    hint = "m, the tip's harmonic-1 amplitude"
+    check_real("--amin", args.amin, lo=0, lo_open=True, hint=hint)
+    check_real("--amax", args.amax, lo=0, lo_open=True, hint=hint)
+    if not args.amin < args.amax:
+        raise UserError(f"--amin = {args.amin:g} must be below --amax = {args.amax:g}")
+    check_int("--nh", args.nh, lo=1, hi=NH_MAX)
+    if args.nt is None:
+        from .harmonics import auto_nt
+        args.nt = auto_nt(args.nh, BladedDisk(engine_order=args.nd).nt_multiple())
+    check_nh_nt(args.nh, args.nt, "--nh", "--nt")
+    _output_file("--csv", args.csv)
+    _output_file("--save", args.save)
+    if args.plot is not None:
+        _output_file("--plot", args.plot, plot_formats())
+
+
+def _nma_table(bb, rows=NMA_TABLE_ROWS) -> list:
+    """The backbone at ``rows`` log-spaced amplitudes over the range it covers (its points
+    themselves if it has fewer): dicts a, freq_hz, zeta."""
+    if len(bb.a) < 2:
+        return [{"a": float(a), "freq_hz": float(f), "zeta": float(z)}
+                for a, f, z in zip(bb.a, bb.freq_hz, bb.zeta)]
+    out = []
+    for a in np.geomspace(bb.a[0], bb.a[-1], rows):
+        pt = bb.at(float(a))
+        out.append({"a": float(a), "freq_hz": float(pt["freq_hz"]), "zeta": float(pt["zeta"])})
+    return out
+
+
+def _write_nma_files(args, bb, title):
+    """--csv/--save/--plot, none if the backbone has no point; (paths written, note)."""
+    wanted = [(o, p) for o, p in (("--csv", args.csv), ("--save", args.save),
+                                  ("--plot", args.plot)) if p is not None]
+    if not len(bb.a):
+        return [], (f"the backbone has no points; {', '.join(o + ' ' + p for o, p in wanted)} "
+                    "not written" if wanted else "")
+    if args.csv is not None:
+        bb.to_csv(args.csv)
+    if args.save is not None:
+        bb.save(args.save)
+    if args.plot is not None:
+        label = [f"N0 = {args.n0:g} N"]
+        if os.path.splitext(args.plot)[1]:
+            plot.backbones([bb], label, path=args.plot, title=title)
+        else:              # matplotlib would append ".png" to a name without an extension
+            with open(args.plot, "wb") as fh:
+                plot.backbones([bb], label, path=fh, title=title)
+    return [p for _, p in wanted], ""
+
+
+def _cmd_nma(args):
+    _check_nma_args(args)
+    kw = _contact_kw(args)
+    from .nma import backbone
+    from .residual_cache import build_residual
+    t0 = time.perf_counter()
+    disk = BladedDisk(n0=args.n0, e0=0.0, engine_order=args.nd, **kw)
+    say = _stage(args)
+    res = build_residual(disk.system("cyclic"), args.nh, args.nt, compile=_SWITCH[args.compile])
+    build = time.perf_counter() - t0
+    if say:
+        say(f"built the residual (Nh = {args.nh}, Nt = {args.nt}) in {build:.1f} s")
+    near = disk.modes(family=args.mode)["bonded_hz"][args.nd]
+    bb = backbone(res, res.system.p(), args.amin, args.amax, near_hz=near, norm="tip",
+                  progress=say is not None)
+    title = (f"ND{args.nd} nonlinear mode (family {args.mode}), cyclic model, Nh = {args.nh}, "
+             f"Nt = {args.nt}" + ("" if bb.success else f" ({bb.status})"))
+    written, not_written = _write_nma_files(args, bb, title)   # first: a later Ctrl-C keeps them
+    if bb.status == "interrupted":
+        where = f"; the points so far are in {', '.join(written)}" if written else ""
+        raise Interrupted(f"{bb.message}{where}{'; ' + not_written if not_written else ''}")
+    if not_written:
+        sys.stderr.write(f"casadi-hbm: {not_written}\n")
+    table = _nma_table(bb)
+    k = int(np.argmax(bb.zeta)) if len(bb.a) else None
+    out = {**bb.as_dict(), "command": "nma", "nd": args.nd, "mode": args.mode, "n0": args.n0,
+           "amin": args.amin, "amax": args.amax, "model": "cyclic", "nh": args.nh,
+           "nt": args.nt, "norm": "tip", **_contact_json(disk),
+           "linear_stuck_hz": bb.mode_hz_bonded, "linear_free_hz": bb.mode_hz_free,
+           "status": bb.status, "message": bb.message, "complete": bool(bb.success),
+           "a_reached": [float(bb.a[0]), float(bb.a[-1])] if len(bb.a) else None,
+           "max_zeta": float(bb.zeta[k]) if k is not None else float("nan"),
+           "max_zeta_a": float(bb.a[k]) if k is not None else float("nan"),
+           "max_zeta_freq_hz": float(bb.freq_hz[k]) if k is not None else float("nan"),
+           "table": table, "counters": dict(bb.counters), "build_s": build,
+           "wall_s": time.perf_counter() - t0}
+    if args.json:
+        print(to_json(out))
+        return 0 if bb.success else 1
+    print(f"{bb.status}: {bb.message}")
+    print(f"ND{args.nd} nonlinear mode of family {args.mode}, Table 1 disk (cyclic model), "
+          f"N0 = {args.n0:g} N, {disk.contact} contact; Nh = {args.nh}, Nt = {args.nt}")
+    print(f"linear limits: stuck (bonded) {bb.mode_hz_bonded:.4f} Hz, free (frictionless) "
+          f"{bb.mode_hz_free:.4f} Hz")
+    if table:
+        print(f"{'tip amplitude (m)':>18} {'frequency (Hz)':>15} {'zeta (%)':>14}")
+        for r in table:
+            print(f"{r['a']:>18.4e} {r['freq_hz']:>15.5f} {100 * r['zeta']:>14.5f}")
+        print(f"largest damping ratio {100 * out['max_zeta']:.5f} % at a tip amplitude of "
+              f"{out['max_zeta_a']:.4e} m ({out['max_zeta_freq_hz']:.5f} Hz; on the backbone's "
+              "points)")
+    c = bb.counters
+    print(f"{c.get('points', len(bb.a))} points, {c.get('newton_iterations', 0)} Newton "
+          f"iterations; build {build:.2f} s, backbone {c.get('wall_s', 0.0):.2f} s")
+    if not bb.success:
+        reached = (f"it reaches a tip amplitude of {bb.a[-1]:.4e} m" if len(bb.a)
+                   else "it has no points")
+        print(f"the backbone is incomplete: {reached} of --amin {args.amin:g} to --amax "
+              f"{args.amax:g} m")
+    for path in written:
+        print(f"wrote {path}")
+    return 0 if bb.success else 1
+
+
 def _cmd_verify(args):
     try:
         nh_list = tuple(int(v) for v in args.nh.split(","))
@@ -578,6 +717,46 @@ def _add_study_parser(sub):
     st.set_defaults(func=_cmd_study)
 
 
+def _add_nma_parser(sub):
+    n = _sub(sub, "nma", "nonlinear mode (EPMC): frequency and damping against amplitude",
+             "Trace the backbone of a nonlinear mode of the friction-damped bladed disk "
+             "(Table 1, cyclic model, the travelling wave of nodal diameter --nd) by the "
+             "extended periodic motion concept: its frequency and modal damping ratio against "
+             "the tip's harmonic-1 amplitude, from the linear mode with the joint stuck (small "
+             "amplitude) into slipping (large amplitude). No excitation (E0 = 0). Ctrl-C keeps "
+             "the points traced so far in the --csv/--save/--plot files.")
+    n.add_argument("--n0", type=float, default=BladedDisk.n0, help="static normal load N0, N, > 0")
+    n.add_argument("--nd", type=int, default=1,
+                   help="nodal diameter of the travelling wave, 0 to sectors/2 (the model's "
+                        "engine order)")
+    n.add_argument("--mode", type=int, default=0,
+                   help="mode family, 0 to 3 (0: the first bending family); the backbone starts "
+                        "from its stuck ND mode")
+    n.add_argument("--amin", type=float, default=NMA_AMIN_M,
+                   help="smallest tip amplitude (harmonic 1), m, > 0")
+    n.add_argument("--amax", type=float, default=NMA_AMAX_M,
+                   help="largest tip amplitude (harmonic 1), m, > --amin")
+    n.add_argument("--nh", type=int, default=7, help=f"retained harmonics 0..Nh, 1 to {NH_MAX}")
+    n.add_argument("--nt", type=_nt_arg, default="auto",
+                   help=f"AFT time samples per period Nt, 2 Nh + 1 to {NT_MAX}; auto: the rule "
+                        "of frf --nt")
+    n.add_argument("--csv", metavar="PATH", type=_user_path, default=None,
+                   help="write the backbone as CSV, one row per point (default: not written)")
+    n.add_argument("--save", metavar="PATH", type=_user_path, default=None,
+                   help="write the backbone in NumPy .npz format, for casadi_hbm.Backbone.load "
+                        "(default: not written)")
+    n.add_argument("--plot", metavar="PATH", type=_user_path, default=None,
+                   help="write a figure of frequency and damping ratio against amplitude with "
+                        "the linear stuck and free frequencies; format from the extension (png, "
+                        "pdf, svg, ...; none: PNG) (default: not written)")
+    n.add_argument("--compile", nargs="?", const="on", default="auto",
+                   choices=("auto", "on", "off"), help=_SWITCH_HELP["compile"])
+    _add_contact(n)
+    _add_json(n)
+    n.add_argument("--quiet", action="store_true", help="no progress lines")
+    n.set_defaults(func=_cmd_nma)
+
+
 def _add_contact(parser):
     """--contact / --kn / --contact-angle: the root joint as the paper's Jenkins contact or as
     a 2D contact with normal motion (BladedDisk's contact, kn, contact_angle)."""
@@ -676,16 +855,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     from .harmonics import NT_MIN, NT_PER_HARMONIC
 
-    def nt_value(text):                  # --nt N, or auto (None: harmonics.auto_nt's rule)
-        if text == "auto":
-            return None
-        try:
-            return int(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"must be an integer or 'auto', got {text!r}") \
-                from None
-
-    f.add_argument("--nt", type=nt_value, default="auto",
+    f.add_argument("--nt", type=_nt_arg, default="auto",
                    help=f"AFT time samples per period Nt, 2 Nh + 1 to {NT_MAX}; auto: "
                         f"max({NT_MIN}, {NT_PER_HARMONIC} (Nh + 1)) rounded up to a multiple of "
                         f"Nb / gcd(EO, Nb) = {BladedDisk().nt_multiple()}, for which the full "
@@ -765,6 +935,8 @@ def build_parser() -> argparse.ArgumentParser:
     _add_contact(rb)
     _add_json(rb)
     rb.set_defaults(func=_cmd_robust_load)
+
+    _add_nma_parser(sub)
 
     v = _sub(sub, "verify", "HBM against time integration of the full disk",
              "Check the harmonic balance (cyclic model) against a time integration of the full "

@@ -91,6 +91,45 @@ def hysteresis(loops, labels=None, ax=None, path=None, title=None):
     return _finish(plt, ax, own, path, title, labels)
 
 
+def backbones(curves, labels=None, path=None, title=None, xlabel=None):
+    """Nonlinear modes (:class:`~casadi_hbm.nma.Backbone`): the frequency (top) and the modal
+    damping ratio in % (bottom) against the amplitude on a log axis, one line per backbone,
+    the linear stuck (bonded) and free (frictionless) frequencies of the backbones as dashed
+    lines.  Saved at ``path`` (a path, or a binary file object: PNG) and closed.  ``xlabel``
+    None: from the backbones' norm (a DOF group's harmonic-1 amplitude in m, or the modal
+    amplitude in m sqrt(kg))."""
+    plt = pyplot()
+    fig, (af, az) = plt.subplots(2, 1, figsize=(6.4, 6.4), sharex=True, layout="constrained")
+    labels = labels or [None] * len(curves)
+    for b, lab in zip(curves, labels):
+        line, = af.plot(b.a, b.freq_hz, lw=1.3, label=lab)
+        az.plot(b.a, 100 * np.asarray(b.zeta), lw=1.3, color=line.get_color())
+    lines = {}
+    for b in curves:                # the limits, once each (equal for loads on one model)
+        for key, f in (("stuck", b.mode_hz_bonded), ("free", b.mode_hz_free)):
+            if np.isfinite(f) and not any(abs(f - g) <= 1e-9 * f for k, g in lines
+                                          if k == key):
+                lines[(key, f)] = None
+    for key, f in lines:
+        af.axhline(f, ls="--", lw=0.9, color="C3" if key == "stuck" else "C2",
+                   label=f"linear {key} {f:.2f} Hz")
+    norm = curves[0].norm if curves else "modal"
+    if xlabel is None:
+        xlabel = ("modal amplitude (m sqrt(kg))" if norm == "modal"
+                  else f"{norm if isinstance(norm, str) else f'DOF {norm}'} amplitude, "
+                       "harmonic 1 (m)")
+    af.set_xscale("log")
+    af.set_ylabel("frequency (Hz)")
+    az.set_ylabel("modal damping ratio ζ (%)")
+    az.set_xlabel(xlabel)
+    af.legend(fontsize=8)
+    for a in (af, az):
+        a.grid(alpha=0.3, which="both")
+    if title:
+        af.set_title(title)
+    _save_figure(plt, fig, path)
+
+
 # -- the paper's figures (Figs. 2-4; computed by casadi_hbm.paper) ------------------------------
 def _save_figure(plt, fig, path):
     """Save a figure at 120 dpi (``path``: a file path or a binary file object, then PNG) and

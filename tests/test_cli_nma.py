@@ -1,0 +1,156 @@
+"""casadi-hbm nma (the installed console script): the backbone of the Table 1 disk's ND1
+nonlinear mode; its --json carries the same numbers as casadi_hbm.backbone called directly, its
+limits are the linear stuck and free modes, its files are written; bad flags give one line and
+status 2; an incomplete backbone says so (status 1).  The study studies/nonlinear_modes.py at
+reduced settings (slow)."""
+import json
+import math
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import casadi_hbm as ch
+from casadi_hbm.bladed_disk import BladedDisk
+from conftest import run_cli
+
+ROOT = Path(__file__).resolve().parents[1]
+SMALL = ["--nh", "3", "--nt", "60"]
+"""Reduced settings of the runs here (the default, Nh = 7, is the command's)."""
+
+
+def _api_backbone(n0, nd, nh, nt, amin, amax):
+    """The backbone as the command computes it, through the public API."""
+    disk = BladedDisk(n0=n0, e0=0.0, engine_order=nd)
+    res = ch.HBMResidual(disk.system("cyclic"), nh=nh, nt=nt)
+    near = disk.modes()["bonded_hz"][nd]
+    return ch.backbone(res, res.system.p(), amin, amax, near_hz=near, norm="tip"), disk
+
+
+@pytest.fixture(scope="module")
+def json_run(tmp_path_factory):
+    cwd = tmp_path_factory.mktemp("nma")
+    p = run_cli(["nma", "--json", *SMALL, "--csv", "out/b.csv", "--plot", "out/b.png",
+                 "--save", "out/b.npz"], cwd)
+    return p, cwd
+
+
+def test_json_is_the_api_backbone(json_run):
+    p, cwd = json_run
+    assert p.returncode == 0, p.stderr
+    assert "Traceback" not in p.stderr
+    out = json.loads(p.stdout)
+    amin, amax = out["amin"], out["amax"]
+    bb, disk = _api_backbone(out["n0"], out["nd"], 3, 60, amin, amax)
+    assert (out["status"], out["complete"], out["nd"], out["n0"]) == ("complete", True, 1,
+                                                                      BladedDisk.n0)
+    for key in ("a", "freq_hz", "zeta", "omega", "xi"):
+        np.testing.assert_allclose(out[key], getattr(bb, key), rtol=1e-9, err_msg=key)
+    assert out["counters"]["points"] == len(bb.a) == len(out["a"])
+    # the limits: the linear ND1 stuck and free modes of BladedDisk.modes
+    lin = disk.modes()
+    assert out["linear_stuck_hz"] == pytest.approx(lin["bonded_hz"][1], rel=1e-9)
+    assert out["linear_free_hz"] == pytest.approx(lin["frictionless_hz"][1], rel=1e-9)
+    f = np.array(out["freq_hz"])
+    assert f[0] == pytest.approx(out["linear_stuck_hz"], rel=1e-8)      # stuck at --amin
+    assert out["linear_free_hz"] < f[-1] < out["linear_free_hz"] + 0.2 * (
+        out["linear_stuck_hz"] - out["linear_free_hz"])                # near free at --amax
+    assert out["a"][0] == pytest.approx(amin) and out["a"][-1] == pytest.approx(amax)
+    # the damping ratio rises from the linear modal damping to a maximum in between
+    z = np.array(out["zeta"])
+    k = int(np.argmax(z))
+    assert 0 < k < len(z) - 1 and z[k] > 3 * z[0]
+    assert out["max_zeta"] == z[k] and out["max_zeta_a"] == out["a"][k]
+    # the slip onset: mu N0 / kx at the joint, ~1/0.0031 of it at the tip (stuck ND1 shape)
+    assert 1.0 < out["max_zeta_a"] / (BladedDisk.mu * BladedDisk.n0 / BladedDisk.kx / 0.0031)
+    # the table: 10 log-spaced amplitudes, each the API's interpolation
+    assert len(out["table"]) == 10
+    ta = np.array([r["a"] for r in out["table"]])
+    np.testing.assert_allclose(np.diff(np.log(ta)), np.log(amax / amin) / 9, rtol=1e-9)
+    for r in out["table"][::3]:
+        pt = bb.at(r["a"])
+        assert r["freq_hz"] == pytest.approx(pt["freq_hz"], rel=1e-12)
+        assert r["zeta"] == pytest.approx(pt["zeta"], rel=1e-9)
+    for key in ("nh", "nt", "contact", "kn", "contact_angle_deg", "message", "wall_s"):
+        assert key in out, key
+    assert (out["nh"], out["nt"], out["contact"]) == (3, 60, "jenkins")
+
+
+def test_files_are_written(json_run):
+    p, cwd = json_run
+    png = cwd / "out" / "b.png"
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 10000
+    out = json.loads(p.stdout)
+    rows = np.genfromtxt(cwd / "out" / "b.csv", names=True, delimiter=",")
+    np.testing.assert_allclose(rows["freq_hz"], out["freq_hz"], rtol=1e-9)
+    np.testing.assert_allclose(rows["zeta"], out["zeta"], rtol=1e-9)
+    back = ch.Backbone.load(cwd / "out" / "b.npz")
+    np.testing.assert_allclose(back.a, out["a"], rtol=1e-12)
+
+
+def test_text_output(tmp_path):
+    p = run_cli(["nma", *SMALL, "--n0", "600"], tmp_path)
+    assert p.returncode == 0, p.stderr
+    j = json.loads(run_cli(["nma", *SMALL, "--n0", "600", "--json"], tmp_path).stdout)
+    lines = p.stdout.splitlines()
+    assert lines[0].startswith("complete:")
+    assert (f"stuck (bonded) {j['linear_stuck_hz']:.4f} Hz, free (frictionless) "
+            f"{j['linear_free_hz']:.4f} Hz") in p.stdout
+    for r in j["table"]:
+        assert f"{r['a']:>18.4e} {r['freq_hz']:>15.5f} {100 * r['zeta']:>14.5f}" in lines
+    assert f"largest damping ratio {100 * j['max_zeta']:.5f} %" in p.stdout
+    assert "incomplete" not in p.stdout and p.stderr == ""
+
+
+@pytest.mark.parametrize("args, words", [
+    (["--nd", "16"], ["--nd = 16", "[0, 15]"]),
+    (["--nd", "x"], ["--nd", "invalid int value"]),
+    (["--mode", "4"], ["--mode = 4", "[0, 3]"]),
+    (["--amin", "0"], ["--amin = 0", "(0, inf)", "m"]),
+    (["--amax=-1e-3"], ["--amax = -0.001", "(0, inf)"]),
+    (["--amin", "1e-2", "--amax", "1e-3"], ["--amin = 0.01", "--amax = 0.001"]),
+    (["--amax", "nan"], ["--amax must be finite"]),
+    (["--n0", "0"], ["--n0 = 0", "(0, inf)"]),
+    (["--nh", "0"], ["--nh = 0", "[1, 200]"]),
+    (["--nh", "7", "--nt", "10"], ["--nt = 10", "[15, "]),
+    (["--nt", "many"], ["--nt", "'auto'"]),
+    (["--kn", "1e8"], ["--kn needs --contact friction2d"]),
+    (["--contact", "2d", "--contact-angle", "90"], ["--contact-angle = 90", "[0, 90)"]),
+    (["--plot", "b.xyz"], ["--plot b.xyz", "unknown format"]),
+    (["--csv", "f/b.csv"], ["--csv f/b.csv", "not a writable folder"]),
+])
+def test_bad_flags_one_line_status_2(tmp_path, args, words):
+    (tmp_path / "f").write_text("a file, not a folder")
+    p = run_cli(["nma", *args], tmp_path)
+    assert p.returncode == 2, (p.stdout, p.stderr)
+    assert "Traceback" not in p.stderr and p.stdout == ""
+    assert len(p.stderr.strip().splitlines()) == 1, p.stderr
+    for w in words:
+        assert w in p.stderr, p.stderr
+    assert not any(tmp_path.glob("b.*"))
+
+
+@pytest.mark.slow
+def test_study_script_quick(tmp_path):
+    """studies/nonlinear_modes.py --quick as a script, warnings as errors: every backbone
+    complete, the damping peak at a tip amplitude that grows with N0 (the slip onset mu N0 / kx),
+    the CSV and the figure written."""
+    env = os.environ | {"MPLBACKEND": "Agg"}
+    p = subprocess.run([sys.executable, "-W", "error", str(ROOT / "studies" / "nonlinear_modes.py"),
+                        "--quick", "--out", str(tmp_path)], capture_output=True, text=True,
+                       env=env, timeout=600)
+    assert p.returncode == 0, p.stdout + p.stderr
+    s = json.loads((tmp_path / "nonlinear_modes.json").read_text())
+    loads = s["loads"]
+    assert all(r["status"] == "complete" for r in loads)
+    a = [r["zeta_max_a_m"] for r in loads]
+    n0 = [r["n0_n"] for r in loads]
+    assert a[1] / a[0] == pytest.approx(n0[1] / n0[0], rel=0.2)      # the peak scales with N0
+    assert (tmp_path / "nonlinear_modes.png").stat().st_size > 10000
+    rows = np.genfromtxt(tmp_path / "nonlinear_modes.csv", names=True, delimiter=",")
+    assert len(rows) == sum(r["points"] for r in loads)
+    assert all(math.isfinite(v) for v in rows["zeta"])
+    assert f"{loads[0]['zeta_max']:10.6f}"[:6] in p.stdout
