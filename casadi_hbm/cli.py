@@ -452,7 +452,8 @@ NMA_AMIN_M, NMA_AMAX_M = 1e-5, 1e-2
 well into slipping for the Table 1 disk (slip starts where the root joint's relative amplitude
 reaches mu N0 / kx, 1.65 um at 1100 N; the ND1 mode's tip moves ~330x the joint)."""
 NMA_TABLE_ROWS = 10
-"""Rows of the text table of ``casadi-hbm nma``: log-spaced amplitudes over the backbone."""
+"""Rows of the text table of ``casadi-hbm nma``: the points nearest to as many log-spaced
+amplitudes over the backbone."""
 
 
 def _check_nma_args(args):
@@ -472,6 +473,7 @@ def _check_nma_args(args):
         from .harmonics import auto_nt
         args.nt = auto_nt(args.nh, BladedDisk(engine_order=args.nd).nt_multiple())
     check_nh_nt(args.nh, args.nt, "--nh", "--nt")
+    check_int("--max-points", args.max_points, lo=2)
     _output_file("--csv", args.csv)
     _output_file("--save", args.save)
     if args.plot is not None:
@@ -479,16 +481,15 @@ def _check_nma_args(args):
 
 
 def _nma_table(bb, rows=NMA_TABLE_ROWS) -> list:
-    """The backbone at ``rows`` log-spaced amplitudes over the range it covers (its points
-    themselves if it has fewer): dicts a, freq_hz, zeta."""
-    if len(bb.a) < 2:
-        return [{"a": float(a), "freq_hz": float(f), "zeta": float(z)}
-                for a, f, z in zip(bb.a, bb.freq_hz, bb.zeta)]
-    out = []
-    for a in np.geomspace(bb.a[0], bb.a[-1], rows):
-        pt = bb.at(float(a))
-        out.append({"a": float(a), "freq_hz": float(pt["freq_hz"]), "zeta": float(pt["zeta"])})
-    return out
+    """The backbone's points nearest to ``rows`` log-spaced amplitudes over the range it
+    covers (computed points, not interpolated: the damping curve has a kink at the slip
+    onset that a spline would ring across): dicts index, a, freq_hz, zeta."""
+    if not len(bb.a):
+        return []
+    s = np.log(bb.a)
+    idx = sorted({int(np.argmin(np.abs(s - t))) for t in np.linspace(s[0], s[-1], rows)})
+    return [{"index": i, "a": float(bb.a[i]), "freq_hz": float(bb.freq_hz[i]),
+             "zeta": float(bb.zeta[i])} for i in idx]
 
 
 def _write_nma_files(args, bb, title):
@@ -515,7 +516,7 @@ def _write_nma_files(args, bb, title):
 def _cmd_nma(args):
     _check_nma_args(args)
     kw = _contact_kw(args)
-    from .nma import backbone
+    from .nma import BackboneInterrupted, BackboneOptions, backbone
     from .residual_cache import build_residual
     t0 = time.perf_counter()
     disk = BladedDisk(n0=args.n0, e0=0.0, engine_order=args.nd, **kw)
@@ -525,8 +526,12 @@ def _cmd_nma(args):
     if say:
         say(f"built the residual (Nh = {args.nh}, Nt = {args.nt}) in {build:.1f} s")
     near = disk.modes(family=args.mode)["bonded_hz"][args.nd]
-    bb = backbone(res, res.system.p(), args.amin, args.amax, near_hz=near, norm="tip",
-                  progress=say is not None)
+    try:                       # its progress line goes to stdout: only when both are terminals
+        bb = backbone(res, res.system.p(), args.amin, args.amax, near_hz=near, norm="tip",
+                      options=BackboneOptions(max_points=args.max_points),
+                      progress=say is not None and sys.stdout.isatty())
+    except BackboneInterrupted as e:
+        bb = e.backbone
     title = (f"ND{args.nd} nonlinear mode (family {args.mode}), cyclic model, Nh = {args.nh}, "
              f"Nt = {args.nt}" + ("" if bb.success else f" ({bb.status})"))
     written, not_written = _write_nma_files(args, bb, title)   # first: a later Ctrl-C keeps them
@@ -540,8 +545,7 @@ def _cmd_nma(args):
     out = {**bb.as_dict(), "command": "nma", "nd": args.nd, "mode": args.mode, "n0": args.n0,
            "amin": args.amin, "amax": args.amax, "model": "cyclic", "nh": args.nh,
            "nt": args.nt, "norm": "tip", **_contact_json(disk),
-           "linear_stuck_hz": bb.mode_hz_bonded, "linear_free_hz": bb.mode_hz_free,
-           "status": bb.status, "message": bb.message, "complete": bool(bb.success),
+           "status": bb.status, "message": bb.message,
            "a_reached": [float(bb.a[0]), float(bb.a[-1])] if len(bb.a) else None,
            "max_zeta": float(bb.zeta[k]) if k is not None else float("nan"),
            "max_zeta_a": float(bb.a[k]) if k is not None else float("nan"),
@@ -554,8 +558,8 @@ def _cmd_nma(args):
     print(f"{bb.status}: {bb.message}")
     print(f"ND{args.nd} nonlinear mode of family {args.mode}, Table 1 disk (cyclic model), "
           f"N0 = {args.n0:g} N, {disk.contact} contact; Nh = {args.nh}, Nt = {args.nt}")
-    print(f"linear limits: stuck (bonded) {bb.mode_hz_bonded:.4f} Hz, free (frictionless) "
-          f"{bb.mode_hz_free:.4f} Hz")
+    print(f"linear limits: stuck (bonded) {bb.f_bonded_hz:.4f} Hz, free (frictionless) "
+          f"{bb.f_free_hz:.4f} Hz")
     if table:
         print(f"{'tip amplitude (m)':>18} {'frequency (Hz)':>15} {'zeta (%)':>14}")
         for r in table:
@@ -740,6 +744,8 @@ def _add_nma_parser(sub):
     n.add_argument("--nt", type=_nt_arg, default="auto",
                    help=f"AFT time samples per period Nt, 2 Nh + 1 to {NT_MAX}; auto: the rule "
                         "of frf --nt")
+    n.add_argument("--max-points", type=int, default=2000,
+                   help="most points of the backbone, >= 2 (status failed when reached)")
     n.add_argument("--csv", metavar="PATH", type=_user_path, default=None,
                    help="write the backbone as CSV, one row per point (default: not written)")
     n.add_argument("--save", metavar="PATH", type=_user_path, default=None,

@@ -106,7 +106,7 @@ def backbones(curves, labels=None, path=None, title=None, xlabel=None):
         az.plot(b.a, 100 * np.asarray(b.zeta), lw=1.3, color=line.get_color())
     lines = {}
     for b in curves:                # the limits, once each (equal for loads on one model)
-        for key, f in (("stuck", b.mode_hz_bonded), ("free", b.mode_hz_free)):
+        for key, f in (("stuck", b.f_bonded_hz), ("free", b.f_free_hz)):
             if np.isfinite(f) and not any(abs(f - g) <= 1e-9 * f for k, g in lines
                                           if k == key):
                 lines[(key, f)] = None

@@ -122,14 +122,15 @@ def report(s) -> str:
              f"amplitude {s['amin_m']:g} to {s['amax_m']:g} m",
              f"linear ND{s['nd']}: stuck {s['linear_stuck_hz']:.4f} Hz, free "
              f"{s['linear_free_hz']:.4f} Hz",
-             f"{'N0 (N)':>8} {'zeta max':>10} {'at a (m)':>11} {'f there (Hz)':>13} "
+             "damping ratio zeta in %; its largest value on the backbone's points",
+             f"{'N0 (N)':>8} {'zeta max':>9} {'at a (m)':>11} {'f there (Hz)':>13} "
              f"{'f(amin) Hz':>11} {'f(amax) Hz':>11} {'zeta(amin)':>11} {'points':>7} "
              f"{'time (s)':>9}  status"]
     for r in s["loads"]:
-        lines.append(f"{r['n0_n']:>8g} {r['zeta_max']:>10.6f} {r['zeta_max_a_m']:>11.4e} "
+        lines.append(f"{r['n0_n']:>8g} {100 * r['zeta_max']:>9.5f} {r['zeta_max_a_m']:>11.4e} "
                      f"{r['zeta_max_freq_hz']:>13.4f} {r['freq_first_hz']:>11.4f} "
-                     f"{r['freq_last_hz']:>11.4f} {r['zeta_first']:>11.6f} {r['points']:>7d} "
-                     f"{r['wall_s']:>9.2f}  {r['status']}")
+                     f"{r['freq_last_hz']:>11.4f} {100 * r['zeta_first']:>11.5f} "
+                     f"{r['points']:>7d} {r['wall_s']:>9.2f}  {r['status']}")
     if "reference_nh" in s:
         lines.append(f"truncation: each backbone against Nh = {s['reference_nh']} (Nt = "
                      f"{s['reference_nt']}; casadi_hbm.truncation.reference_harmonics), at "

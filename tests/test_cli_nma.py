@@ -45,35 +45,41 @@ def test_json_is_the_api_backbone(json_run):
     out = json.loads(p.stdout)
     amin, amax = out["amin"], out["amax"]
     bb, disk = _api_backbone(out["n0"], out["nd"], 3, 60, amin, amax)
-    assert (out["status"], out["complete"], out["nd"], out["n0"]) == ("complete", True, 1,
-                                                                      BladedDisk.n0)
+    assert (out["status"], out["success"], out["nd"], out["n0"]) == ("complete", True, 1,
+                                                                     BladedDisk.n0)
     for key in ("a", "freq_hz", "zeta", "omega", "xi"):
         np.testing.assert_allclose(out[key], getattr(bb, key), rtol=1e-9, err_msg=key)
     assert out["counters"]["points"] == len(bb.a) == len(out["a"])
     # the limits: the linear ND1 stuck and free modes of BladedDisk.modes
     lin = disk.modes()
-    assert out["linear_stuck_hz"] == pytest.approx(lin["bonded_hz"][1], rel=1e-9)
-    assert out["linear_free_hz"] == pytest.approx(lin["frictionless_hz"][1], rel=1e-9)
+    stuck, free = out["f_bonded_hz"], out["f_free_hz"]
+    assert stuck == pytest.approx(lin["bonded_hz"][1], rel=1e-9)
+    assert free == pytest.approx(lin["frictionless_hz"][1], rel=1e-9)
     f = np.array(out["freq_hz"])
-    assert f[0] == pytest.approx(out["linear_stuck_hz"], rel=1e-8)      # stuck at --amin
-    assert out["linear_free_hz"] < f[-1] < out["linear_free_hz"] + 0.2 * (
-        out["linear_stuck_hz"] - out["linear_free_hz"])                # near free at --amax
+    assert abs(f[0] - stuck) < 1e-3 * (stuck - free)          # stuck at --amin (C shifts it)
+    assert free < f[-1] < free + 0.05 * (stuck - free)        # nearly free at --amax
     assert out["a"][0] == pytest.approx(amin) and out["a"][-1] == pytest.approx(amax)
     # the damping ratio rises from the linear modal damping to a maximum in between
     z = np.array(out["zeta"])
     k = int(np.argmax(z))
     assert 0 < k < len(z) - 1 and z[k] > 3 * z[0]
     assert out["max_zeta"] == z[k] and out["max_zeta_a"] == out["a"][k]
-    # the slip onset: mu N0 / kx at the joint, ~1/0.0031 of it at the tip (stuck ND1 shape)
-    assert 1.0 < out["max_zeta_a"] / (BladedDisk.mu * BladedDisk.n0 / BladedDisk.kx / 0.0031)
-    # the table: 10 log-spaced amplitudes, each the API's interpolation
-    assert len(out["table"]) == 10
-    ta = np.array([r["a"] for r in out["table"]])
-    np.testing.assert_allclose(np.diff(np.log(ta)), np.log(amax / amin) / 9, rtol=1e-9)
-    for r in out["table"][::3]:
-        pt = bb.at(r["a"])
-        assert r["freq_hz"] == pytest.approx(pt["freq_hz"], rel=1e-12)
-        assert r["zeta"] == pytest.approx(pt["zeta"], rel=1e-9)
+    # the damping peaks just beyond the slip onset: where the joint's relative amplitude
+    # reaches mu N0 / kx (the stuck mode's tip-to-joint ratio from the first point's shape)
+    X0 = bb.X[0].reshape(4, -1)[:, 1:3]                     # harmonic 1 of tip, mid, root, disk
+    joint_per_tip = np.hypot(*(X0[2] - X0[3])) / np.hypot(*X0[0])
+    onset = BladedDisk.mu * BladedDisk.n0 / BladedDisk.kx / joint_per_tip
+    assert 1.0 < out["max_zeta_a"] / onset < 4.0
+    # the table: the points nearest to 10 log-spaced amplitudes, from amin to amax
+    rows = out["table"]
+    assert len(rows) == 10 and (rows[0]["index"], rows[-1]["index"]) == (0, len(bb.a) - 1)
+    gap = np.log(amax / amin) / 9
+    for j, r in enumerate(rows):
+        i = r["index"]
+        assert (r["a"], r["freq_hz"], r["zeta"]) == (out["a"][i], out["freq_hz"][i],
+                                                     out["zeta"][i])
+        steps = np.abs(np.diff(np.log(bb.a)))
+        assert abs(np.log(r["a"] / amin) - j * gap) <= steps.max()
     for key in ("nh", "nt", "contact", "kn", "contact_angle_deg", "message", "wall_s"):
         assert key in out, key
     assert (out["nh"], out["nt"], out["contact"]) == (3, 60, "jenkins")
@@ -97,12 +103,28 @@ def test_text_output(tmp_path):
     j = json.loads(run_cli(["nma", *SMALL, "--n0", "600", "--json"], tmp_path).stdout)
     lines = p.stdout.splitlines()
     assert lines[0].startswith("complete:")
-    assert (f"stuck (bonded) {j['linear_stuck_hz']:.4f} Hz, free (frictionless) "
-            f"{j['linear_free_hz']:.4f} Hz") in p.stdout
+    assert (f"stuck (bonded) {j['f_bonded_hz']:.4f} Hz, free (frictionless) "
+            f"{j['f_free_hz']:.4f} Hz") in p.stdout
     for r in j["table"]:
         assert f"{r['a']:>18.4e} {r['freq_hz']:>15.5f} {100 * r['zeta']:>14.5f}" in lines
     assert f"largest damping ratio {100 * j['max_zeta']:.5f} %" in p.stdout
     assert "incomplete" not in p.stdout and p.stderr == ""
+
+
+def test_an_incomplete_backbone_says_so(tmp_path):
+    """--max-points 5 stops the backbone early: status 1, the points it has in the files, the
+    text says it is incomplete and how far it got."""
+    p = run_cli(["nma", *SMALL, "--max-points", "5", "--csv", "b.csv"], tmp_path)
+    assert p.returncode == 1, p.stderr
+    assert p.stdout.startswith("failed: max_points = 5 reached")
+    rows = np.genfromtxt(tmp_path / "b.csv", names=True, delimiter=",")
+    assert len(rows) == 5
+    assert (f"the backbone is incomplete: it reaches a tip amplitude of {rows['a'][-1]:.4e} m"
+            in p.stdout)
+    j = run_cli(["nma", *SMALL, "--max-points", "5", "--json"], tmp_path)
+    assert j.returncode == 1
+    out = json.loads(j.stdout)
+    assert (out["status"], out["success"], out["counters"]["points"]) == ("failed", False, 5)
 
 
 @pytest.mark.parametrize("args, words", [
@@ -117,6 +139,7 @@ def test_text_output(tmp_path):
     (["--nh", "0"], ["--nh = 0", "[1, 200]"]),
     (["--nh", "7", "--nt", "10"], ["--nt = 10", "[15, "]),
     (["--nt", "many"], ["--nt", "'auto'"]),
+    (["--max-points", "1"], ["--max-points = 1", "[2, inf)"]),
     (["--kn", "1e8"], ["--kn needs --contact friction2d"]),
     (["--contact", "2d", "--contact-angle", "90"], ["--contact-angle = 90", "[0, 90)"]),
     (["--plot", "b.xyz"], ["--plot b.xyz", "unknown format"]),
