@@ -111,7 +111,7 @@ def backbones(curves, labels=None, path=None, title=None, xlabel=None):
                                           if k == key):
                 lines[(key, f)] = None
     for key, f in lines:
-        af.axhline(f, ls="--", lw=0.9, color="C3" if key == "stuck" else "C2",
+        af.axhline(f, ls="--" if key == "stuck" else ":", lw=1.0, color="k",
                    label=f"linear {key} {f:.2f} Hz")
     norm = curves[0].norm if curves else "modal"
     if xlabel is None:

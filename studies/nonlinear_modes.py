@@ -10,8 +10,10 @@ backbone per N0 from the stuck ND1 mode (``BladedDisk.modes``' bonded frequency)
 harmonic-1 amplitude (``norm="tip"``, m).  Printed: per N0 the largest modal damping ratio and
 the amplitude where it occurs, the frequency at both ends against the linear stuck and free
 frequencies, the points and the time; the harmonic truncation of the backbone (each backbone
-traced again with the reference set of ``casadi_hbm.truncation.reference_harmonics`` and the
-two compared at log-spaced amplitudes: the largest change of frequency and of damping ratio);
+traced again with the reference set of ``casadi_hbm.truncation.reference_harmonics``, the
+harmonics that reach past the highest stuck natural frequency: the damping peak, both ends and
+the largest frequency change compared; ``casadi_hbm.truncation`` estimates a forced
+response's peak only);
 and the cost of one backbone against one forced response (E0 = 5 N, 545-556 Hz) on the same
 residual.  Writes ``nonlinear_modes.csv`` (one row per backbone point and N0),
 ``nonlinear_modes.json`` (the summary) and ``nonlinear_modes.png`` (the figure).
@@ -33,8 +35,6 @@ from casadi_hbm.harmonics import auto_nt
 from casadi_hbm.truncation import reference_harmonics
 
 QUIET = ch.ContinuationOptions(progress=False)
-COMPARE_AT = 12
-"""Log-spaced amplitudes at which a backbone and its reference-set backbone are compared."""
 
 
 def backbones(disk, nh, n0s, amin, amax):
@@ -50,17 +50,41 @@ def backbones(disk, nh, n0s, amin, amax):
 
 
 def truncation(bb, ref):
-    """The largest relative change of frequency and of damping ratio between the backbone and
-    the reference-set one at log-spaced amplitudes over the range both cover."""
-    lo, hi = max(bb.a[0], ref.a[0]), min(bb.a[-1], ref.a[-1])
-    rows = []
-    for a in np.geomspace(lo, hi, COMPARE_AT):
-        p, q = bb.at(float(a)), ref.at(float(a))
-        rows.append((a, p["freq_hz"] / q["freq_hz"] - 1.0, p["zeta"] / q["zeta"] - 1.0))
-    rows = np.array(rows)
-    i, j = np.argmax(abs(rows[:, 1])), np.argmax(abs(rows[:, 2]))
-    return {"freq_rel_max": float(rows[i, 1]), "freq_at_a": float(rows[i, 0]),
-            "zeta_rel_max": float(rows[j, 2]), "zeta_at_a": float(rows[j, 0])}
+    """The backbone against the same backbone with the reference set: the largest damping
+    ratio (value and amplitude, on each one's points), the frequency and damping ratio at
+    amax (a point of both), and the largest frequency change along the curve (the backbone
+    interpolated linearly in ln a at the reference's points: no spline, whose ringing at the
+    slip-onset kink would be taken for a truncation error)."""
+    i, j = int(np.argmax(bb.zeta)), int(np.argmax(ref.zeta))
+    s, sr = np.log(bb.a), np.log(ref.a)
+    inside = (sr >= s[0]) & (sr <= s[-1])
+    df = np.interp(sr[inside], s, bb.freq_hz) / ref.freq_hz[inside] - 1.0
+    k = int(np.argmax(np.abs(df)))
+    return {"zeta_max_rel": float(bb.zeta[i] / ref.zeta[j] - 1.0),
+            "zeta_max_ref": float(ref.zeta[j]), "zeta_max_a_ref_m": float(ref.a[j]),
+            "zeta_max_a_rel": float(bb.a[i] / ref.a[j] - 1.0),
+            "freq_end_rel": float(bb.freq_hz[-1] / ref.freq_hz[-1] - 1.0),
+            "zeta_end_rel": float(bb.zeta[-1] / ref.zeta[-1] - 1.0),
+            "freq_rel_max": float(df[k]), "freq_rel_max_at_m": float(ref.a[inside][k])}
+
+
+def cost(res, disk, n0, amin, amax, repeats=3):
+    """Seconds of one backbone and of one forced response (E0 = 5 N over F_RANGE_HZ) on the
+    same residual at N0 = ``n0``, interleaved, the least of ``repeats`` each (a shared
+    machine's timings are noisy)."""
+    near = disk.modes()["bonded_hz"][disk.engine_order]
+    tb, tf = [], []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        bb = ch.backbone(res, res.system.p(N0=n0, E0=0.0), amin, amax, near_hz=near,
+                         norm="tip")
+        tb.append(time.perf_counter() - t)
+        t = time.perf_counter()
+        br = ch.trace_frf(res, res.system.p(N0=n0, E0=5.0), *F_RANGE_HZ, options=QUIET)
+        tf.append(time.perf_counter() - t)
+    return {"n0_n": n0, "backbone_s": min(tb), "backbone_points": len(bb.a),
+            "forced_s": min(tf), "forced_points": br.n_points, "forced_status": br.status,
+            "repeats": repeats}
 
 
 def run(out_dir, n0s, nd, nh, amin, amax, quick=False):
@@ -97,12 +121,7 @@ def run(out_dir, n0s, nd, nh, amin, amax, quick=False):
             row["reference_wall_s"] = float(ref.counters["wall_s"])
             if len(ref.a) > 1 and len(bb.a) > 1:
                 row["truncation"] = truncation(bb, ref)
-        n0 = min(n0s, key=lambda n: abs(n - 1100.0))     # the cost of one forced response
-        t1 = time.perf_counter()
-        br = ch.trace_frf(res, res.system.p(N0=n0, E0=5.0), *F_RANGE_HZ, options=QUIET)
-        summary["forced_response"] = {"n0_n": n0, "status": br.status,
-                                      "points": br.n_points,
-                                      "wall_s": time.perf_counter() - t1}
+        summary["cost"] = cost(res, disk, min(n0s, key=lambda n: abs(n - 1100.0)), amin, amax)
     with open(out / "nonlinear_modes.csv", "w", newline="") as fh:
         w = csv.writer(fh)
         w.writerow(["n0_n", "a_tip_m", "freq_hz", "omega_rad_s", "xi_1_s", "zeta"])
@@ -123,35 +142,45 @@ def report(s) -> str:
              f"linear ND{s['nd']}: stuck {s['linear_stuck_hz']:.4f} Hz, free "
              f"{s['linear_free_hz']:.4f} Hz",
              "damping ratio zeta in %; its largest value on the backbone's points",
-             f"{'N0 (N)':>8} {'zeta max':>9} {'at a (m)':>11} {'f there (Hz)':>13} "
-             f"{'f(amin) Hz':>11} {'f(amax) Hz':>11} {'zeta(amin)':>11} {'points':>7} "
-             f"{'time (s)':>9}  status"]
+             f"{'N0 (N)':>8} {'zeta max':>9} {'at a (m)':>11} {'a / N0 (m/N)':>13} "
+             f"{'f there (Hz)':>13} "
+             f"{'f(amin) Hz':>11} {'f(amax) Hz':>11} {'zeta(amin)':>11} {'points':>7}  status"]
     for r in s["loads"]:
         lines.append(f"{r['n0_n']:>8g} {100 * r['zeta_max']:>9.5f} {r['zeta_max_a_m']:>11.4e} "
+                     f"{r['zeta_max_a_m'] / r['n0_n']:>13.4e} "
                      f"{r['zeta_max_freq_hz']:>13.4f} {r['freq_first_hz']:>11.4f} "
                      f"{r['freq_last_hz']:>11.4f} {100 * r['zeta_first']:>11.5f} "
-                     f"{r['points']:>7d} {r['wall_s']:>9.2f}  {r['status']}")
+                     f"{r['points']:>7d}  {r['status']}")
     if "reference_nh" in s:
-        lines.append(f"truncation: each backbone against Nh = {s['reference_nh']} (Nt = "
-                     f"{s['reference_nt']}; casadi_hbm.truncation.reference_harmonics), at "
-                     f"{COMPARE_AT} log-spaced amplitudes:")
+        lines.append(f"truncation: each backbone against the same with Nh = {s['reference_nh']} "
+                     f"(Nt = {s['reference_nt']}; casadi_hbm.truncation.reference_harmonics):")
         for r in s["loads"]:
             t = r.get("truncation")
             if t is None:
                 lines.append(f"  N0 = {r['n0_n']:g} N: no comparison (reference "
                              f"{r['reference_status']})")
                 continue
-            lines.append(f"  N0 = {r['n0_n']:g} N: frequency {100 * t['freq_rel_max']:+.4f} % "
-                         f"(at a = {t['freq_at_a']:.3e} m), damping ratio "
-                         f"{100 * t['zeta_rel_max']:+.3f} % (at a = {t['zeta_at_a']:.3e} m); "
-                         f"reference backbone {r['reference_wall_s']:.1f} s")
-    if "forced_response" in s:
-        f = s["forced_response"]
-        r = next(r for r in s["loads"] if r["n0_n"] == f["n0_n"])
-        lines.append(f"cost at N0 = {f['n0_n']:g} N on the same residual: backbone "
-                     f"{r['wall_s']:.2f} s ({r['points']} points), forced response "
-                     f"{F_RANGE_HZ[0]:g}-{F_RANGE_HZ[1]:g} Hz {f['wall_s']:.2f} s "
-                     f"({f['points']} points, {f['status']})")
+            lines.append(f"  N0 = {r['n0_n']:g} N: zeta max {100 * t['zeta_max_ref']:.5f} % at "
+                         f"{t['zeta_max_a_ref_m']:.4e} m with Nh = {s['reference_nh']}, so Nh = "
+                         f"{s['nh']} is {100 * t['zeta_max_rel']:+.2f} % (its amplitude "
+                         f"{100 * t['zeta_max_a_rel']:+.2f} %); at amax frequency "
+                         f"{100 * t['freq_end_rel']:+.5f} %, zeta {100 * t['zeta_end_rel']:+.2f} %; "
+                         f"largest frequency change {100 * t['freq_rel_max']:+.4f} % (at "
+                         f"{t['freq_rel_max_at_m']:.3e} m)")
+    times = ", ".join(f"{r['wall_s']:.2f}" for r in s["loads"])
+    lines.append(f"time: backbones {times} s (Nh = {s['nh']}; residual built in "
+                 f"{s['build_s']:.2f} s)")
+    if "reference_nh" in s:
+        times = ", ".join(f"{r['reference_wall_s']:.2f}" for r in s["loads"])
+        lines.append(f"time: reference backbones {times} s (Nh = {s['reference_nh']}; built in "
+                     f"{s['reference_build_s']:.2f} s)")
+    if "cost" in s:
+        c = s["cost"]
+        lines.append(f"time: at N0 = {c['n0_n']:g} N on the same residual (least of "
+                     f"{c['repeats']}, interleaved): backbone {c['backbone_s']:.3f} s "
+                     f"({c['backbone_points']} points), forced response {F_RANGE_HZ[0]:g}-"
+                     f"{F_RANGE_HZ[1]:g} Hz {c['forced_s']:.3f} s ({c['forced_points']} "
+                     f"points, {c['forced_status']})")
     return "\n".join(lines)
 
 
@@ -179,7 +208,7 @@ def main(argv=None) -> int:
         print(f"nonlinear_modes: {e}")
         return 2
     print(report(s))
-    print(f"wrote {args.out} in {s['wall_s']:.1f} s")
+    print(f"time: wrote {args.out} in {s['wall_s']:.1f} s")
     return 0 if all(r["status"] == "complete" for r in s["loads"]) else 1
 
 
