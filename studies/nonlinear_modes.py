@@ -10,10 +10,9 @@ backbone per N0 from the stuck ND1 mode (``BladedDisk.modes``' bonded frequency)
 harmonic-1 amplitude (``norm="tip"``, m).  Printed: per N0 the largest modal damping ratio and
 the amplitude where it occurs, the frequency at both ends against the linear stuck and free
 frequencies, the points and the time; the harmonic truncation of the backbone (each backbone
-traced again with the reference set of ``casadi_hbm.truncation.reference_harmonics``, the
-harmonics that reach past the highest stuck natural frequency: the damping peak, both ends and
-the largest frequency change compared; ``casadi_hbm.truncation`` estimates a forced
-response's peak only);
+re-solved with the reference set of ``casadi_hbm.truncation.reference_harmonics``, the
+harmonics that reach past the highest stuck natural frequency, at a few of its points:
+``casadi_hbm.backbone_truncation``);
 and the cost of one backbone against one forced response (E0 = 5 N, 545-556 Hz) on the same
 residual.  Writes ``nonlinear_modes.csv`` (one row per backbone point and N0),
 ``nonlinear_modes.json`` (the summary) and ``nonlinear_modes.png`` (the figure).
@@ -30,9 +29,8 @@ import numpy as np
 
 import casadi_hbm as ch
 from casadi_hbm import plot
-from casadi_hbm.bladed_disk import F_RANGE_HZ
+from casadi_hbm.bladed_disk import DISK, F_RANGE_HZ, ROOT, TIP
 from casadi_hbm.harmonics import auto_nt
-from casadi_hbm.truncation import reference_harmonics
 
 QUIET = ch.ContinuationOptions(progress=False)
 
@@ -49,23 +47,15 @@ def backbones(disk, nh, n0s, amin, amax):
     return out, res, build
 
 
-def truncation(bb, ref):
-    """The backbone against the same backbone with the reference set: the largest damping
-    ratio (value and amplitude, on each one's points), the frequency and damping ratio at
-    amax (a point of both), and the largest frequency change along the curve (the backbone
-    interpolated linearly in ln a at the reference's points: no spline, whose ringing at the
-    slip-onset kink would be taken for a truncation error)."""
-    i, j = int(np.argmax(bb.zeta)), int(np.argmax(ref.zeta))
-    s, sr = np.log(bb.a), np.log(ref.a)
-    inside = (sr >= s[0]) & (sr <= s[-1])
-    df = np.interp(sr[inside], s, bb.freq_hz) / ref.freq_hz[inside] - 1.0
-    k = int(np.argmax(np.abs(df)))
-    return {"zeta_max_rel": float(bb.zeta[i] / ref.zeta[j] - 1.0),
-            "zeta_max_ref": float(ref.zeta[j]), "zeta_max_a_ref_m": float(ref.a[j]),
-            "zeta_max_a_rel": float(bb.a[i] / ref.a[j] - 1.0),
-            "freq_end_rel": float(bb.freq_hz[-1] / ref.freq_hz[-1] - 1.0),
-            "zeta_end_rel": float(bb.zeta[-1] / ref.zeta[-1] - 1.0),
-            "freq_rel_max": float(df[k]), "freq_rel_max_at_m": float(ref.a[inside][k])}
+def truncation(bb, res, nt_multiple):
+    """The library's truncation estimate of the backbone (``casadi_hbm.backbone_truncation``:
+    re-solved with the reference set at the same amplitudes) at its own points: the damping
+    peak, the points nearest a decade below and above it, the last point.  Points, not
+    amplitudes in between, where ``Backbone.at``'s spline would add its own error."""
+    k, s = int(np.argmax(bb.zeta)), np.log(bb.a)
+    idx = sorted({int(np.argmin(np.abs(s - np.log(bb.a[k] * f)))) for f in (0.1, 1.0, 10.0)}
+                 | {bb.n_points - 1})
+    return ch.backbone_truncation(bb, res, bb.a[idx], nt_multiple=nt_multiple)
 
 
 def cost(res, disk, n0, amin, amax, repeats=3):
@@ -97,9 +87,18 @@ def run(out_dir, n0s, nd, nh, amin, amax, quick=False):
     summary = {"nd": nd, "nh": nh, "nt": res.layout.nt, "amin_m": amin, "amax_m": amax,
                "build_s": build, "linear_stuck_hz": lin["bonded_hz"][nd],
                "linear_free_hz": lin["frictionless_hz"][nd], "loads": []}
+    # the slip onset: the joint's relative amplitude reaches mu N0 / kx; in the stuck mode's
+    # shape (the first point's) the joint moves joint_per_tip times the tip
+    X0 = next(iter(bbs.values())).X[0].reshape(res.system.ndof, -1)
+    c, s_ = res.layout.columns(1)
+    joint = X0[ROOT] - X0[DISK]
+    joint_per_tip = float(np.hypot(joint[c], joint[s_]) / np.hypot(X0[TIP, c], X0[TIP, s_]))
+    summary["joint_per_tip"] = joint_per_tip
     for n0, bb in bbs.items():
         k = int(np.argmax(bb.zeta))
+        onset = disk.mu * n0 / disk.kx
         summary["loads"].append({
+            "slip_onset_joint_m": onset, "slip_onset_tip_m": onset / joint_per_tip,
             "n0_n": n0, "status": bb.status, "message": bb.message, "points": len(bb.a),
             "a_reached_m": [float(bb.a[0]), float(bb.a[-1])],
             "zeta_max": float(bb.zeta[k]), "zeta_max_a_m": float(bb.a[k]),
@@ -108,19 +107,9 @@ def run(out_dir, n0s, nd, nh, amin, amax, quick=False):
             "zeta_first": float(bb.zeta[0]), "zeta_last": float(bb.zeta[-1]),
             "wall_s": float(bb.counters["wall_s"]),
             "newton_iterations": int(bb.counters["newton_iterations"])})
-    if not quick:                 # the truncation: the same backbones with the reference set
-        f_hz = summary["linear_stuck_hz"]
-        ref_nh, capped, _ = reference_harmonics(res.system, res.system.p(), f_hz, nh)
-        ref_bbs, ref_res, ref_build = backbones(disk, ref_nh, n0s, amin, amax)
-        summary.update({"reference_nh": ref_nh, "reference_capped": capped,
-                        "reference_nt": ref_res.layout.nt,
-                        "reference_build_s": ref_build})
-        for row, (n0, bb) in zip(summary["loads"], bbs.items()):
-            ref = ref_bbs[n0]
-            row["reference_status"] = ref.status
-            row["reference_wall_s"] = float(ref.counters["wall_s"])
-            if len(ref.a) > 1 and len(bb.a) > 1:
-                row["truncation"] = truncation(bb, ref)
+    if not quick:
+        for row, bb in zip(summary["loads"], bbs.values()):
+            row["truncation"] = truncation(bb, res, disk.nt_multiple()).as_dict()
         summary["cost"] = cost(res, disk, min(n0s, key=lambda n: abs(n - 1100.0)), amin, amax)
     with open(out / "nonlinear_modes.csv", "w", newline="") as fh:
         w = csv.writer(fh)
@@ -141,39 +130,38 @@ def report(s) -> str:
              f"amplitude {s['amin_m']:g} to {s['amax_m']:g} m",
              f"linear ND{s['nd']}: stuck {s['linear_stuck_hz']:.4f} Hz, free "
              f"{s['linear_free_hz']:.4f} Hz",
+             f"slip onset: the joint's relative amplitude reaches mu N0 / kx; the stuck mode "
+             f"moves the joint {s['joint_per_tip']:.6f} times the tip",
              "damping ratio zeta in %; its largest value on the backbone's points",
-             f"{'N0 (N)':>8} {'zeta max':>9} {'at a (m)':>11} {'a / N0 (m/N)':>13} "
+             f"{'N0 (N)':>8} {'onset (um)':>10} {'at tip (m)':>11} {'zeta max':>9} "
+             f"{'at a (m)':>11} {'/ onset':>8} "
              f"{'f there (Hz)':>13} "
              f"{'f(amin) Hz':>11} {'f(amax) Hz':>11} {'zeta(amin)':>11} {'points':>7}  status"]
     for r in s["loads"]:
-        lines.append(f"{r['n0_n']:>8g} {100 * r['zeta_max']:>9.5f} {r['zeta_max_a_m']:>11.4e} "
-                     f"{r['zeta_max_a_m'] / r['n0_n']:>13.4e} "
+        lines.append(f"{r['n0_n']:>8g} {1e6 * r['slip_onset_joint_m']:>10.4f} "
+                     f"{r['slip_onset_tip_m']:>11.4e} {100 * r['zeta_max']:>9.5f} "
+                     f"{r['zeta_max_a_m']:>11.4e} "
+                     f"{r['zeta_max_a_m'] / r['slip_onset_tip_m']:>8.3f} "
                      f"{r['zeta_max_freq_hz']:>13.4f} {r['freq_first_hz']:>11.4f} "
                      f"{r['freq_last_hz']:>11.4f} {100 * r['zeta_first']:>11.5f} "
                      f"{r['points']:>7d}  {r['status']}")
-    if "reference_nh" in s:
-        lines.append(f"truncation: each backbone against the same with Nh = {s['reference_nh']} "
-                     f"(Nt = {s['reference_nt']}; casadi_hbm.truncation.reference_harmonics):")
+    tr = [r["truncation"] for r in s["loads"] if "truncation" in r]
+    if tr:
+        lines.append(f"truncation (casadi_hbm.backbone_truncation): Nh = {s['nh']} against "
+                     f"Nh = {max(tr[0]['reference'])} (Nt = {tr[0]['reference_nt']}), relative, "
+                     "at the damping peak, a decade below and above it, and amax")
         for r in s["loads"]:
-            t = r.get("truncation")
-            if t is None:
-                lines.append(f"  N0 = {r['n0_n']:g} N: no comparison (reference "
-                             f"{r['reference_status']})")
-                continue
-            lines.append(f"  N0 = {r['n0_n']:g} N: zeta max {100 * t['zeta_max_ref']:.5f} % at "
-                         f"{t['zeta_max_a_ref_m']:.4e} m with Nh = {s['reference_nh']}, so Nh = "
-                         f"{s['nh']} is {100 * t['zeta_max_rel']:+.2f} % (its amplitude "
-                         f"{100 * t['zeta_max_a_rel']:+.2f} %); at amax frequency "
-                         f"{100 * t['freq_end_rel']:+.5f} %, zeta {100 * t['zeta_end_rel']:+.2f} %; "
-                         f"largest frequency change {100 * t['freq_rel_max']:+.4f} % (at "
-                         f"{t['freq_rel_max_at_m']:.3e} m)")
+            t = r["truncation"]
+            pts = "; ".join(f"{a:.3e} m: f {100 * df:+.4f} %, zeta {100 * dz:+.3f} % (h {h})"
+                            for a, df, dz, h in zip(t["a"], t["freq_rel_err"],
+                                                    t["zeta_rel_err"], t["harmonic"]))
+            lines.append(f"  N0 = {r['n0_n']:g} N: {pts}")
     times = ", ".join(f"{r['wall_s']:.2f}" for r in s["loads"])
     lines.append(f"time: backbones {times} s (Nh = {s['nh']}; residual built in "
                  f"{s['build_s']:.2f} s)")
-    if "reference_nh" in s:
-        times = ", ".join(f"{r['reference_wall_s']:.2f}" for r in s["loads"])
-        lines.append(f"time: reference backbones {times} s (Nh = {s['reference_nh']}; built in "
-                     f"{s['reference_build_s']:.2f} s)")
+    if tr:
+        lines.append("time: truncation estimates "
+                     + ", ".join(f"{t['wall_s']:.2f}" for t in tr) + " s")
     if "cost" in s:
         c = s["cost"]
         lines.append(f"time: at N0 = {c['n0_n']:g} N on the same residual (least of "

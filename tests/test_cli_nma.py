@@ -176,4 +176,4 @@ def test_study_script_quick(tmp_path):
     rows = np.genfromtxt(tmp_path / "nonlinear_modes.csv", names=True, delimiter=",")
     assert len(rows) == sum(r["points"] for r in loads)
     assert all(math.isfinite(v) for v in rows["zeta"])
-    assert f"{loads[0]['zeta_max']:10.6f}"[:6] in p.stdout
+    assert f"{100 * loads[0]['zeta_max']:>9.5f}" in p.stdout
