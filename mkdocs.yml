@@ -66,6 +66,7 @@ nav:
   - The model and its equations: model.md
   - 'Design notes: measured CasADi choices': design-notes.md
   - 'Contact laws: the built-in ones, adding one': contact-laws.md
+  - 'Nonlinear modes: frequency and damping against amplitude': nonlinear-modes.md
   - Tutorials:
       - Reproduce the paper: tutorials/reproduce.md
       - Your own system with a friction contact: tutorials/own-system.md

@@ -177,3 +177,29 @@ def test_study_script_quick(tmp_path):
     assert len(rows) == sum(r["points"] for r in loads)
     assert all(math.isfinite(v) for v in rows["zeta"])
     assert f"{100 * loads[0]['zeta_max']:>9.5f}" in p.stdout
+
+
+@pytest.mark.slow
+def test_docs_quote_the_study_output(tmp_path):
+    """docs/nonlinear-modes.md quotes the output of the study's command: every line but the
+    timings is what the study prints now."""
+    import re
+    import shlex
+    page = (ROOT / "docs" / "nonlinear-modes.md").read_text(encoding="utf-8")
+    m = re.search(r"```bash\n(python studies/nonlinear_modes.py[^\n]*)\n```\s*```text\n(.*?)```",
+                  page, re.S)
+    assert m, "the page no longer quotes the study's command and output"
+    args = shlex.split(m.group(1))[2:]
+    out_dir = args[args.index("--out") + 1]
+    p = subprocess.run([sys.executable, "-W", "error", str(ROOT / "studies" / "nonlinear_modes.py"),
+                        *args], cwd=tmp_path, capture_output=True, text=True, timeout=900,
+                       env=os.environ | {"MPLBACKEND": "Agg"})
+    assert p.returncode == 0, p.stdout + p.stderr
+    quoted = [ln for ln in m.group(2).splitlines() if not ln.startswith("time:")]
+    printed = [ln for ln in p.stdout.splitlines() if not ln.startswith("time:")]
+    assert quoted == printed
+    assert (tmp_path / out_dir / "nonlinear_modes.png").is_file()
+    readme = (ROOT / "README.md").read_text(encoding="utf-8")
+    section = readme[readme.index("## Nonlinear modes"):]
+    table = re.search(r"```text\n(.*?)```", section, re.S).group(1).splitlines()
+    assert table and all(ln in printed for ln in table), "README's table is not the study's"

@@ -44,7 +44,7 @@ sys.path.insert(0, str(ROOT / ".ci"))
 import readme_commands  # noqa: E402
 
 PAGES = ["index.md", "getting-started.md", "model.md", "design-notes.md", "contact-laws.md",
-         "tutorials/reproduce.md",
+         "nonlinear-modes.md", "tutorials/reproduce.md",
          "tutorials/own-system.md", "tutorials/mistuning.md", "tutorials/optimal-load.md"]
 """The hand-written pages (summary.md is an output of `casadi-hbm reproduce`)."""
 
@@ -53,6 +53,7 @@ RUN = {
     "tutorials/reproduce.md": ["casadi-hbm modes --nd 1"],
     "tutorials/mistuning.md": ["casadi-hbm study mistuning.toml --workers 2 --out out/mistuning"],
     "tutorials/optimal-load.md": ["casadi-hbm optimize-load --nh 3 --nt 64 --eps 0.1 --json"],
+    "nonlinear-modes.md": ["casadi-hbm nma --plot nma.png"],
 }
 """Shell commands of the pages that are cheap enough to run (seconds); the others are parsed."""
 
