@@ -526,10 +526,14 @@ def _cmd_nma(args):
     if say:
         say(f"built the residual (Nh = {args.nh}, Nt = {args.nt}) in {build:.1f} s")
     near = disk.modes(family=args.mode)["bonded_hz"][args.nd]
-    try:                       # its progress line goes to stdout: only when both are terminals
-        bb = backbone(res, res.system.p(), args.amin, args.amax, near_hz=near, norm="tip",
-                      options=BackboneOptions(max_points=args.max_points),
-                      progress=say is not None and sys.stdout.isatty())
+    if say:
+        say(f"tracing the backbone from the stuck ND{args.nd} mode at {near:.4f} Hz")
+    # backbone's progress line is printed (to stdout): on stderr with the other progress lines
+    try:
+        with contextlib.redirect_stdout(sys.stderr) if say else contextlib.nullcontext():
+            bb = backbone(res, res.system.p(), args.amin, args.amax, near_hz=near, norm="tip",
+                          options=BackboneOptions(max_points=args.max_points),
+                          progress=say is not None)
     except BackboneInterrupted as e:
         bb = e.backbone
     title = (f"ND{args.nd} nonlinear mode (family {args.mode}), cyclic model, Nh = {args.nh}, "

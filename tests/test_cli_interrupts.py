@@ -50,7 +50,7 @@ def _run_and_signal(args, cwd, sig, ready, timeout=600):
     p.wait(timeout=60)
     text = buf.decode(errors="replace").replace("\r\n", "\n")
     lines = [ln.strip() for part in text.split("\n") for ln in part.split("\r")]
-    lines = [ln for ln in lines if ln and not ln.startswith(("points ", "["))]
+    lines = [ln for ln in lines if ln and not ln.startswith(("points ", "[", "backbone: "))]
     return p.returncode, out, lines, sent
 
 
@@ -88,6 +88,17 @@ def test_long_commands_interrupted_in_one_line(tmp_path, args, ready):
     rc, out, lines, sent = _run_and_signal(args, tmp_path, signal.SIGINT, ready)
     _assert_one_line_130(rc, lines, sent)
     assert "NonIpopt" not in out and "nan" not in out
+
+
+def test_nma_interrupted_in_one_line_keeps_its_points(tmp_path):
+    """nma: one line, status 130, the points traced before the signal in --save."""
+    rc, out, lines, sent = _run_and_signal(
+        ["nma", "--nh", "31", "--amax", "1", "--compile", "off", "--save", "res/b.npz"],
+        tmp_path, signal.SIGINT, "backbone: 5 points")
+    _assert_one_line_130(rc, lines, sent)
+    bb = ch.Backbone.load(tmp_path / "res/b.npz")
+    assert bb.status == "interrupted" and bb.n_points >= 5 and bb.a[-1] < 1.0
+    assert "res/b.npz" in lines[0] and out == ""
 
 
 def test_robust_load_sigterm_is_not_a_solver_failure(tmp_path):
