@@ -483,13 +483,21 @@ def _check_nma_args(args):
 def _nma_table(bb, rows=NMA_TABLE_ROWS) -> list:
     """The backbone's points nearest to ``rows`` log-spaced amplitudes over the range it
     covers (computed points, not interpolated: the damping curve has a kink at the slip
-    onset that a spline would ring across): dicts index, a, freq_hz, zeta."""
+    onset): dicts index, a, freq_hz, zeta and, if the backbone records the root joint's
+    status, the fractions of the period it sticks, slips and is open."""
     if not len(bb.a):
         return []
     s = np.log(bb.a)
     idx = sorted({int(np.argmin(np.abs(s - t))) for t in np.linspace(s[0], s[-1], rows)})
-    return [{"index": i, "a": float(bb.a[i]), "freq_hz": float(bb.freq_hz[i]),
-             "zeta": float(bb.zeta[i])} for i in idx]
+    status = bb.records.get("contact0_status")
+    out = []
+    for i in idx:
+        row = {"index": i, "a": float(bb.a[i]), "freq_hz": float(bb.freq_hz[i]),
+               "zeta": float(bb.zeta[i])}
+        if status is not None:
+            row.update(zip(("stick", "slip", "open"), map(float, status[i])))
+        out.append(row)
+    return out
 
 
 def _write_nma_files(args, bb, title):
@@ -528,12 +536,10 @@ def _cmd_nma(args):
     near = disk.modes(family=args.mode)["bonded_hz"][args.nd]
     if say:
         say(f"tracing the backbone from the stuck ND{args.nd} mode at {near:.4f} Hz")
-    # backbone's progress line is printed (to stdout): on stderr with the other progress lines
-    try:
-        with contextlib.redirect_stdout(sys.stderr) if say else contextlib.nullcontext():
-            bb = backbone(res, res.system.p(), args.amin, args.amax, near_hz=near, norm="tip",
-                          options=BackboneOptions(max_points=args.max_points),
-                          progress=say is not None)
+    try:                           # its progress line on stderr, on a terminal only
+        bb = backbone(res, res.system.p(), args.amin, args.amax, near_hz=near, norm="tip",
+                      options=BackboneOptions(max_points=args.max_points),
+                      progress=say is not None)
     except BackboneInterrupted as e:
         bb = e.backbone
     title = (f"ND{args.nd} nonlinear mode (family {args.mode}), cyclic model, Nh = {args.nh}, "
@@ -565,9 +571,14 @@ def _cmd_nma(args):
     print(f"linear limits: stuck (bonded) {bb.f_bonded_hz:.4f} Hz, free (frictionless) "
           f"{bb.f_free_hz:.4f} Hz")
     if table:
-        print(f"{'tip amplitude (m)':>18} {'frequency (Hz)':>15} {'zeta (%)':>14}")
+        cols = [c for c in ("slip", "open") if c in table[0]]
+        if "open" in cols and not any(r["open"] for r in table):
+            cols.remove("open")                  # a joint that never opens: no column
+        print(f"{'tip amplitude (m)':>18} {'frequency (Hz)':>15} {'zeta (%)':>14}"
+              + "".join(f" {c + ' (%)':>9}" for c in cols))
         for r in table:
-            print(f"{r['a']:>18.4e} {r['freq_hz']:>15.5f} {100 * r['zeta']:>14.5f}")
+            print(f"{r['a']:>18.4e} {r['freq_hz']:>15.5f} {100 * r['zeta']:>14.5f}"
+                  + "".join(f" {100 * r[c]:>9.1f}" for c in cols))
         print(f"largest damping ratio {100 * out['max_zeta']:.5f} % at a tip amplitude of "
               f"{out['max_zeta_a']:.4e} m ({out['max_zeta_freq_hz']:.5f} Hz; on the backbone's "
               "points)")

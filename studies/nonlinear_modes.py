@@ -11,10 +11,11 @@ harmonic-1 amplitude (``norm="tip"``, m).  Printed: per N0 the largest modal dam
 the amplitude where it occurs, the frequency at both ends against the linear stuck and free
 frequencies, the points and the time; the harmonic truncation of the backbone (each backbone
 re-solved with the reference set of ``casadi_hbm.truncation.reference_harmonics``, the
-harmonics that reach past the highest stuck natural frequency, at a few of its points:
-``casadi_hbm.backbone_truncation``);
+harmonics that reach past the highest stuck natural frequency, at the damping peak, a decade
+either side and amax: ``casadi_hbm.backbone_truncation``);
 and the cost of one backbone against one forced response (E0 = 5 N, 545-556 Hz) on the same
-residual.  Writes ``nonlinear_modes.csv`` (one row per backbone point and N0),
+residual.  Writes ``nonlinear_modes.csv`` (one row per backbone point and N0, with the
+fractions of the period the joint sticks, slips and is open),
 ``nonlinear_modes.json`` (the summary) and ``nonlinear_modes.png`` (the figure).
 """
 from __future__ import annotations
@@ -45,17 +46,6 @@ def backbones(disk, nh, n0s, amin, amax):
     out = {n0: ch.backbone(res, res.system.p(N0=n0, E0=0.0), amin, amax, near_hz=near,
                            norm="tip") for n0 in n0s}
     return out, res, build
-
-
-def truncation(bb, res, nt_multiple):
-    """The library's truncation estimate of the backbone (``casadi_hbm.backbone_truncation``:
-    re-solved with the reference set at the same amplitudes) at its own points: the damping
-    peak, the points nearest a decade below and above it, the last point.  Points, not
-    amplitudes in between, where ``Backbone.at``'s spline would add its own error."""
-    k, s = int(np.argmax(bb.zeta)), np.log(bb.a)
-    idx = sorted({int(np.argmin(np.abs(s - np.log(bb.a[k] * f)))) for f in (0.1, 1.0, 10.0)}
-                 | {bb.n_points - 1})
-    return ch.backbone_truncation(bb, res, bb.a[idx], nt_multiple=nt_multiple)
 
 
 def cost(res, disk, n0, amin, amax, repeats=3):
@@ -103,19 +93,23 @@ def run(out_dir, n0s, nd, nh, amin, amax, quick=False):
             "a_reached_m": [float(bb.a[0]), float(bb.a[-1])],
             "zeta_max": float(bb.zeta[k]), "zeta_max_a_m": float(bb.a[k]),
             "zeta_max_freq_hz": float(bb.freq_hz[k]),
+            "zeta_max_slip": float(bb.records["contact0_status"][k, 1]),
             "freq_first_hz": float(bb.freq_hz[0]), "freq_last_hz": float(bb.freq_hz[-1]),
             "zeta_first": float(bb.zeta[0]), "zeta_last": float(bb.zeta[-1]),
             "wall_s": float(bb.counters["wall_s"]),
             "newton_iterations": int(bb.counters["newton_iterations"])})
     if not quick:
         for row, bb in zip(summary["loads"], bbs.values()):
-            row["truncation"] = truncation(bb, res, disk.nt_multiple()).as_dict()
+            row["truncation"] = ch.backbone_truncation(bb, res,
+                                                       nt_multiple=disk.nt_multiple()).as_dict()
         summary["cost"] = cost(res, disk, min(n0s, key=lambda n: abs(n - 1100.0)), amin, amax)
     with open(out / "nonlinear_modes.csv", "w", newline="") as fh:
         w = csv.writer(fh)
-        w.writerow(["n0_n", "a_tip_m", "freq_hz", "omega_rad_s", "xi_1_s", "zeta"])
+        w.writerow(["n0_n", "a_tip_m", "freq_hz", "omega_rad_s", "xi_1_s", "zeta", "stick",
+                    "slip", "open"])
         for n0, bb in bbs.items():
-            for row in zip(bb.a, bb.freq_hz, bb.omega, bb.xi, bb.zeta):
+            st = bb.records["contact0_status"]            # fractions of the period
+            for row in zip(bb.a, bb.freq_hz, bb.omega, bb.xi, bb.zeta, *st.T):
                 w.writerow([n0, *(f"{v:.10g}" for v in row)])
     summary["wall_s"] = time.perf_counter() - t0
     (out / "nonlinear_modes.json").write_text(json.dumps(summary, indent=2))
@@ -134,7 +128,7 @@ def report(s) -> str:
              f"moves the joint {s['joint_per_tip']:.6f} times the tip",
              "damping ratio zeta in %; its largest value on the backbone's points",
              f"{'N0 (N)':>8} {'onset (um)':>10} {'at tip (m)':>11} {'zeta max':>9} "
-             f"{'at a (m)':>11} {'/ onset':>8} "
+             f"{'at a (m)':>11} {'/ onset':>8} {'slip there':>10} "
              f"{'f there (Hz)':>13} "
              f"{'f(amin) Hz':>11} {'f(amax) Hz':>11} {'zeta(amin)':>11} {'points':>7}  status"]
     for r in s["loads"]:
@@ -142,6 +136,7 @@ def report(s) -> str:
                      f"{r['slip_onset_tip_m']:>11.4e} {100 * r['zeta_max']:>9.5f} "
                      f"{r['zeta_max_a_m']:>11.4e} "
                      f"{r['zeta_max_a_m'] / r['slip_onset_tip_m']:>8.3f} "
+                     f"{100 * r['zeta_max_slip']:>9.1f}% "
                      f"{r['zeta_max_freq_hz']:>13.4f} {r['freq_first_hz']:>11.4f} "
                      f"{r['freq_last_hz']:>11.4f} {100 * r['zeta_first']:>11.5f} "
                      f"{r['points']:>7d}  {r['status']}")

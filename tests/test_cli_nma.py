@@ -73,6 +73,8 @@ def test_json_is_the_api_backbone(json_run):
     # the table: the points nearest to 10 log-spaced amplitudes, from amin to amax
     rows = out["table"]
     assert len(rows) == 10 and (rows[0]["index"], rows[-1]["index"]) == (0, len(bb.a) - 1)
+    assert (rows[0]["stick"], rows[0]["slip"]) == (1.0, 0.0)      # stuck at amin
+    assert rows[-1]["slip"] > 0.5 and all(r["open"] == 0.0 for r in rows)  # slips at amax
     gap = np.log(amax / amin) / 9
     for j, r in enumerate(rows):
         i = r["index"]
@@ -106,9 +108,28 @@ def test_text_output(tmp_path):
     assert (f"stuck (bonded) {j['f_bonded_hz']:.4f} Hz, free (frictionless) "
             f"{j['f_free_hz']:.4f} Hz") in p.stdout
     for r in j["table"]:
-        assert f"{r['a']:>18.4e} {r['freq_hz']:>15.5f} {100 * r['zeta']:>14.5f}" in lines
+        assert (f"{r['a']:>18.4e} {r['freq_hz']:>15.5f} {100 * r['zeta']:>14.5f} "
+                f"{100 * r['slip']:>9.1f}") in lines
     assert f"largest damping ratio {100 * j['max_zeta']:.5f} %" in p.stdout
     assert "incomplete" not in p.stdout and p.stderr == ""
+
+
+def test_backbones_of_two_loads_are_one_curve(tmp_path):
+    """The Jenkins joint at a constant normal load is homogeneous, f(k r; k N0) = k f(r; N0),
+    and the rest is linear: the backbone at 10 N0 over 10 times the amplitudes is the same
+    curve (frequency and damping ratio at every point, to the solver's tolerance)."""
+    runs = []
+    for n0, amin, amax in (("300", "1e-5", "1e-2"), ("3000", "1e-4", "1e-1")):
+        p = run_cli(["nma", *SMALL, "--n0", n0, "--amin", amin, "--amax", amax, "--json"],
+                    tmp_path)
+        assert p.returncode == 0, p.stderr
+        runs.append(json.loads(p.stdout))
+    lo, hi = runs
+    assert len(lo["a"]) == len(hi["a"])
+    np.testing.assert_allclose(np.array(hi["a"]) / np.array(lo["a"]), 10.0, rtol=1e-12)
+    np.testing.assert_allclose(hi["freq_hz"], lo["freq_hz"], rtol=1e-12)
+    np.testing.assert_allclose(hi["zeta"], lo["zeta"], rtol=1e-9)
+    assert hi["max_zeta_a"] / lo["max_zeta_a"] == pytest.approx(10.0, rel=1e-12)
 
 
 def test_an_incomplete_backbone_says_so(tmp_path):
