@@ -552,6 +552,8 @@ def _cmd_nma(args):
         sys.stderr.write(f"casadi-hbm: {not_written}\n")
     table = _nma_table(bb)
     k = int(np.argmax(bb.zeta)) if len(bb.a) else None
+    status = bb.records.get("contact0_status")
+    stick0 = float(status[0][0]) if status is not None and len(bb.a) else None
     out = {**bb.as_dict(), "command": "nma", "nd": args.nd, "mode": args.mode, "n0": args.n0,
            "amin": args.amin, "amax": args.amax, "model": "cyclic", "nh": args.nh,
            "nt": args.nt, "norm": "tip", **_contact_json(disk),
@@ -560,7 +562,8 @@ def _cmd_nma(args):
            "max_zeta": float(bb.zeta[k]) if k is not None else float("nan"),
            "max_zeta_a": float(bb.a[k]) if k is not None else float("nan"),
            "max_zeta_freq_hz": float(bb.freq_hz[k]) if k is not None else float("nan"),
-           "table": table, "counters": dict(bb.counters), "build_s": build,
+           "table": table, "starts_stuck": None if stick0 is None else stick0 == 1.0,
+           "counters": dict(bb.counters), "build_s": build,
            "wall_s": time.perf_counter() - t0}
     if args.json:
         print(to_json(out))
@@ -585,6 +588,10 @@ def _cmd_nma(args):
     c = bb.counters
     print(f"{c.get('points', len(bb.a))} points, {c.get('newton_iterations', 0)} Newton "
           f"iterations; build {build:.2f} s, backbone {c.get('wall_s', 0.0):.2f} s")
+    if stick0 is not None and stick0 < 1.0:
+        sys.stderr.write(f"casadi-hbm: warning: the joint already slips at --amin {args.amin:g} m "
+                         f"(stuck {100 * stick0:.1f} % of the period): the backbone does not start "
+                         "from the stuck mode; lower --amin\n")
     if not bb.success:
         reached = (f"it reaches a tip amplitude of {bb.a[-1]:.4e} m" if len(bb.a)
                    else "it has no points")

@@ -111,7 +111,18 @@ def test_text_output(tmp_path):
         assert (f"{r['a']:>18.4e} {r['freq_hz']:>15.5f} {100 * r['zeta']:>14.5f} "
                 f"{100 * r['slip']:>9.1f}") in lines
     assert f"largest damping ratio {100 * j['max_zeta']:.5f} %" in p.stdout
-    assert "incomplete" not in p.stdout and p.stderr == ""
+    assert "incomplete" not in p.stdout and p.stderr == "" and j["starts_stuck"] is True
+
+
+def test_a_backbone_that_starts_slipping_is_flagged(tmp_path):
+    """--amin above the slip onset (mu N0 / kx at the joint, ~0.15 mm of tip at 300 N): the
+    first point already slips, the JSON says so and the text warns on stderr."""
+    args = ["nma", *SMALL, "--n0", "300", "--amin", "1e-3", "--amax", "1e-2"]
+    j = json.loads(run_cli([*args, "--json"], tmp_path).stdout)
+    assert j["starts_stuck"] is False and j["table"][0]["slip"] > 0
+    p = run_cli(args, tmp_path)
+    assert p.returncode == 0
+    assert p.stderr.startswith("casadi-hbm: warning: the joint already slips at --amin 0.001 m")
 
 
 def test_backbones_of_two_loads_are_one_curve(tmp_path):
