@@ -449,8 +449,9 @@ def _cmd_robust_load(args):
 
 NMA_AMIN_M, NMA_AMAX_M = 1e-5, 1e-2
 """Default tip-amplitude range of ``casadi-hbm nma``, m: from well inside the stuck range to
-well into slipping for the Table 1 disk (slip starts where the root joint's relative amplitude
-reaches mu N0 / kx, 1.65 um at 1100 N; the ND1 mode's tip moves ~330x the joint)."""
+well into slipping for the Table 1 disk at the default N0 (the slip starts where the root
+joint's relative amplitude reaches mu N0 / kx; studies/nonlinear_modes.py prints that onset as
+a tip amplitude per load)."""
 NMA_TABLE_ROWS = 10
 """Rows of the text table of ``casadi-hbm nma``: the points nearest to as many log-spaced
 amplitudes over the backbone."""
@@ -557,13 +558,12 @@ def _cmd_nma(args):
     out = {**bb.as_dict(), "command": "nma", "nd": args.nd, "mode": args.mode, "n0": args.n0,
            "amin": args.amin, "amax": args.amax, "model": "cyclic", "nh": args.nh,
            "nt": args.nt, "norm": "tip", **_contact_json(disk),
-           "status": bb.status, "message": bb.message,
            "a_reached": [float(bb.a[0]), float(bb.a[-1])] if len(bb.a) else None,
            "max_zeta": float(bb.zeta[k]) if k is not None else float("nan"),
            "max_zeta_a": float(bb.a[k]) if k is not None else float("nan"),
            "max_zeta_freq_hz": float(bb.freq_hz[k]) if k is not None else float("nan"),
            "table": table, "starts_stuck": None if stick0 is None else stick0 == 1.0,
-           "counters": dict(bb.counters), "build_s": build,
+           "build_s": build,
            "wall_s": time.perf_counter() - t0}
     if args.json:
         print(to_json(out))
