@@ -72,7 +72,7 @@ from ._validate import check_int, check_real
 from .design import IPOPT_SUCCESS, ipopt_options, plain
 from .nma import EPMCResidual, backbone
 from .records import Measure, Record, default_records
-from .solve import lin_solve, newton
+from .solve import newton
 
 OBJECTIVES = ("damping", "peak")
 """The objectives of :func:`modal_optimal_load`."""
