@@ -23,9 +23,9 @@ and ``g = |f| / (m a)``,
 
 two branches (upper +, lower -, the lower only where its Omega^2 > 0) where D >= 0.  The
 synthesised peak is the largest amplitude with a real Omega: the largest root of D along the
-backbone (``Backbone.at``: omega, xi and the shape u by cubic splines in ln a), then solved
-exactly on the EPMC equations with the peak condition, at ``Omega = omega sqrt(1 - 2
-zeta^2)``.
+backbone (``Backbone.at``: omega, xi and the shape u by cubic Hermite interpolation in
+ln a), then solved exactly on the EPMC equations with the peak condition, at ``Omega =
+omega sqrt(1 - 2 zeta^2)``.
 The physical response is the mode shifted in time by the phase, ``x1 -> x1 e^{i h phi}`` on
 harmonic h (harmonic 0 unchanged), ``e^{i phi} = f / (m a (omega^2 - Omega^2 + i xi Omega))``;
 a time shift leaves the largest displacement over a period unchanged, so the response measure
@@ -707,6 +707,9 @@ def modal_optimal_load(residual, p, param="N0", bounds=(600.0, 3000.0), *, objec
             row = {"value": v, "zeta": xi / (2 * w), "freq_hz": w / (2 * np.pi),
                    "status": bb.status}
             return -row["zeta"], row, (y, amplitude)
+        if len(bb.a) < 2:          # no curve to synthesise from: reported, not raised
+            return math.inf, {"value": v, "status": bb.status, "message": bb.message,
+                              "found": False}, None
         pf = _with(p_forced, index, v)
         syn = synthesize(bb, res, pf, measure=rec)
         pk = syn.peak

@@ -20,9 +20,9 @@ properties against the forced-response optimum.
    forced response at their N0 (trace + peak).  Timings: each design run ``--repeats`` times,
    interleaved, the minimum reported (the machine is shared).
 
-Nt: 240 (a multiple of the 30 sectors) for part 1 (``--nt``): at Nt = 256 ``optimal_load``
-ends with Ipopt's Infeasible_Problem_Detected from every start tried (found while writing this
-study, on main before issue 16), at 240 it converges in 10 iterations.  The designs run at
+Nt: 240 (a multiple of the 30 sectors) for part 1 (``--nt``; written when ``optimal_load``
+at Nt = 256 still ended Infeasible_Problem_Detected, since fixed by starting its NLP from the
+refined peak; 240 kept so the study's numbers stay comparable).  The designs run at
 ``--design-nt`` = 960 by default: at Nt = 240 the modal damping ratio at a fixed amplitude,
 flat at its top (0.1 % over 80 N), carries ripples of ~1e-4 from the AFT's time sampling
 with two local maxima ~30 N apart (1105 and 1134 N at Nh = 7); at Nt = 960 it is unimodal
@@ -36,6 +36,7 @@ from __future__ import annotations
 import argparse
 import csv
 import json
+import sys
 import time
 from pathlib import Path
 
@@ -100,9 +101,11 @@ def designs(disk, nh, nt, e0, repeats):
                                 near_hz=NEAR_HZ, verify_residual=exact)
         walls["modal_peak"].append(time.perf_counter() - t0)
         t0 = time.perf_counter()
+        # the damping design at the peak design's amplitude (its own start at AMAX / 10 if
+        # the peak design found none)
         md = modal_optimal_load(smooth, sysm.p(E0=0.0), "N0", BOUNDS, objective="damping",
-                                amplitude=mp.a, amin=AMIN, norm="tip", near_hz=NEAR_HZ,
-                                verify_residual=exact)
+                                amplitude=mp.a if np.isfinite(mp.a) else AMAX / 10,
+                                amin=AMIN, norm="tip", near_hz=NEAR_HZ, verify_residual=exact)
         walls["modal_damping"].append(time.perf_counter() - t0)
         t0 = time.perf_counter()
         ol = ch.optimal_load(BOUNDS[0], BOUNDS[1], nh=nh, nt=nt, eps=EPS, e0=e0, disk=disk)
@@ -154,7 +157,16 @@ def run(out_dir, n0s, nh, nt, e0, repeats=2, design=True, design_nt=None):
 
 
 def floats(text):
-    return [float(v) for v in text.split(",") if v.strip()]
+    vals = [float(v) for v in text.split(",") if v.strip()]
+    if not vals:
+        raise ValueError(f"--n0 = {text!r}: allowed one or more loads, e.g. 600,1100,3000")
+    return vals
+
+
+def positive(name, v):
+    if v is not None and v < 1:
+        raise ValueError(f"{name} = {v} is out of range; allowed [1, inf)")
+    return v
 
 
 def main(argv=None) -> int:
@@ -171,26 +183,38 @@ def main(argv=None) -> int:
                     help="time samples of the designs (default 960; --nt with --quick)")
     ap.add_argument("--no-design", action="store_true", help="part 1 only")
     args = ap.parse_args(argv)
-    nh = args.nh or (3 if args.quick else 7)
-    repeats = args.repeats or (1 if args.quick else 2)
     try:
-        s = run(args.out, floats(args.n0), nh, args.nt, args.e0, repeats,
-                design=not args.no_design,
-                design_nt=args.design_nt or (args.nt if args.quick else 960))
+        n0s = floats(args.n0)
+        for name in ("nh", "repeats", "design_nt"):
+            positive("--" + name.replace("_", "-"), getattr(args, name))
     except ValueError as e:
-        print(f"nma_synthesis: {e}")
+        print(f"nma_synthesis: {e}", file=sys.stderr)
+        return 2
+    nh = (3 if args.quick else 7) if args.nh is None else args.nh
+    repeats = (1 if args.quick else 2) if args.repeats is None else args.repeats
+    design_nt = (args.nt if args.quick else 960) if args.design_nt is None else args.design_nt
+    try:
+        s = run(args.out, n0s, nh, args.nt, args.e0, repeats, design=not args.no_design,
+                design_nt=design_nt)
+    except ValueError as e:          # the library's checks of --nh, --nt, --e0, ...
+        print(f"nma_synthesis: {e}", file=sys.stderr)
         return 2
     print(f"Table 1 disk, cyclic ND1, Nh = {nh}, Nt = {args.nt}, E0 = {args.e0:g} N, norm tip; "
           "measure tip_amp_m (max over the period)")
     print(f"{'N0 (N)':>7} {'syn (mm)':>10} {'syn f (Hz)':>11} {'HBM (mm)':>10} "
           f"{'HBM f (Hz)':>11} {'d amp':>9} {'d f (Hz)':>9} {'zeta':>8} "
           f"{'bb s':>5} {'HBM s':>5}")
+    ok = True
     for r in s["rows"]:
         print(f"{r['n0_n']:>7.0f} {1e3 * r['syn_peak_amp_m']:>10.6f} "
               f"{r['syn_peak_freq_hz']:>11.4f} {1e3 * r['hbm_peak_amp_m']:>10.6f} "
               f"{r['hbm_peak_freq_hz']:>11.4f} {100 * r['d_amp_rel']:>8.4f}% "
               f"{r['d_freq_hz']:>9.4f} {r['syn_zeta']:>8.5f} {r['backbone_s']:>5.2f} "
               f"{r['hbm_s']:>5.2f}")
+        if not r.get("syn_found", True) or r.get("hbm_status") != "completed":
+            ok = False
+            print(f"  N0 = {r['n0_n']:g} N incomplete: synthesis "
+                  f"{r.get('syn_message', '')!s}; HBM {r.get('hbm_status')}")
     d = s["designs"]
     if d:
         print(f"designs at Nt = {s['settings']['design_nt']}")
@@ -202,6 +226,7 @@ def main(argv=None) -> int:
                   f"{r['exact_forced_peak_freq_hz']:>9.4f} {r['wall_s']:>7.2f} "
                   f"{r['ipopt_iterations']:>8d}" + ("" if r["success"] else "  FAILED: "
                                                      + r["message"]))
+            ok = ok and bool(r["success"])
         mp, md = d["modal_peak"], d["modal_damping"]
         exact_syn = 1e3 * mp["verified"].get("exact_peak_value", np.nan)
         print(f"modal peak design: synthesised peak {exact_syn:.6f} mm "
@@ -209,7 +234,7 @@ def main(argv=None) -> int:
               f"{mp['syn_peak_freq_hz']:.4f} Hz, zeta {mp['zeta']:.5f}; max damping at a = "
               f"{1e3 * md['a_m']:.4f} mm: zeta {md['zeta']:.5f}")
     print(f"wrote {args.out} in {s['wall_s']:.1f} s")
-    return 0
+    return 0 if ok else 1
 
 
 if __name__ == "__main__":

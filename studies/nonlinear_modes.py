@@ -23,6 +23,7 @@ from __future__ import annotations
 import argparse
 import csv
 import json
+import sys
 import time
 from pathlib import Path
 
@@ -73,6 +74,10 @@ def run(out_dir, n0s, nd, nh, amin, amax, quick=False):
     out.mkdir(parents=True, exist_ok=True)
     disk = ch.BladedDisk(engine_order=nd, e0=0.0)
     bbs, res, build = backbones(disk, nh, n0s, amin, amax)
+    short = [f"N0 = {n0:g} N: {len(bb)} point(s), {bb.status}: {bb.message}"
+             for n0, bb in bbs.items() if len(bb) < 2]
+    if short:                       # nothing to summarise, plot or estimate on
+        raise RuntimeError("a backbone has fewer than 2 points: " + "; ".join(short))
     lin = disk.modes()
     summary = {"nd": nd, "nh": nh, "nt": res.layout.nt, "amin_m": amin, "amax_m": amax,
                "build_s": build, "linear_stuck_hz": lin["bonded_hz"][nd],
@@ -182,14 +187,25 @@ def main(argv=None) -> int:
     ap.add_argument("--amin", type=float, default=1e-5, help="smallest tip amplitude, m")
     ap.add_argument("--amax", type=float, default=3e-2, help="largest tip amplitude, m")
     args = ap.parse_args(argv)
-    n0s = floats(args.n0) if args.n0 else ([600.0, 3000.0] if args.quick
-                                           else [300.0, 600.0, 1100.0, 3000.0])
-    nh = args.nh or (3 if args.quick else 7)
+    try:
+        n0s = floats(args.n0) if args.n0 is not None else (
+            [600.0, 3000.0] if args.quick else [300.0, 600.0, 1100.0, 3000.0])
+        if not n0s:
+            raise ValueError(f"--n0 = {args.n0!r}: allowed one or more loads, e.g. 600,3000")
+        if args.nh is not None and args.nh < 1:
+            raise ValueError(f"--nh = {args.nh} is out of range; allowed [1, inf)")
+    except ValueError as e:
+        print(f"nonlinear_modes: {e}", file=sys.stderr)
+        return 2
+    nh = (3 if args.quick else 7) if args.nh is None else args.nh
     try:
         s = run(args.out, n0s, args.nd, nh, args.amin, args.amax, args.quick)
-    except ValueError as e:
-        print(f"nonlinear_modes: {e}")
+    except ValueError as e:          # the library's checks of --nd, --amin, --amax, ...
+        print(f"nonlinear_modes: {e}", file=sys.stderr)
         return 2
+    except RuntimeError as e:
+        print(f"nonlinear_modes: {e}", file=sys.stderr)
+        return 1
     print(report(s))
     print(f"time: wrote {args.out} in {s['wall_s']:.1f} s")
     return 0 if all(r["status"] == "complete" for r in s["loads"]) else 1

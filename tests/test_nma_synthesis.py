@@ -18,12 +18,15 @@ QUIET = ch.ContinuationOptions(progress=False)
 # -- a linear system forced on one mode: the synthesis is exact -----------------------------------
 def linear_two_dof():
     """2-DOF chain, Rayleigh damping (its modes stay uncoupled), excitation F = M phi_1 (mode 1
-    only): the forced response is exactly mode 1's single-DOF response."""
+    only) with a cosine and a sine part (0.6 cos + 0.8 sin: modal force of magnitude E, the
+    sign convention of the sine part checked by the phase of every point): the forced
+    response is exactly mode 1's single-DOF response."""
     K = np.array([[2e4, -1e4], [-1e4, 1e4]])
     M = np.diag([1.0, 0.5])
     lam, V = sla.eigh(K, M)
     return ch.MechanicalSystem(M=M, C=2.0 * M + 1e-5 * K, K=K,
-                               forcing=[ch.Forcing(harmonic=1, cos_amp=M @ V[:, 0], scale="E")],
+                               forcing=[ch.Forcing(harmonic=1, cos_amp=0.6 * M @ V[:, 0],
+                                                   sin_amp=0.8 * M @ V[:, 0], scale="E")],
                                params={"E": 1.0}), lam, V
 
 
