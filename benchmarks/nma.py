@@ -12,9 +12,11 @@ as ``compile="auto"`` would (``--no-compile``: the CasADi VM), then interleaved,
 - the forced response ``trace_frf`` over 545-556 Hz with its refined peak (``Branch.peak``) at
   N0, E0 = 5 N: the baseline, measured in the same run;
 - the backbone ``backbone`` from 1e-7 to 1e-2 (modal amplitude, m kg^0.5: stuck to slipping)
-  at the same N0, E0 = 0;
+  at the same N0, E0 = 0, with its default records (those of a trace and the joint's
+  stick/slip/open fractions, whose exact-law march per point is a large share at small Nh),
+  and with the trace's records only (``same recs``: the like-for-like cost);
 
-and the ratio backbone / forced response, with points and Newton iterations of each.
+and the ratios backbone / forced response, with points and Newton iterations of each.
 ``--full`` adds the mistuned full disk (2 % stiffness mistuning, seed 1; the backbone of the
 mode nearest 551 Hz, the full equations and the condensed ones) at Nh 7.
 """
@@ -27,6 +29,7 @@ import numpy as np
 
 import casadi_hbm as ch
 from casadi_hbm.harmonics import auto_nt
+from casadi_hbm.records import default_records
 
 
 def _min_time(fn, repeats):
@@ -52,23 +55,28 @@ def main(argv=None):
     p_f, p_0 = sysm.p(), sysm.p(E0=0.0)
     print(f"Table 1 disk, ND1, N0 = {args.n0:g} N; min of {args.repeats} repeats, interleaved")
     print(f"{'Nh':>3} {'Nt':>5} {'frf+peak s':>10} {'pts':>4} {'its':>5} "
-          f"{'backbone s':>10} {'pts':>4} {'its':>5} {'ratio':>6}")
+          f"{'backbone s':>10} {'pts':>4} {'its':>5} {'ratio':>6} {'same recs':>9} "
+          f"{'ratio':>6}")
     for nh in nhs:
         res = ch.HBMResidual(sysm, nh=nh, nt=auto_nt(nh, 30))
         if not args.no_compile:
             res.compile()
         ch.trace_frf(res, p_f, 545.0, 556.0)                     # warm-up
-        tf = tb = float("inf")
+        tf = tb = tr = float("inf")
         br = bb = None
+        recs = default_records(res)
         for _ in range(args.repeats):
             t, (br, _) = _min_time(lambda: (lambda b: (b, b.peak()))(
                 ch.trace_frf(res, p_f, 545.0, 556.0)), 1)
             tf = min(tf, t)
             t, bb = _min_time(lambda: ch.backbone(res, p_0, 1e-7, 1e-2), 1)
             tb = min(tb, t)
+            t, _ = _min_time(lambda: ch.backbone(res, p_0, 1e-7, 1e-2, records=recs), 1)
+            tr = min(tr, t)
         print(f"{nh:>3} {res.layout.nt:>5} {tf:>10.3f} {br.n_points:>4} "
               f"{br.counters.get('newton_iterations', 0):>5} {tb:>10.3f} {len(bb):>4} "
-              f"{bb.counters['newton_iterations']:>5} {tb / tf:>6.2f}")
+              f"{bb.counters['newton_iterations']:>5} {tb / tf:>6.2f} {tr:>9.3f} "
+              f"{tr / tf:>6.2f}")
     if args.full:
         mis = ch.BladedDisk.mistuned(0.02, seed=1, n0=args.n0)
         fs = mis.system("full")
