@@ -419,3 +419,19 @@ def test_sparse_jacobian_of_the_full_disk_against_finite_differences():
         e[j] = 1e-6 * max(abs(y[j]), floor if j < ep.nx else 1.0)
         fd = (ep.evaluate(y + e, a, p)[0] - ep.evaluate(y - e, a, p)[0]) / (2 * e[j])
         assert np.abs(J[:, j] - fd).max() <= 1e-6 * np.abs(J).max(), j
+
+
+@pytest.mark.skipif(ch.codegen.find_compiler() is None, reason="no C compiler")
+def test_backbone_on_the_generated_c_equals_the_vm(tmp_path):
+    """The EPMC evaluates the residual's own contact engine: with the march compiled to C it
+    traces the same backbone as on CasADi's virtual machine (the same steps and numbers)."""
+    sysm = ch.BladedDisk().system("cyclic")
+    vm = ch.HBMResidual(sysm, nh=5, nt=120)
+    cc = ch.HBMResidual(sysm, nh=5, nt=120).compile(directory=str(tmp_path))
+    assert cc.compiled
+    p = sysm.p(E0=0.0)
+    a, b = backbone(vm, p, 1e-6, 1e-2), backbone(cc, p, 1e-6, 1e-2)
+    assert b.meta["compiled"] and not a.meta["compiled"]
+    assert len(a) == len(b) and np.allclose(a.a, b.a, rtol=1e-12, atol=0)
+    assert np.abs(a.omega / b.omega - 1).max() < 1e-12
+    assert np.abs(a.zeta / b.zeta - 1).max() < 1e-9
