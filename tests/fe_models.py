@@ -1,0 +1,103 @@
+"""Small FE models for the FE tests, built independently of casadi_hbm.fe's own assembly: a 3D
+truss ring of identical sectors (bars k e e^T between nodes, lumped masses, isotropic ground
+springs at the hub), as one sector or as the whole ring numbered on its own."""
+import math
+
+import numpy as np
+import scipy.sparse as sp
+
+from casadi_hbm.fe import FEModel
+
+# sector-local nodes: (radius, angle as a fraction of the sector angle, z); fraction 0 is the
+# left face (shared with the previous sector's right face, fraction 1)
+FACE = [(1.0, 0.0, 0.0), (1.3, 0.0, 0.05)]
+INNER = [(1.15, 0.5, 0.02), (1.6, 0.45, 0.0), (2.0, 0.55, -0.03)]   # interior + "blade" nodes
+BARS = [(("f", 0), ("f", 1)), (("f", 0), ("i", 0)), (("f", 1), ("i", 0)), (("i", 0), ("n", 0)),
+        (("i", 0), ("n", 1)), (("i", 0), ("i", 1)), (("f", 1), ("i", 1)), (("i", 1), ("n", 1)),
+        (("i", 1), ("i", 2)), (("f", 1), ("i", 2)), (("n", 1), ("i", 2)), (("f", 0), ("n", 0))]
+"""Bars of one sector: "f" its left-face nodes, "i" its interior nodes, "n" the next sector's
+left-face nodes (= its right face)."""
+EA = [3e6, 2e6, 2.5e6, 2e6, 2.2e6, 1.5e6, 1.8e6, 1.2e6, 1e6, 0.8e6, 0.9e6, 1.7e6]
+MASS_FACE, MASS_INNER = [0.05, 0.04], [0.03, 0.02, 0.01]
+K_GROUND = 4e5                                   # on the hub face node 0, all directions
+K_SOFT = 2e3                                     # on every node (a truss has mechanisms)
+
+
+def _pos(r, frac, z, alpha, j):
+    th = (j + frac) * alpha
+    return np.array([r * math.cos(th), r * math.sin(th), z])
+
+
+def _bar(xa, xb, ea):
+    e = xb - xa
+    L = np.linalg.norm(e)
+    e = e / L
+    return ea / L * np.outer(e, e)
+
+
+def ring(nb: int, sectors=None):
+    """The whole ring: (K, M, coords, node ids) with nodes numbered sector by sector (face
+    nodes, then interior ones), 3 DOFs each."""
+    alpha = 2 * math.pi / nb
+    per = len(FACE) + len(INNER)
+    nn = nb * per
+    K = np.zeros((3 * nn, 3 * nn))
+    M = np.zeros(3 * nn)
+    X = np.zeros((nn, 3))
+
+    def node(kind, i, j):
+        j %= nb
+        return j * per + (i if kind == "f" else len(FACE) + i)
+
+    for j in range(nb):
+        for i, (r, f, z) in enumerate(FACE):
+            X[node("f", i, j)] = _pos(r, f, z, alpha, j)
+            M[3 * node("f", i, j):3 * node("f", i, j) + 3] = MASS_FACE[i]
+        for i, (r, f, z) in enumerate(INNER):
+            X[node("i", i, j)] = _pos(r, f, z, alpha, j)
+            M[3 * node("i", i, j):3 * node("i", i, j) + 3] = MASS_INNER[i]
+    for j in range(nb):
+        for (a, b), ea in zip(BARS, EA):
+            na = node(a[0] if a[0] != "n" else "f", a[1], j + (a[0] == "n"))
+            nb_ = node(b[0] if b[0] != "n" else "f", b[1], j + (b[0] == "n"))
+            k = _bar(X[na], X[nb_], ea)
+            for p, q, s in ((na, na, 1), (nb_, nb_, 1), (na, nb_, -1), (nb_, na, -1)):
+                K[3 * p:3 * p + 3, 3 * q:3 * q + 3] += s * k
+        g = node("f", 0, j)
+        K[3 * g:3 * g + 3, 3 * g:3 * g + 3] += K_GROUND * np.eye(3)
+    K += K_SOFT * np.eye(3 * nn)
+    return K, np.diag(M), X, np.arange(nn)
+
+
+def sector(nb: int) -> FEModel:
+    """Sector 0 as an FEModel: its face nodes (left), interior nodes, and the next sector's face
+    nodes (right), with the bars of sector 0 only; node sets "left", "right", "blade" (the
+    outermost interior node), meta n_sectors and axis."""
+    alpha = 2 * math.pi / nb
+    pts = ([_pos(r, f, z, alpha, 0) for r, f, z in FACE] + [_pos(r, f, z, alpha, 0) for r, f, z in INNER]
+           + [_pos(r, f, z, alpha, 1) for r, f, z in FACE])
+    nf, ni = len(FACE), len(INNER)
+    idx = {("f", i): i for i in range(nf)} | {("i", i): nf + i for i in range(ni)} \
+        | {("n", i): nf + ni + i for i in range(nf)}
+    nn = len(pts)
+    X = np.array(pts)
+    K = np.zeros((3 * nn, 3 * nn))
+    m = np.zeros(3 * nn)
+    for (a, b), ea in zip(BARS, EA):
+        na, nb_ = idx[a], idx[b]
+        k = _bar(X[na], X[nb_], ea)
+        for p, q, s in ((na, na, 1), (nb_, nb_, 1), (na, nb_, -1), (nb_, na, -1)):
+            K[3 * p:3 * p + 3, 3 * q:3 * q + 3] += s * k
+    K[0:3, 0:3] += K_GROUND * np.eye(3)            # the hub face node (its right copy: none)
+    K[:3 * (nf + ni), :3 * (nf + ni)] += K_SOFT * np.eye(3 * (nf + ni))
+    for i in range(nf):
+        m[3 * i:3 * i + 3] = MASS_FACE[i]          # a face node's mass once (left side)
+    for i in range(ni):
+        m[3 * (nf + i):3 * (nf + i) + 3] = MASS_INNER[i]
+    ids = np.arange(nn) + 1
+    dofs = np.array([(n, d) for n in ids for d in (1, 2, 3)])
+    return FEModel(K=sp.csr_matrix(K), M=sp.diags(m).tocsr(), dofs=dofs,
+                   node_sets={"left": ids[:nf], "right": ids[nf + ni:],
+                              "blade": [ids[nf + ni - 1]]},
+                   nodes=ids, coords=X, name="truss_ring_sector",
+                   meta={"n_sectors": nb, "axis": (0.0, 0.0, 1.0)})
