@@ -51,7 +51,7 @@ class _ModalReceptance:
             raise np.linalg.LinAlgError("K is not positive definite")
         n = w2.size
         Om = np.sqrt(w2)
-        Ct = Phi.T @ C @ Phi
+        Ct = Phi.conj().T @ C @ Phi                     # Hermitian K, C, M allowed
         As = np.block([[np.zeros((n, n)), np.diag(Om)], [-np.diag(Om), -Ct]])
         lam, V = sla.eig(As)
         if np.linalg.cond(V) > 1e8:
@@ -59,7 +59,7 @@ class _ModalReceptance:
         Vi = np.linalg.inv(V)
         self.lam = lam
         self.U = (Phi / Om) @ V[:n]                      # x = Phi Omega^-1 y1
-        self.W = Vi[:, n:] @ Phi.T                       # input [0; Phi^T f]
+        self.W = Vi[:, n:] @ Phi.conj().T                # input [0; Phi^H f]
 
     def bind(self, B):
         self.BU, self.WB = B @ self.U, self.W @ B.T
@@ -142,7 +142,7 @@ class CondensedResidual:
         # one receptance per distinct (K_h, C_h): the full model shares one across harmonics
         self._rec, cache = [], {}
         for h in lay.harmonics:
-            key = tuple(float(t[2](h)) for t in sysm.harmonic_terms)
+            key = sysm.harmonic_key(h)
             if key not in cache:
                 cache[key] = self._receptance(*sysm.dynamic_matrices(h), method)
             self._rec.append(cache[key])

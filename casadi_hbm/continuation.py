@@ -1050,17 +1050,17 @@ def linear_modes(system, p, h=1, bonded=True, near_hz=None, k=6):
     import scipy.linalg as sla
     n = system.ndof
     h = check_int("h", h, lo=0)
-    K = system.K + sum(t[2](h) * t[0] for t in system.harmonic_terms)
+    K, _, Mh = system.harmonic_operator(h)
     if bonded and system.contacts:
         kx = coordinate_stiffnesses(system, p)
         B = system.contact_matrix()
         K = K + B.T @ sp.diags(kx) @ B
     if n <= MODES_DENSE_LIMIT:
-        lam, V = sla.eigh(sp.csr_matrix(K).toarray(), system.M.toarray(), check_finite=False)
+        lam, V = sla.eigh(sp.csr_matrix(K).toarray(), Mh.toarray(), check_finite=False)
     else:
         if near_hz is None:
             raise ValueError("near_hz is required for a system this large")
-        lam, V = spla.eigsh(sp.csc_matrix(K), k=min(k, n - 2), M=sp.csc_matrix(system.M),
+        lam, V = spla.eigsh(sp.csc_matrix(K), k=min(k, n - 2), M=sp.csc_matrix(Mh),
                             sigma=(2 * np.pi * near_hz) ** 2, which="LM")
     order = np.argsort(lam.real)
     lam, V = lam.real[order], V[:, order]
@@ -1083,8 +1083,8 @@ def _modes(system, p, h, bonded, near_hz=None, k=6):
     # V is M-orthonormal: modal forces, relative to their root sum of squares over all
     # modes, sqrt(F M^-1 F^T)
     q = np.linalg.norm(F @ V, axis=0)
-    Minv_F = spla.spsolve(sp.csc_matrix(system.M), F.T).reshape(n, 2)
-    ref = float(np.sqrt(max(np.sum(F.T * Minv_F), 0.0)))
+    Minv_F = spla.spsolve(sp.csc_matrix(system.harmonic_operator(h)[2]), F.T).reshape(n, 2)
+    ref = float(np.sqrt(max(np.sum(F.T * Minv_F).real, 0.0)))
     return f_hz, q / ref if ref > 0 else q * 0.0
 
 

@@ -341,14 +341,19 @@ def basis(nh, theta) -> np.ndarray:
     return out
 
 
-def linear_operator(layout: HarmonicLayout, K, C, M, harmonic_terms=()):
+def linear_operator(layout: HarmonicLayout, K, C, M, harmonic_terms=(), harmonic_operator=None):
     """Sparse matrices (A0, A1, A2) with A(omega) = A0 + omega*A1 + omega^2*A2 (Eqs. 7-8).
 
     For harmonic h the (c, s) block of DOF pair (i, j) is
     ``[[K - (h w)^2 M, h w C], [-h w C, K - (h w)^2 M]]``.  ``harmonic_terms`` are extra
     ``(dK, dC, g)`` whose contribution to harmonic h is ``g(h)*(dK + d/dt dC)`` (the cyclic
-    coupling of a one-sector model).
+    coupling of a one-sector model).  ``harmonic_operator``, instead of K, C, M: a callable
+    ``h -> (K_h, C_h, M_h)`` (sparse, complex allowed): harmonic h's block is then the real
+    (c, s) form ``[[P, Q], [-Q, P]]`` of ``P + iQ = K_h + i h w C_h - (h w)^2 M_h`` (the
+    convention ``x = Re[(X_c - i X_s) e^{i h w t}]``).
     """
+    if harmonic_operator is not None:
+        return _per_harmonic_operator(layout, harmonic_operator)
     n = layout.ncoef
     I = sp.identity(n, format="csr")
     D = sp.csr_matrix(layout.deriv)
@@ -361,3 +366,32 @@ def linear_operator(layout: HarmonicLayout, K, C, M, harmonic_terms=()):
         A0 = A0 + sp.kron(sp.csr_matrix(dK), G)
         A1 = A1 + sp.kron(sp.csr_matrix(dC), G @ D)
     return tuple(sp.csc_matrix(a) for a in (A0, A1, A2))
+
+
+def _per_harmonic_operator(layout, op):
+    n = layout.ncoef
+    parts = ([], [], [])
+
+    def E(a, b, v=1.0):
+        return sp.csr_matrix(([v], ([a], [b])), shape=(n, n))
+
+    for h, c, s_ in zip(layout.harmonics, layout.cos_index, layout.sin_index):
+        K, C, M = (sp.csr_matrix(a) for a in op(h))
+        if h == 0:
+            parts[0].append(sp.kron(K.real, E(c, c)))
+            continue
+        same, skew = E(c, c) + E(s_, s_), E(c, s_) - E(s_, c)
+        # P + iQ with P = Kr - h^2 w^2 Mr - h w Ci, Q = Ki - h^2 w^2 Mi + h w Cr
+        parts[0].extend([sp.kron(K.real, same), sp.kron(K.imag, skew)])
+        parts[1].extend([sp.kron(-h * C.imag, same), sp.kron(h * C.real, skew)])
+        parts[2].extend([sp.kron(-h * h * M.real, same), sp.kron(-h * h * M.imag, skew)])
+    ndof = sp.csr_matrix(op(layout.harmonics[0])[0]).shape[0]
+    out = []
+    for ps in parts:
+        A = sp.csc_matrix((ndof * n, ndof * n))
+        for a in ps:
+            A = A + a
+        A = sp.csc_matrix(A)
+        A.eliminate_zeros()
+        out.append(A)
+    return tuple(out)

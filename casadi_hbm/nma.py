@@ -94,6 +94,10 @@ class EPMCResidual:
                              "mode needs its fundamental harmonic")
         self.residual = residual
         self.system = sysm = residual.system
+        if sysm.harmonic_matrices is not None:
+            raise ValueError("nonlinear modes (EPMC) are not available for a system with "
+                             "harmonic_matrices (an FE sector reduced per nodal diameter) yet; "
+                             "assemble the full disk (casadi_hbm.fe.cyclic) for them")
         self.layout = lay
         self.nx = residual.nx
         self.ny = self.nx + 2

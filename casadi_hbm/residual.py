@@ -74,8 +74,9 @@ class HBMResidual:
         self.eps = eps
         n, nc, npar = system.ndof, len(system.contacts), len(system.params)
         self.nx = n * lay.ncoef
-        self.A0, self.A1, self.A2 = linear_operator(lay, system.K, system.C, system.M,
-                                                    system.harmonic_terms)
+        self.A0, self.A1, self.A2 = linear_operator(
+            lay, system.K, system.C, system.M, system.harmonic_terms,
+            system.harmonic_operator if system.harmonic_matrices is not None else None)
         self.Bh = sp.csc_matrix(sp.kron(system.contact_matrix(), sp.identity(lay.ncoef)))
         self._groups = _law_groups(system, eps, lay.ncoef)
         self.fe_matrix = self._forcing_matrix()            # Fe = fe_matrix @ [1, p]

@@ -112,6 +112,10 @@ def hill_matrices(residual, omega):
 def hill_pencil(residual, omega):
     """(Delta2, Delta1) of the quadratic eigenvalue problem as sparse CSC matrices."""
     lay, sysm = residual.layout, residual.system
+    if sysm.harmonic_matrices is not None:
+        raise ValueError("Hill stability is not available for a system with harmonic_matrices "
+                         "(an FE sector reduced per nodal diameter) yet: its M differs per "
+                         "harmonic; assemble the full disk (casadi_hbm.fe.cyclic) instead")
     I = sp.identity(lay.ncoef, format="csr")
     D = sp.csr_matrix(lay.deriv)
     Delta2 = sp.kron(sysm.M, I)

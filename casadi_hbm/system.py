@@ -166,6 +166,14 @@ class MechanicalSystem:
     ``harmonic_terms`` are optional ``(dK, dC, g)`` triples adding ``g(h)*dK`` and ``g(h)*dC``
     to harmonic h only (used by the cyclic-symmetry reduction, where each harmonic sees its
     own nodal diameter).  ``dof_groups`` names sets of DOFs for records (e.g. "tip").
+
+    ``harmonic_matrices``, instead of ``harmonic_terms``: a callable ``h -> (K_h, C_h, M_h)``
+    giving the whole linear structure seen by harmonic h, complex Hermitian allowed (an FE
+    sector reduced per nodal diameter, casadi_hbm.fe.sector: ``x = Re[(X_c - i X_s) e^{i h w
+    t}]``, so harmonic h balances ``(K_h + i h w C_h - (h w)^2 M_h) (X_c - i X_s)``).  ``K``,
+    ``C``, ``M`` are then harmonic 0's (real).  It should return the same tuple object for
+    harmonics that share their matrices (a cache of the caller's): the condensation factors
+    once per distinct tuple.
     """
 
     M: object
@@ -178,6 +186,7 @@ class MechanicalSystem:
     dof_groups: Mapping[str, Sequence[int]] = field(default_factory=dict)
     name: str = "system"
     cubic_springs: Sequence[CubicSpring] = ()
+    harmonic_matrices: object = None
 
     def __post_init__(self):
         self.M = _matrix("M", self.M)
@@ -221,6 +230,13 @@ class MechanicalSystem:
             terms.append((_matrix(f"harmonic_terms[{i}].dK", dK, n),
                           _matrix(f"harmonic_terms[{i}].dC", dC, n), g))
         self.harmonic_terms = tuple(terms)
+        if self.harmonic_matrices is not None:
+            if not callable(self.harmonic_matrices):
+                raise ValueError("harmonic_matrices must be a callable h -> (K_h, C_h, M_h)")
+            if terms:
+                raise ValueError("give harmonic_terms or harmonic_matrices, not both (put the "
+                                 "terms into the matrices)")
+            self._hm_cache = {}
         self.dof_groups = {k: np.asarray(v, dtype=int) for k, v in dict(self.dof_groups).items()}
         for k, v in self.dof_groups.items():
             if v.size and (v.min() < 0 or v.max() >= n):
@@ -346,15 +362,66 @@ class MechanicalSystem:
         k = np.broadcast_to(np.asarray(k, dtype=float), (B.shape[0],))
         return sp.csr_matrix(B.T @ sp.diags(k) @ B)
 
+    @property
+    def per_harmonic(self) -> bool:
+        """Whether the structure's matrices depend on the harmonic (``harmonic_terms`` or
+        ``harmonic_matrices``)."""
+        return bool(self.harmonic_terms) or self.harmonic_matrices is not None
+
+    def harmonic_operator(self, h: int):
+        """``(K_h, C_h, M_h)`` of harmonic h as scipy.sparse matrices (complex Hermitian for a
+        ``harmonic_matrices`` system at a complex nodal diameter), checked once per h."""
+        h = check_int("h", h, lo=0)
+        if self.harmonic_matrices is None:
+            K = self.K + sum(t[2](h) * t[0] for t in self.harmonic_terms)
+            C = self.C + sum(t[2](h) * t[1] for t in self.harmonic_terms)
+            return sp.csr_matrix(K), sp.csr_matrix(C), self.M
+        if h in self._hm_cache:
+            return self._hm_cache[h][1]
+        raw = self.harmonic_matrices(h)
+        try:
+            K, C, M = raw
+        except (TypeError, ValueError):
+            raise ValueError(f"harmonic_matrices({h}) must return (K_h, C_h, M_h)") from None
+        n = self.ndof
+        out = []
+        for name, A in (("K", K), ("C", C), ("M", M)):
+            if A is None:
+                A = sp.csr_matrix((n, n))
+            A = sp.csr_matrix(A)
+            if A.shape != (n, n):
+                raise ValueError(f"harmonic_matrices({h}) gives {name}_h of shape {A.shape}; "
+                                 f"allowed ({n}, {n}) like M")
+            if A.nnz and not np.all(np.isfinite(A.data)):
+                raise ValueError(f"harmonic_matrices({h}) gives a {name}_h that is not finite")
+            scale = abs(A).max() if A.nnz else 0.0
+            asym = abs(A - A.conj().T).max() if A.nnz else 0.0
+            if asym > 1e-10 * max(scale, 1e-300):
+                raise ValueError(f"harmonic_matrices({h}) gives a {name}_h that is not "
+                                 f"Hermitian (max |A - A^H| = {asym:.3g})")
+            if h == 0 and np.iscomplexobj(A.data) and A.nnz and abs(A.data.imag).max() > 0:
+                raise ValueError(f"harmonic_matrices(0) gives a complex {name}_0: the static "
+                                 "harmonic must be real (nodal diameter 0)")
+            out.append(A.real.tocsr() if h == 0 else A)
+        self._hm_cache[h] = (raw, tuple(out))
+        return tuple(out)
+
+    def harmonic_key(self, h: int):
+        """A key equal for harmonics that see the same matrices (the condensation factors once
+        per key)."""
+        if self.harmonic_matrices is not None:
+            self.harmonic_operator(h)
+            return ("matrices", id(self._hm_cache[h][0]))
+        return tuple(float(t[2](h)) for t in self.harmonic_terms)
+
     def dynamic_matrices(self, h: int, kx_bonded=None):
-        """Dense (K_h, C_h, M) seen by harmonic h; with ``kx_bonded`` every contact is
+        """Dense (K_h, C_h, M_h) seen by harmonic h; with ``kx_bonded`` every contact is
         replaced by linear springs of that stiffness (one for all coordinates or one per
         coordinate; None: contacts removed)."""
-        K = self.K.toarray() + sum(t[2](h) * t[0].toarray() for t in self.harmonic_terms)
-        C = self.C.toarray() + sum(t[2](h) * t[1].toarray() for t in self.harmonic_terms)
+        K, C, M = (a.toarray() for a in self.harmonic_operator(h))
         if kx_bonded is not None:
             K = K + self.bonded_matrix(kx_bonded).toarray()
-        return K, C, self.M.toarray()
+        return K, C, M
 
 
 def _matrix(name, A, n=None) -> sp.csr_matrix:

@@ -655,8 +655,9 @@ def _checked(system, p, omega, options):
     options, newton)``, ``newton`` True where the run takes the Newton path."""
     if not isinstance(system, MechanicalSystem):
         raise ValueError("system must be a casadi_hbm.MechanicalSystem")
-    if system.harmonic_terms:
-        raise ValueError("the system has harmonic_terms (e.g. a cyclic one-sector reduction); "
+    if system.per_harmonic:
+        raise ValueError("the system has harmonic_terms or harmonic_matrices (a cyclic "
+                         "one-sector reduction: lumped or FE); "
                          "time integration needs a physical model such as "
                          "BladedDisk().system('full')")
     opt = options or TimeOptions()

@@ -88,17 +88,17 @@ def highest_bonded_hz(system, p, nh_max=NH_REFERENCE_CAP) -> float:
     import scipy.sparse.linalg as spla
     # each contact coordinate bonded by its stick stiffness (0 where a law has none)
     kx = coordinate_stiffnesses(system, p)
-    hs = range(nh_max + 1) if system.harmonic_terms else (0,)
+    hs = range(nh_max + 1) if system.per_harmonic else (0,)
     lam = 0.0
     for h in hs:
         if system.ndof <= DENSE_EIG:
             K, _, M = system.dynamic_matrices(h, kx_bonded=kx)
             lam = max(lam, float(sla.eigh(K, M, eigvals_only=True)[-1]))
         else:
-            K = system.K + sum(t[2](h) * t[0] for t in system.harmonic_terms)
+            K, _, Mh = system.harmonic_operator(h)
             K = sp.csc_matrix(K + system.bonded_matrix(kx))
-            lam = max(lam, float(spla.eigsh(K, k=1, M=sp.csc_matrix(system.M), which="LA",
-                                            return_eigenvectors=False)[0]))
+            lam = max(lam, float(np.real(spla.eigsh(K, k=1, M=sp.csc_matrix(Mh), which="LA",
+                                                    return_eigenvectors=False)[0])))
     return math.sqrt(max(lam, 0.0)) / (2 * math.pi)
 
 

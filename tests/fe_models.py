@@ -23,6 +23,12 @@ K_GROUND = 4e5                                   # on the hub face node 0, all d
 K_SOFT = 2e3                                     # on every node (a truss has mechanisms)
 
 
+BLADE_BARS = {(("i", 1), ("n", 1)), (("i", 1), ("i", 2))}
+"""With ``contact``: these bars hang on the blade-side copy of interior node 1 (kind "b"), which
+touches node 1 only through the contact pair (b, i1)."""
+MASS_BLADE = 0.015
+
+
 def _pos(r, frac, z, alpha, j):
     th = (j + frac) * alpha
     return np.array([r * math.cos(th), r * math.sin(th), z])
@@ -35,11 +41,12 @@ def _bar(xa, xb, ea):
     return ea / L * np.outer(e, e)
 
 
-def ring(nb: int, sectors=None):
+def ring(nb: int, contact: bool = False):
     """The whole ring: (K, M, coords, node ids) with nodes numbered sector by sector (face
-    nodes, then interior ones), 3 DOFs each."""
+    nodes, then interior ones, then with ``contact`` the blade copy of interior node 1), 3
+    DOFs each."""
     alpha = 2 * math.pi / nb
-    per = len(FACE) + len(INNER)
+    per = len(FACE) + len(INNER) + int(contact)
     nn = nb * per
     K = np.zeros((3 * nn, 3 * nn))
     M = np.zeros(3 * nn)
@@ -47,6 +54,8 @@ def ring(nb: int, sectors=None):
 
     def node(kind, i, j):
         j %= nb
+        if kind == "b":
+            return j * per + len(FACE) + len(INNER)
         return j * per + (i if kind == "f" else len(FACE) + i)
 
     for j in range(nb):
@@ -56,8 +65,14 @@ def ring(nb: int, sectors=None):
         for i, (r, f, z) in enumerate(INNER):
             X[node("i", i, j)] = _pos(r, f, z, alpha, j)
             M[3 * node("i", i, j):3 * node("i", i, j) + 3] = MASS_INNER[i]
+        if contact:
+            g = node("b", 0, j)
+            X[g] = X[node("i", 1, j)]
+            M[3 * g:3 * g + 3] = MASS_BLADE
     for j in range(nb):
         for (a, b), ea in zip(BARS, EA):
+            if contact and (a, b) in BLADE_BARS:
+                a = ("b", 0)
             na = node(a[0] if a[0] != "n" else "f", a[1], j + (a[0] == "n"))
             nb_ = node(b[0] if b[0] != "n" else "f", b[1], j + (b[0] == "n"))
             k = _bar(X[na], X[nb_], ea)
@@ -69,21 +84,28 @@ def ring(nb: int, sectors=None):
     return K, np.diag(M), X, np.arange(nn)
 
 
-def sector(nb: int) -> FEModel:
-    """Sector 0 as an FEModel: its face nodes (left), interior nodes, and the next sector's face
-    nodes (right), with the bars of sector 0 only; node sets "left", "right", "blade" (the
-    outermost interior node), meta n_sectors and axis."""
+def sector(nb: int, contact: bool = False) -> FEModel:
+    """Sector 0 as an FEModel: its face nodes (left), interior nodes, the next sector's face
+    nodes (right), and with ``contact`` the blade copy of interior node 1 (last), with the bars
+    of sector 0 only; node sets "left", "right", "blade" (the outermost interior node), with
+    ``contact`` also "contact_blade"/"contact_disk" (the pair), "force" and "response" (the
+    outermost node); meta n_sectors and axis (and contact_normal, radial)."""
     alpha = 2 * math.pi / nb
     pts = ([_pos(r, f, z, alpha, 0) for r, f, z in FACE] + [_pos(r, f, z, alpha, 0) for r, f, z in INNER]
            + [_pos(r, f, z, alpha, 1) for r, f, z in FACE])
     nf, ni = len(FACE), len(INNER)
     idx = {("f", i): i for i in range(nf)} | {("i", i): nf + i for i in range(ni)} \
         | {("n", i): nf + ni + i for i in range(nf)}
+    if contact:
+        pts.append(pts[nf + 1])
+        idx[("b", 0)] = len(pts) - 1
     nn = len(pts)
     X = np.array(pts)
     K = np.zeros((3 * nn, 3 * nn))
     m = np.zeros(3 * nn)
     for (a, b), ea in zip(BARS, EA):
+        if contact and (a, b) in BLADE_BARS:
+            a = ("b", 0)
         na, nb_ = idx[a], idx[b]
         k = _bar(X[na], X[nb_], ea)
         for p, q, s in ((na, na, 1), (nb_, nb_, 1), (na, nb_, -1), (nb_, na, -1)):
@@ -94,10 +116,17 @@ def sector(nb: int) -> FEModel:
         m[3 * i:3 * i + 3] = MASS_FACE[i]          # a face node's mass once (left side)
     for i in range(ni):
         m[3 * (nf + i):3 * (nf + i) + 3] = MASS_INNER[i]
+    if contact:
+        m[3 * (nn - 1):3 * nn] = MASS_BLADE
+        K[3 * (nn - 1):, 3 * (nn - 1):] += K_SOFT * np.eye(3)
     ids = np.arange(nn) + 1
     dofs = np.array([(n, d) for n in ids for d in (1, 2, 3)])
-    return FEModel(K=sp.csr_matrix(K), M=sp.diags(m).tocsr(), dofs=dofs,
-                   node_sets={"left": ids[:nf], "right": ids[nf + ni:],
-                              "blade": [ids[nf + ni - 1]]},
-                   nodes=ids, coords=X, name="truss_ring_sector",
-                   meta={"n_sectors": nb, "axis": (0.0, 0.0, 1.0)})
+    sets = {"left": ids[:nf], "right": ids[nf + ni:nf + ni + nf], "blade": [ids[nf + ni - 1]]}
+    meta = {"n_sectors": nb, "axis": (0.0, 0.0, 1.0)}
+    if contact:
+        sets |= {"contact_blade": [ids[-1]], "contact_disk": [ids[nf + 1]],
+                 "force": [ids[nf + ni - 1]], "response": [ids[nf + ni - 1]]}
+        r = X[nf + 1] * [1, 1, 0]
+        meta |= {"contact_normal": tuple(r / np.linalg.norm(r)), "force_direction": (0, 0.6, 0.8)}
+    return FEModel(K=sp.csr_matrix(K), M=sp.diags(m).tocsr(), dofs=dofs, node_sets=sets,
+                   nodes=ids, coords=X, name="truss_ring_sector", meta=meta)

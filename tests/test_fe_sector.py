@@ -1,0 +1,119 @@
+"""The FE sector on one sector (casadi_hbm/fe/sector.py) against the whole FE disk: the truss
+ring of tests/fe_models.py with a 3D friction pair per sector, linear and with stick-slip."""
+import math
+
+import numpy as np
+import pytest
+import scipy.sparse as sp
+
+import casadi_hbm as ch
+from casadi_hbm.fe.cyclic import CyclicSector, rotation
+from casadi_hbm.fe.sector import FESector, contact_frames
+
+from fe_models import ring, sector
+
+NB, EO = 5, 2
+
+
+def full_ring_system(fs: FESector):
+    """The whole ring as a MechanicalSystem, built from fe_models.ring (its own numbering):
+    per sector the pair's frame, the force direction and the preload rotated by j alpha, the
+    excitation and the load phase-lagged by j EO alpha."""
+    K, M, X, _ = ring(NB, contact=True)
+    al, be = fs.damping
+    C = al * M + be * K
+    n = K.shape[0]
+    per = n // 3 // NB
+    alpha = 2 * math.pi / NB
+    f0 = fs.frames[0]
+    contacts, fc, fs_, st = [], np.zeros(n), np.zeros(n), np.zeros(n)
+    for j in range(NB):
+        Q = rotation((0, 0, 1), j * alpha)
+        fr = f0 @ Q.T                                # rows t1, t2, n turned with the sector
+        b = np.zeros((3, n))
+        blade, disk = j * per + per - 1, j * per + 3  # blade copy; interior node 1
+        b[:, 3 * blade:3 * blade + 3] = fr
+        b[:, 3 * disk:3 * disk + 3] = -fr
+        ph = j * EO * alpha
+        contacts.append(ch.Contact(b=b, law="friction3d", law_params={
+            "kt": "kt", "kn": "kn", "mu": "mu", "n0": "N0", "a0": "A0", "phase": ph, "g0": 0.0}))
+        st += b[2]
+        d = Q @ fs.force_direction
+        node = j * per + 4                            # interior node 2, the outermost
+        fc[3 * node:3 * node + 3] += math.cos(ph) * d
+        fs_[3 * node:3 * node + 3] += -math.sin(ph) * d
+    sysm = ch.MechanicalSystem(
+        M=M, C=C, K=K, contacts=contacts,
+        forcing=[ch.Forcing(harmonic=1, cos_amp=fc, sin_amp=fs_, scale="E0"),
+                 ch.Forcing(harmonic=0, cos_amp=st, scale="N0")],
+        params=fs.params, dof_groups={"response": [3 * 4, 3 * 4 + 1, 3 * 4 + 2]})
+    return sysm
+
+
+@pytest.fixture(scope="module")
+def pair():
+    fe = sector(NB, contact=True)
+    fs = FESector(fe, engine_order=EO, damping=(2.0, 2e-5),
+                  params={"kt": 3e5, "kn": 5e5, "mu": 0.3, "N0": 1.0, "E0": 5.0})
+    return fs, fs.system(), full_ring_system(fs)
+
+
+def test_sector_equals_full_ring(pair):
+    """Stuck (mu = 50: the bonded linear response) and with slip and separation (mu = 0.3): the
+    sector's response coefficients (blade copy, disk node, tip) are the full ring's sector 0,
+    to 1e-9, near the first four bonded ND-2 modes; and friction matters there."""
+    fs, sysm, full = pair
+    nh, nt = 3, 10 * NB                      # Nt a multiple of Nb: the same sampling instants
+    rs = ch.HBMResidual(sysm, nh=nh, nt=nt)
+    rf = ch.HBMResidual(full, nh=nh, nt=nt)
+    f1 = ch.natural_frequencies_hz(sysm, sysm.p(), h=1, bonded=True)[:4]
+    change = []
+    for f in f1:
+        w = 2 * math.pi * 1.005 * f
+        tips = []
+        for mu in (50.0, 0.3):
+            p = sysm.p(mu=mu)
+            s1, s2 = ch.solve_at(rs, w, p), ch.solve_at(rf, w, p)
+            assert s1.success and s2.success
+            xs = rs.reshape(s1.x)[[6, 7, 8]]        # kept DOFs: blade copy, disk node, tip
+            xf = rf.reshape(s2.x)[[12, 13, 14]]
+            np.testing.assert_allclose(xs, xf, atol=1e-9 * np.abs(xf).max())
+            tips.append(np.abs(xs[2]).max())
+        change.append(abs(tips[1] / tips[0] - 1))
+    assert max(change) > 3e-3                        # the friction changes the response
+
+
+def test_linear_operator_of_a_real_nd_equals_harmonic_terms():
+    """A lumped cyclic model given by harmonic_matrices (its own dynamic matrices per
+    harmonic) has the residual of the harmonic_terms model: A0, A1, A2 equal."""
+    disk = ch.BladedDisk()
+    s1 = disk.system("cyclic")
+    mats = {}
+
+    def hm(h):
+        return mats.setdefault(h, s1.dynamic_matrices(h))
+
+    s2 = ch.MechanicalSystem(M=s1.M, C=s1.C, K=s1.K, contacts=s1.contacts, forcing=s1.forcing,
+                             params=s1.params, dof_groups=s1.dof_groups, harmonic_matrices=hm)
+    r1, r2 = ch.HBMResidual(s1, nh=5, nt=64), ch.HBMResidual(s2, nh=5, nt=64)
+    for a, b in ((r1.A0, r2.A0), (r1.A1, r2.A1), (r1.A2, r2.A2)):
+        assert abs(a - b).max() <= 1e-12 * abs(a).max()
+    X = np.random.default_rng(0).normal(size=r1.nx) * 1e-5
+    p, w = s1.p(), 2 * math.pi * 550
+    np.testing.assert_allclose(r2.residual(X, w, p), r1.residual(X, w, p), rtol=1e-12, atol=1e-9)
+
+
+def test_errors():
+    fe = sector(NB, contact=True)
+    with pytest.raises(ValueError, match="law = 'coulomb' is not allowed"):
+        FESector(fe, law="coulomb")
+    with pytest.raises(ValueError, match="engine_order = 5 is out of range"):
+        FESector(fe, engine_order=5)
+    with pytest.raises(ValueError, match="params has 'k'"):
+        FESector(fe, params={"k": 1.0})
+    with pytest.raises(ValueError, match="node set 'tip'"):
+        FESector(fe, response="tip")
+    with pytest.raises(ValueError, match="not both"):
+        s = FESector(fe).system()
+        ch.MechanicalSystem(M=s.M, C=s.C, K=s.K, harmonic_matrices=s.harmonic_matrices,
+                            harmonic_terms=[(s.K, s.C, lambda h: 1.0)])
