@@ -130,3 +130,28 @@ def sector(nb: int, contact: bool = False) -> FEModel:
         meta |= {"contact_normal": tuple(r / np.linalg.norm(r)), "force_direction": (0, 0.6, 0.8)}
     return FEModel(K=sp.csr_matrix(K), M=sp.diags(m).tocsr(), dofs=dofs, node_sets=sets,
                    nodes=ids, coords=X, name="truss_ring_sector", meta=meta)
+
+
+def lumped_sector(disk) -> FEModel:
+    """The lumped Table 1 sector (casadi_hbm.BladedDisk) as an FE sector: nodes tip, middle,
+    root, disk at angle 0 and the next sector's disk node at the sector angle (the right face),
+    one tangential DOF each (direction 2 in cylindrical nodal frames), the disk-disk spring
+    and dashpot between the two disk nodes; node sets for FESector (the root joint is the
+    contact pair root/disk)."""
+    import casadi_hbm.bladed_disk as bd
+    K4, C4, M4 = disk._sector_kc()
+    K, C, M = (np.zeros((5, 5)) for _ in range(3))
+    K[:4, :4], C[:4, :4], M[:4, :4] = K4, C4, M4
+    for A, v in ((K, disk.k_disk), (C, disk.c_disk)):
+        A[np.ix_([bd.DISK, 4], [bd.DISK, 4])] += v * np.array([[1.0, -1.0], [-1.0, 1.0]])
+    alpha = 2 * math.pi / disk.n_sectors
+    ids = np.arange(1, 6)
+    radius = [0.4, 0.3, 0.2, 0.1, 0.1]
+    ang = [0.0, 0.0, 0.0, 0.0, alpha]
+    X = np.array([[r * math.cos(a), r * math.sin(a), 0.0] for r, a in zip(radius, ang)])
+    return FEModel(K=sp.csr_matrix(K), M=sp.csr_matrix(M), C=sp.csr_matrix(C),
+                   dofs=np.array([(i, 2) for i in ids]), nodes=ids, coords=X,
+                   node_sets={"left": [4], "right": [5], "contact_blade": [3],
+                              "contact_disk": [4], "force": [2], "response": [1]},
+                   name="table1_lumped_sector",
+                   meta={"n_sectors": disk.n_sectors, "axis": (0, 0, 1), "frame": "cylindrical"})

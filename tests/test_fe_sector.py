@@ -117,3 +117,32 @@ def test_errors():
         s = FESector(fe).system()
         ch.MechanicalSystem(M=s.M, C=s.C, K=s.K, harmonic_matrices=s.harmonic_matrices,
                             harmonic_terms=[(s.K, s.C, lambda h: 1.0)])
+
+
+def test_lumped_table1_disk_as_an_fe_sector_gives_its_peak():
+    """The paper's lumped sector written as an FE model (cylindrical nodal frames, the disk-disk
+    spring to the right-face node) and run through FESector has the cyclic BladedDisk's
+    residual and FRF peak (Nh 7, Nt 270)."""
+    from fe_models import lumped_sector
+    disk = ch.BladedDisk()
+    fs = FESector(lumped_sector(disk), engine_order=disk.engine_order, law="jenkins",
+                  params={"kt": disk.kx, "mu": disk.mu, "N0": disk.n0, "E0": disk.e0})
+    s_fe, s_ref = fs.system(), disk.system("cyclic")
+    r_fe = ch.HBMResidual(s_fe, nh=7, nt=270)
+    r_ref = ch.HBMResidual(s_ref, nh=7, nt=270)
+    # the FE sector keeps (root, disk, middle, tip): map the reference's (tip, middle, root,
+    # disk) rows onto them
+    perm = [2, 3, 1, 0]
+    p_fe, p_ref = s_fe.p(), s_ref.p()
+    X = np.random.default_rng(1).normal(size=r_ref.nx) * 1e-4
+    Xf = r_ref.reshape(X)[perm].ravel()
+    w = 2 * math.pi * 550.0
+    np.testing.assert_allclose(r_fe.reshape(r_fe.residual(Xf, w, p_fe)),
+                               r_ref.reshape(r_ref.residual(X, w, p_ref))[perm],
+                               rtol=1e-11, atol=1e-9)
+    b_fe = ch.trace_frf(r_fe, p_fe, 545.0, 556.0)
+    b_ref = ch.trace_frf(r_ref, p_ref, 545.0, 556.0)
+    pk_fe, pk_ref = b_fe.peak(), b_ref.peak()
+    assert b_fe.status == b_ref.status == "completed"
+    assert abs(pk_fe.value / pk_ref.value - 1) < 1e-9
+    assert abs(pk_fe.f_hz / pk_ref.f_hz - 1) < 1e-10

@@ -73,10 +73,16 @@ class CyclicSector:
     ``fe``: the sector (its ``coords`` pair the faces).  ``n_sectors`` and ``axis`` default to
     ``fe.meta["n_sectors"]`` and ``fe.meta["axis"]`` (else (0, 0, 1)); ``left``/``right`` are
     node-set names or node-id arrays.  The right face's DOFs must have the same directions as
-    the left face's, node by node."""
+    the left face's, node by node.  ``frame``: ``"cartesian"`` (DOFs in the global x, y, z:
+    the right face's are the left face's rotated by alpha) or ``"cylindrical"`` (DOFs in nodal
+    frames that turn with the sector, e.g. radial, tangential, axial, or the one tangential DOF
+    of a lumped model: no rotation, any directions); default ``fe.meta["frame"]`` or
+    cartesian."""
+
+    FRAMES = ("cartesian", "cylindrical")
 
     def __init__(self, fe: FEModel, n_sectors: int | None = None, left="left", right="right",
-                 axis=None):
+                 axis=None, frame=None):
         if not isinstance(fe, FEModel):
             raise ValueError("fe must be a casadi_hbm.fe.FEModel")
         if fe.coords is None:
@@ -89,6 +95,9 @@ class CyclicSector:
         self.axis = np.asarray(axis if axis is not None else fe.meta.get("axis", (0, 0, 1)),
                                dtype=float)
         self.fe = fe
+        self.frame = frame if frame is not None else fe.meta.get("frame", "cartesian")
+        if self.frame not in self.FRAMES:
+            raise ValueError(f"frame = {self.frame!r} is not allowed; allowed {list(self.FRAMES)}")
         self.alpha = 2.0 * math.pi / self.n_sectors
         self.Q = rotation(self.axis, self.alpha)
         L = np.asarray(fe.node_set(left) if isinstance(left, str) else left, dtype=np.int64)
@@ -99,6 +108,16 @@ class CyclicSector:
         rows = {(int(n), int(d)): i for i, (n, d) in enumerate(fe.dofs)}
         right_dofs = []
         for nl, nr in zip(L.tolist(), Rn.tolist()):
+            if self.frame == "cylindrical":
+                dl = sorted(d for (n, d) in rows if n == nl)
+                dr = sorted(d for (n, d) in rows if n == nr)
+                if dl != dr:
+                    raise ValueError(f"cyclic nodes {nl} (left) and {nr} (right) must carry the "
+                                     f"same directions: {dl} and {dr}")
+                for d in dl:
+                    self._lr.append((np.array([rows[(nl, d)]]), np.array([rows[(nr, d)]])))
+                    right_dofs.append(rows[(nr, d)])
+                continue
             for base in (1, 4):
                 il = [rows.get((nl, base + c)) for c in range(3)]
                 ir = [rows.get((nr, base + c)) for c in range(3)]
@@ -144,13 +163,18 @@ class CyclicSector:
         r = list(self.independent)
         c = list(range(ni))
         v = [1.0] * ni
-        for il, ir in self._lr:
+        for il, ir in (self._lr if self.frame == "cartesian" else ()):
             for a in range(3):
                 for b in range(3):
                     if self.Q[a, b] != 0.0:
                         r.append(ir[a])
                         c.append(self._pos[il[b]])
                         v.append(ph * self.Q[a, b])
+        if self.frame == "cylindrical":
+            for il, ir in self._lr:
+                r.append(ir[0])
+                c.append(self._pos[il[0]])
+                v.append(ph)
         T = sp.csr_matrix((np.array(v), (r, c)), shape=(n, ni))
         self._T[nd] = T
         return T
@@ -197,8 +221,11 @@ class CyclicSector:
 
     def rotate(self, x, sector: int) -> np.ndarray:
         """Sector-0 DOF values ``x`` (ndof, ...) rotated to sector ``sector``'s position (the
-        translations and rotations of every node turned by ``sector * alpha``)."""
+        translations and rotations of every node turned by ``sector * alpha``; nothing in
+        cylindrical nodal frames)."""
         x = np.array(x, copy=True)
+        if self.frame == "cylindrical":
+            return x
         Qj = rotation(self.axis, sector * self.alpha)
         for idx in self._node_blocks():
             x[idx] = np.tensordot(Qj, x[idx], axes=(1, 0))
@@ -229,7 +256,7 @@ class CyclicSector:
         dof_of = np.empty((nb, n), dtype=np.int64)
         left_of_right = {}
         for il, ir in self._lr:
-            for a in range(3):
+            for a in range(len(il)):
                 left_of_right[int(ir[a])] = int(il[a])
         for j in range(nb):
             dof_of[j, self.independent] = j * ni + np.arange(ni)
@@ -254,9 +281,12 @@ class CyclicSector:
         return out[0], out[1], out[2], dof_of
 
     def _rotation_matrix(self, sector: int) -> sp.csr_matrix:
-        """The block-diagonal rotation of every node's DOFs by ``sector * alpha``."""
+        """The block-diagonal rotation of every node's DOFs by ``sector * alpha`` (the identity
+        in cylindrical nodal frames)."""
         Qj = rotation(self.axis, sector * self.alpha)
         n = self.fe.ndof
+        if self.frame == "cylindrical":
+            return sp.identity(n, format="csr")
         r, c, v = [], [], []
         for idx in self._node_blocks():
             for a in range(3):

@@ -99,16 +99,33 @@ class FESector:
             raise ValueError(f"contact sets {a!r} and {b!r} must pair one to one: "
                              f"{self.blade_nodes.size} and {self.disk_nodes.size} nodes")
         npairs = self.blade_nodes.size
-        if normal is None:
-            normal = fe.meta.get("contact_normals", fe.meta.get("contact_normal"))
+        # scalar contact nodes (one DOF each, e.g. the tangential DOF of a lumped model in
+        # cylindrical frames): a 1D Jenkins pair on u_blade - u_disk
+        nd_b = {int(n): 0 for n in self.blade_nodes}
+        for node, d in fe.dofs:
+            if int(node) in nd_b:
+                nd_b[int(node)] += 1
+        self.scalar = all(v == 1 for v in nd_b.values())
+        if self.scalar:
+            if law != "jenkins":
+                raise ValueError(f"law = {law!r} needs x, y, z at the contact nodes; these carry "
+                                 "one DOF each: allowed law 'jenkins'")
+            d0 = int(fe.dofs[np.flatnonzero(fe.dofs[:, 0] == self.blade_nodes[0])[0], 1])
+            self._dirs = (d0,)
+            self.frames = None
+        else:
+            self._dirs = (1, 2, 3)
             if normal is None:
-                raise ValueError("normal is needed (not given and not in fe.meta"
-                                 "['contact_normal'])")
-        normal = np.asarray(normal, dtype=float)
-        normals = np.broadcast_to(normal, (npairs, 3)) if normal.ndim == 1 else normal
-        if normals.shape != (npairs, 3):
-            raise ValueError(f"normal must be a 3-vector or ({npairs}, 3), got {normal.shape}")
-        self.frames = contact_frames(normals, tangent)
+                normal = fe.meta.get("contact_normals", fe.meta.get("contact_normal"))
+                if normal is None:
+                    raise ValueError("normal is needed (not given and not in fe.meta"
+                                     "['contact_normal'])")
+            normal = np.asarray(normal, dtype=float)
+            normals = np.broadcast_to(normal, (npairs, 3)) if normal.ndim == 1 else normal
+            if normals.shape != (npairs, 3):
+                raise ValueError(f"normal must be a 3-vector or ({npairs}, 3), got "
+                                 f"{normal.shape}")
+            self.frames = contact_frames(normals, tangent)
         w = np.ones(npairs) if weights is None else np.asarray(weights, dtype=float).ravel()
         if w.shape != (npairs,) or np.any(w <= 0) or not np.all(np.isfinite(w)):
             raise ValueError(f"weights must be {npairs} positive numbers (one per pair)")
@@ -128,12 +145,17 @@ class FESector:
         fn = fe.node_set(force) if isinstance(force, str) else np.asarray(force, np.int64)
         rn = fe.node_set(response) if isinstance(response, str) else np.asarray(response, np.int64)
         self.force_nodes, self.response_nodes = fn, rn
-        if force_direction is None:
-            force_direction = fe.meta.get("force_direction", (0.0, 0.0, 1.0))
-        self.force_direction = _unit("force_direction", force_direction)
-        dof_b = fe.dof_index(self.blade_nodes)
-        dof_d = fe.dof_index(self.disk_nodes)
-        extra = [i for i in np.concatenate([fe.dof_index(fn).ravel(), fe.dof_index(rn).ravel()])
+        if self.scalar:
+            self.force_direction = np.ones(1)
+        else:
+            if force_direction is None:
+                force_direction = fe.meta.get("force_direction", (0.0, 0.0, 1.0))
+            self.force_direction = _unit("force_direction", force_direction)
+        dirs = self._dirs
+        dof_b = fe.dof_index(self.blade_nodes, dirs)
+        dof_d = fe.dof_index(self.disk_nodes, dirs)
+        extra = [i for i in np.concatenate([fe.dof_index(fn, dirs).ravel(),
+                                            fe.dof_index(rn, dirs).ravel()])
                  if i not in set(dof_b.ravel()) | set(dof_d.ravel())]
         keep = list(dof_b.ravel()) + list(dof_d.ravel())
         for i in extra:
@@ -204,6 +226,11 @@ class FESector:
         """(npairs, 3, ndof) relative coordinates of every pair in its frame (t1, t2, n)."""
         n = self.ndof
         npairs = self.blade_nodes.size
+        if self.scalar:
+            out = np.zeros((npairs, 1, n))
+            for i in range(npairs):
+                out[i, 0, i], out[i, 0, npairs + i] = 1.0, -1.0
+            return out
         out = np.zeros((npairs, 3, n))
         for i in range(npairs):
             for c in range(3):
@@ -226,15 +253,16 @@ class FESector:
                                      phase=0.0, g0=0.0)
             normal_rows = rows[:, 2]
         else:
+            # the first tangential coordinate (the pair's DOF itself for scalar nodes)
             contacts = contact_patch(rows[:, 0], "jenkins", kx=refs("kt"), mu="mu",
                                      n0=refs("N0"), a0=refs("A0"), phase=0.0)
             normal_rows = None
         n = self.ndof
         fc = np.zeros(n)
-        fdofs = self.fe.dof_index(self.force_nodes)
+        fdofs = self.fe.dof_index(self.force_nodes, self._dirs)
         pos = {int(g): i for i, g in enumerate(self.kept_dofs)}
         for node_dofs in fdofs:
-            for c in range(3):
+            for c in range(len(self._dirs)):
                 fc[pos[int(node_dofs[c])]] += self.force_direction[c] / len(fdofs)
         forcing = [Forcing(harmonic=1, cos_amp=fc, sin_amp=np.zeros(n), scale="E0")]
         if normal_rows is not None:
@@ -243,11 +271,12 @@ class FESector:
             forcing += [Forcing(harmonic=0, cos_amp=st, scale="N0"),
                         Forcing(harmonic=1, cos_amp=st, sin_amp=np.zeros(n), scale="A0")]
         K0, C0, M0 = self.harmonic_matrices(0)
-        resp = [pos[int(d)] for d in self.fe.dof_index(self.response_nodes).ravel()]
-        groups = {"response": resp}
-        for c, name in enumerate(("x", "y", "z")):
-            groups[f"response_{name}"] = [pos[int(d)] for d in
-                                          self.fe.dof_index(self.response_nodes, (c + 1,)).ravel()]
+        resp = [pos[int(d)] for d in self.fe.dof_index(self.response_nodes, self._dirs).ravel()]
+        groups = {"response": resp, "tip": resp}     # "tip": the records' default measure
+        if not self.scalar:
+            for c, name in enumerate(("x", "y", "z")):
+                groups[f"response_{name}"] = [
+                    pos[int(d)] for d in self.fe.dof_index(self.response_nodes, (c + 1,)).ravel()]
         return MechanicalSystem(M=M0, C=C0, K=K0, contacts=contacts, forcing=forcing,
                                 params=self.params, dof_groups=groups,
                                 harmonic_matrices=self.harmonic_matrices,
