@@ -135,6 +135,8 @@ def test_mtx_names_and_folder(tmp_path):
         ["b.sets.json", "b_C.mtx", "b_K.mtx", "b_M.mtx"]
     for p in ("b", "b_K.mtx", "b_M.mtx", "b_C.mtx"):
         assert_same_model(load_fe_model(tmp_path / p), fe)
+    side = json.loads((tmp_path / "b.sets.json").read_text())    # node-major: written short
+    assert side["dofs"] == {"directions": [2, 6], "nodes": list(range(2, 12))}
     folder = tmp_path / "model"
     folder.mkdir()
     save_fe_model(fe, folder)
@@ -142,6 +144,17 @@ def test_mtx_names_and_folder(tmp_path):
     assert_same_model(load_fe_model(folder), fe)
     # K and M exactly as scipy reads them: the files are plain Matrix Market
     assert same(sio.mmread(str(folder / "K.mtx")), fe.K)
+
+
+def test_any_dof_order_round_trips(tmp_path):
+    """A DOF table that is not node-major (here shuffled) is written as pairs and comes back."""
+    fe = beam()
+    p = np.random.default_rng(0).permutation(fe.ndof)
+    sh = FEModel(K=fe.K[p][:, p], M=fe.M[p][:, p], C=fe.C[p][:, p], dofs=fe.dofs[p],
+                 node_sets=fe.node_sets, nodes=fe.nodes, coords=fe.coords, meta=fe.meta)
+    save_fe_model(sh, tmp_path / "sh")
+    assert isinstance(json.loads((tmp_path / "sh.sets.json").read_text())["dofs"], list)
+    assert_same_model(load_fe_model(tmp_path / "sh"), sh)
 
 
 def test_mat_from_scipy_with_peer_names(tmp_path):
@@ -165,16 +178,29 @@ def test_mat_from_scipy_with_peer_names(tmp_path):
     assert g.meta["source"]["other_variables"] == ["G"]
 
 
-def _write_dmig(path, fe, names=("KAAX", "MAAX", "BAAX"), spoints=False):
+def _write_dmig(path, fe, names=("KAAX", "MAAX", "BAAX"), spoints=False, origin=None,
+                deck=False):
     """The model's matrices as symmetric DMIG cards (upper triangle) with its GRIDs, written by
-    pyNastran's BDF object."""
-    from pyNastran.bdf.bdf import BDF
+    pyNastran's BDF object: a punch file, or with ``deck`` a whole SOL 103 input deck (executive
+    and case control, K2GG/M2GG/B2GG selecting the matrices, BEGIN BULK); ``origin``: the GRIDs
+    given in a rectangular system (CORD2R 1) whose origin is there, rotated 90 degrees about z."""
+    from pyNastran.bdf.bdf import BDF, CaseControlDeck
     model = BDF(debug=None)
+    if deck:
+        model.sol = 103
+        model.executive_control_lines = ["SOL 103", "CEND"]
+        model.case_control_deck = CaseControlDeck(
+            [f"{g} = {n}" for g, n in zip(("K2GG", "M2GG", "B2GG"), names)] + ["BEGIN BULK"])
     if spoints:
         model.add_spoint(sorted(set(fe.dofs[:, 0].tolist())))
     elif fe.nodes is not None:
-        for nid, xyz in zip(fe.nodes.tolist(), fe.coords.tolist()):
-            model.add_grid(nid, xyz)
+        cp, xyz = 0, fe.coords
+        if origin is not None:
+            o = np.asarray(origin, dtype=float)
+            model.add_cord2r(1, o, o + [0, 0, 1], o + [0, 1, 0])     # local x = basic y
+            cp, xyz = 1, (fe.coords - o)[:, [1, 0, 2]] * [1, -1, 1]
+        for nid, x in zip(fe.nodes.tolist(), xyz.tolist()):
+            model.add_grid(nid, x, cp=cp)
     comp = (lambda d: 0) if spoints else (lambda d: int(d))
     for name, A in zip(names, (fe.K, fe.M, fe.C)):
         if A is None:
@@ -204,6 +230,12 @@ def test_dmig_round_trip(tmp_path):
     # the symmetric storage gives exactly symmetric matrices
     for k in "KMC":
         assert (getattr(g, k) - getattr(g, k).T).nnz == 0
+    # GRIDs in a local system: their positions come back in the basic system
+    _write_dmig(tmp_path / "local.bdf", fe, origin=[1.0, 2.0, 3.0], deck=True)
+    assert "BEGIN BULK" in (tmp_path / "local.bdf").read_text()
+    h = load_fe_model(tmp_path / "local.bdf", sidecar=tmp_path / "beam.sets.json")
+    np.testing.assert_allclose(h.coords, fe.coords, rtol=0, atol=1e-12)
+    assert_same_model(h, fe, rtol=DMIG_RTOL)
 
 
 def test_ansys_full_example_against_the_reader():
@@ -400,6 +432,12 @@ def test_sidecar_errors(tmp_path):
     side.write_text(json.dumps({"axis": [0, 0, 0]}))
     with pytest.raises(ValueError, match=r"axis must be a nonzero 3-vector"):
         load_fe_model(tmp_path / "b.mat")
+    side.write_text(json.dumps({"contact_normals": [[0, 0, 1]] * 3}))
+    with pytest.raises(ValueError, match=r"contact_normals has 3 rows, the contact set has 2 "
+                                         r"nodes: one normal per contact node"):
+        load_fe_model(tmp_path / "b.mat")
+    side.write_text(json.dumps({"contact_normals": [[0, 0, 2], [0, 3, 0]]}))
+    assert load_fe_model(tmp_path / "b.mat").meta["contact_normals"] == [[0, 0, 1], [0, 1, 0]]
     side.write_text(json.dumps({"n_sectors": 0}))
     with pytest.raises(ValueError, match=r"n_sectors must be an integer >= 1, got 0"):
         load_fe_model(tmp_path / "b.mat")

@@ -8,30 +8,21 @@ file, coordinates, the cyclic axis, the contact normal, the units) comes from a 
 
 Formats (``format=`` or guessed from the path):
 
-=========  ==========================================  =========================================
-format     path                                         DOF table / node sets
-=========  ==========================================  =========================================
-``mtx``    ``<stem>_K.mtx``, ``<stem>_M.mtx``,          sidecar
-           optional ``<stem>_C.mtx`` (any of the
-           three, or ``<stem>`` itself, names the
-           model); or a folder holding ``K.mtx``,
-           ``M.mtx``, optional ``C.mtx``
-``mat``    ``<stem>.mat``, MATLAB v4/v5/v7 (not v7.3)   variables ``dofs``, ``nodes``, ``coords``,
-                                                        struct ``node_sets``; or the sidecar
-``op4``    ``<stem>.op4``, Nastran OUTPUT4, text or     sidecar
-           binary (extra ``nastran``)
-``dmig``   ``<stem>.bdf|.pch|.dat|.nas|.blk``: DMIG     the DMIG's (GRID, C) rows and columns;
-           cards in a bulk-data or punch file           coordinates from GRID cards
-           (extra ``nastran``)
-``full``   ``<stem>.full``, Ansys MAPDL full file       its DOF reference (``dof_ref``);
-           (extra ``ansys``)                            constrained DOFs removed
-=========  ==========================================  =========================================
+| format | path | DOF table, node sets, coordinates |
+|---|---|---|
+| ``mtx`` | ``<stem>_K.mtx``, ``<stem>_M.mtx``, optional ``<stem>_C.mtx`` (any of them, or ``<stem>``, names the model); or a folder with ``K.mtx``, ``M.mtx``, optional ``C.mtx`` | the sidecar |
+| ``mat`` | ``<stem>.mat``, MATLAB v4/v5/v7 (v7.3 is HDF5: refused, save with ``-v7``) | variables ``dofs``, ``nodes``, ``coords``, struct ``node_sets``; or the sidecar |
+| ``op4`` | ``<stem>.op4``, Nastran OUTPUT4, text or binary (extra ``nastran``) | the sidecar |
+| ``dmig`` | ``<stem>.bdf``/``.pch``/``.dat``/``.nas``/``.blk``: DMIG cards (IFO 1 or 6, real) in a bulk-data deck or a punch file (extra ``nastran``) | the DMIG's (GRID, C) rows and columns, sorted by grid and component (a scalar point, C = 0, becomes direction 1: listed in ``meta["source"]["scalar_points"]``); positions of the GRID cards in the basic system |
+| ``full`` | ``<stem>.full``, Ansys MAPDL full file: K and M only (its damping is not read by ansys-mapdl-reader; extra ``ansys``) | its DOF reference (``dof_ref``, labels UX..ROTZ as 1..6); the constrained DOFs removed (listed in ``meta["source"]["constrained_dofs"]``) |
 
 Matrix names looked for: MATLAB ``K``, ``M``, damping ``C`` or ``D`` (NLvib's name) at the top
 level or in a single struct variable (e.g. NLvib's ``model``/``rom`` saved whole); OP4 and DMIG
 the Nastran names ``KAA``/``KAAX``/``KGG``/``KHH``/``K``, ``MAA``/``MAAX``/``MGG``/``MHH``/``M``,
 ``BAA``/``BAAX``/``BGG``/``BHH``/``B``/``C`` (see :data:`MATRIX_NAMES`); ``names={"K": ...}``
-picks others.  pyHarm's and tmdsimpy's ``.mat`` files use ``M``, ``K`` (and ``C``) too.
+picks others.  pyHarm's and tmdsimpy's ``.mat`` files use ``M``, ``K`` (and ``C``) too.  Other
+matrices in a file (a gyroscopic ``G``, Nastran's structural damping ``K4AAX``, loads) are not
+read; their names are listed in ``meta["source"]``.
 
 Sidecar (JSON or TOML): ``sidecar=`` a path, or by default ``<stem>.sets.json`` (or
 ``<stem>.sets.toml``) beside the model file (``sets.json``/``sets.toml`` inside a Matrix Market
@@ -321,7 +312,7 @@ def _unit_scale(units, dofs):
 
 # --------------------------------------------------------------------------- readers
 
-def _read_mtx(path, names, kw):
+def _read_mtx(path, names):
     import scipy.io as sio
     files, _ = _mtx_files(path)
     out = {"meta": {}}
@@ -337,7 +328,7 @@ def _read_mtx(path, names, kw):
     return out
 
 
-def _read_mat(path, names, kw):
+def _read_mat(path, names):
     import scipy.io as sio
     from scipy.io.matlab import matfile_version
     try:
@@ -385,7 +376,7 @@ def _read_mat(path, names, kw):
     return out
 
 
-def _read_op4(path, names, kw):
+def _read_op4(path, names):
     try:
         from pyNastran.op4.op4 import read_op4
     except ImportError:
@@ -420,7 +411,7 @@ def _is_punch(path):
     return True
 
 
-def _read_dmig(path, names, kw):
+def _read_dmig(path, names):
     try:
         from pyNastran.bdf.bdf import read_bdf
     except ImportError:
@@ -434,7 +425,7 @@ def _read_dmig(path, names, kw):
     dmigs = model.dmig
     picked = {k: _pick(list(dmigs), k, MATRIX_NAMES["nastran"], names, f"{path} (DMIG)")
               for k in "KMC"}
-    entries, keys = {}, set()
+    entries, keys = {}, []
     for k, n in picked.items():
         if n is None:
             continue
@@ -447,11 +438,12 @@ def _read_dmig(path, names, kw):
         gi = np.asarray(d.GCi, dtype=np.int64).reshape(-1, 2)
         gj = np.asarray(d.GCj, dtype=np.int64).reshape(-1, 2)
         entries[k] = (n, d.matrix_form, gi, gj, np.asarray(d.Real, dtype=float).ravel())
-        keys.update(map(tuple, gi.tolist()))
-        keys.update(map(tuple, gj.tolist()))
-    table = np.array(sorted(keys), dtype=np.int64).reshape(-1, 2)
+        keys.append(gi)
+        keys.append(gj)
+    # the DOF table: every (GRID, C) of any row or column, sorted by grid then component
+    table = np.unique(np.concatenate(keys), axis=0) if keys else np.zeros((0, 2), np.int64)
+    code = table[:, 0] * 8 + table[:, 1]
     scalar = table[:, 1] == 0
-    index = {tuple(r): i for i, r in enumerate(table.tolist())}
     nd = len(table)
     out = {"meta": {"dmig_matrices": sorted(dmigs)}}
     for k in "KMC":
@@ -459,8 +451,8 @@ def _read_dmig(path, names, kw):
             out[k] = None
             continue
         n, form, gi, gj, val = entries[k]
-        r = np.array([index[tuple(x)] for x in gi.tolist()], dtype=np.int64)
-        c = np.array([index[tuple(x)] for x in gj.tolist()], dtype=np.int64)
+        r = np.searchsorted(code, gi[:, 0] * 8 + gi[:, 1])
+        c = np.searchsorted(code, gj[:, 0] * 8 + gj[:, 1])
         A = sp.csr_matrix((val, (r, c)), shape=(nd, nd))
         if form == 6:
             lo, up = sp.tril(A, -1), sp.triu(A, 1)
@@ -476,19 +468,19 @@ def _read_dmig(path, names, kw):
         out["meta"]["scalar_points"] = table[scalar, 0].tolist()
         table[scalar, 1] = 1
     out["dofs"] = table
-    grids = {nid: g for nid, g in model.nodes.items()}
-    if grids:
-        if all(getattr(g, "cp", 0) in (0, None) for g in grids.values()):
-            ids = np.array(sorted(grids), dtype=np.int64)
-            out["nodes"] = ids
-            out["coords"] = np.array([np.asarray(grids[i].xyz, dtype=float) for i in ids])
-        else:
-            out["meta"]["coords_note"] = ("GRID coordinates not read: some GRIDs are in a "
-                                          "local system (CP != 0); give coords in the sidecar")
+    if model.nodes:                         # GRID positions in the basic system
+        ids = np.array(sorted(model.nodes), dtype=np.int64)
+        try:
+            xyz = np.array([model.nodes[i].get_position_no_xref(model) for i in ids.tolist()],
+                           dtype=float)
+        except Exception as e:      # a CP system missing from the deck
+            raise ValueError(f"{path}: GRID positions cannot be resolved: {type(e).__name__}: "
+                             f"{e}") from None
+        out["nodes"], out["coords"] = ids, xyz.reshape(-1, 3)
     return out
 
 
-def _read_full(path, names, kw):
+def _read_full(path, names):
     try:
         from ansys.mapdl.reader import read_binary
         from ansys.mapdl.reader.common import read_standard_header, read_table
@@ -523,8 +515,8 @@ def _read_full(path, names, kw):
         raise ValueError(f"{path}: the model has DOFs other than UX..ROTZ (DOF labels "
                          f"{labels.tolist()}); only structural DOFs 1-6 are supported")
     table = np.column_stack([dref[:, 0], labels[dref[:, 1]]])
-    const = {tuple(r) for r in np.asarray(full.const, dtype=np.int64).tolist()}
-    keep = np.array([(int(a), int(b)) not in const for a, b in dref.tolist()], dtype=bool)
+    const = np.asarray(full.const, dtype=np.int64).reshape(-1, 2)
+    keep = ~np.isin(dref[:, 0] * 64 + dref[:, 1], const[:, 0] * 64 + const[:, 1])
 
     def mirror(A):                          # the file holds the upper triangle
         A = sp.csr_matrix(A)
@@ -555,16 +547,20 @@ def load_fe_model(path, format=None, sidecar=None, *, names=None, units=None,
     none; ``names``: ``{"K": ..., "M": ..., "C": ...}`` variable/matrix names where the file's
     differ from :data:`MATRIX_NAMES`; ``units``: the file's unit system (one of
     :data:`UNIT_SYSTEMS`; overrides the sidecar's); ``sym_tol``: the largest relative asymmetry
-    max|A - A^T| / max|A| of K, M, C accepted (>= 0; default 1e-6: a file of single-precision
-    numbers is symmetric to ~1e-7), the matrix is then symmetrised.
+    max|A - A^T| / max|A| of K, M, C accepted (>= 0; default 1e-6: the round-off of an
+    exporting code passes, an unsymmetric model does not), the matrix is then symmetrised.
 
     Returns an :class:`~casadi_hbm.fe.FEModel` with ``meta`` holding ``source`` (format, file,
-    sidecar), ``units`` ("SI"), ``units_from`` (the file's system), and from the sidecar
-    ``axis`` and ``contact_normal`` (unit vectors), ``n_sectors``, ``contact_normals`` (unit
-    rows) and the sidecar's ``meta``.  Raises ValueError (naming the file, the variable and what
-    is allowed) on an unknown format, a missing matrix, mismatched sizes, a non-symmetric matrix,
-    or a DOF table that is missing or does not fit; ImportError naming the extra to install
-    when the format needs ``pyNastran`` or ``ansys-mapdl-reader``.
+    sidecar, and what the file had besides: the matrix names, constrained DOFs, scalar points),
+    ``units`` ("SI"), ``units_from`` (the file's system), and from the sidecar ``axis`` and
+    ``contact_normal`` (made unit vectors), ``n_sectors``, ``contact_normals`` (unit rows, one
+    per node of the contact set) and the sidecar's ``meta`` (a ``source`` there, the model's
+    own origin when it was saved by :func:`save_fe_model`, is kept as ``origin``).
+
+    Raises ValueError (naming the file, the variable and what is allowed) on an unknown format,
+    a missing matrix, mismatched sizes, a non-symmetric matrix, or a DOF table that is missing
+    or does not fit; ImportError naming the extra to install when the format needs
+    ``pyNastran`` or ``ansys-mapdl-reader``.
     """
     path = Path(path)
     fmt = _format(path, format)
@@ -576,7 +572,7 @@ def load_fe_model(path, format=None, sidecar=None, *, names=None, units=None,
     if not (isinstance(sym_tol, (int, float)) and not isinstance(sym_tol, bool)
             and sym_tol >= 0):
         raise ValueError(f"sym_tol must be a number >= 0, got {sym_tol!r}")
-    raw = _READERS[fmt](path, names, {})
+    raw = _READERS[fmt](path, names)
     side_path = _find_sidecar(_sidecar_paths(path, fmt), sidecar)
     side = read_sidecar(side_path) if side_path is not None else {}
     sw = f"sidecar {side_path}"
@@ -679,6 +675,11 @@ def load_fe_model(path, format=None, sidecar=None, *, names=None, units=None,
         if nr is None or not np.all(np.isfinite(a)) or not np.all(nr > 0):
             raise ValueError(f"{sw}: contact_normals must be nonzero rows [nx, ny, nz], got "
                              f"shape {a.shape}")
+        pairs = next((node_sets[k] for k in ("contact_blade", "contact_disk") if k in node_sets),
+                     None)
+        if pairs is not None and len(pairs) != len(a):
+            raise ValueError(f"{sw}: contact_normals has {len(a)} rows, the contact set has "
+                             f"{len(pairs)} nodes: one normal per contact node")
         meta["contact_normals"] = (a / nr[:, None]).tolist()
     if "n_sectors" in side:
         ns = side["n_sectors"]
@@ -700,6 +701,21 @@ def load_fe_model(path, format=None, sidecar=None, *, names=None, units=None,
 _MATLAB_NAME = re.compile(r"[A-Za-z][A-Za-z0-9_]{0,62}")
 
 
+def _compact_dofs(dofs):
+    """The DOF table as the sidecar's node-major shortcut where it is one (every node with the
+    same directions, in order), else as pairs."""
+    d = np.asarray(dofs)
+    if len(d):
+        first = d[:, 0] != np.roll(d[:, 0], 1)
+        first[0] = True
+        nodes = d[first, 0]
+        if len(d) % len(nodes) == 0:
+            dirs = d[: len(d) // len(nodes), 1]
+            if np.array_equal(_dofs_table({"directions": dirs, "nodes": nodes}, len(d), ""), d):
+                return {"directions": dirs, "nodes": nodes}
+    return d
+
+
 def _sidecar_data(fe: FEModel, with_dofs: bool, with_sets: bool):
     meta = dict(fe.meta)
     out = {"units": "SI", "name": fe.name}
@@ -709,7 +725,7 @@ def _sidecar_data(fe: FEModel, with_dofs: bool, with_sets: bool):
     for k in ("units", "units_from"):
         meta.pop(k, None)
     if with_dofs:
-        out["dofs"] = fe.dofs
+        out["dofs"] = _compact_dofs(fe.dofs)
     if with_sets and fe.node_sets:
         out["node_sets"] = fe.node_sets
     if with_sets and fe.nodes is not None:
