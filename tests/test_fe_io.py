@@ -355,6 +355,9 @@ def test_missing_matrix_or_variable(tmp_path):
     sio.mmwrite(str(tmp_path / "a_K.mtx"), sp.eye(2))
     with pytest.raises(ValueError, match=r"the M matrix file .*a_M.mtx does not exist"):
         load_fe_model(tmp_path / "a_K.mtx")
+    sio.mmwrite(str(tmp_path / "a_M.mtx"), sp.eye(2))
+    with pytest.raises(ValueError, match=r"names= does not apply to Matrix Market"):
+        load_fe_model(tmp_path / "a", names={"K": "K"})
     with pytest.raises(ValueError, match=r"nope.mat does not exist"):
         load_fe_model(tmp_path / "nope.mat")
 

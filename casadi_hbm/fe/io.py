@@ -47,6 +47,11 @@ rotational DOFs (directions 4-6) scaled by their own length powers (K in N*m/rad
 An Ansys file that records its unit system (SI, MKS, MPA, CSG, BIN, BFT, uMKS) is converted by
 that; "User Defined" (and every other format) is taken as SI unless ``units`` says otherwise.
 A non-consistent system (e.g. a Nastran deck with WTMASS) must be made consistent first.
+
+For example, an Ansys sector in mm-t-s with its node sets in ``sector.sets.toml``::
+
+    fe = load_fe_model("sector.full")            # reads sector.sets.toml beside it
+    save_fe_model(fe, "sector.mat")              # K, M, dofs, node_sets for MATLAB; SI
 """
 from __future__ import annotations
 
@@ -314,6 +319,9 @@ def _unit_scale(units, dofs):
 
 def _read_mtx(path, names):
     import scipy.io as sio
+    if names:
+        raise ValueError(f"{path}: names= does not apply to Matrix Market (its files are named "
+                         "by the matrix: _K, _M, _C)")
     files, _ = _mtx_files(path)
     out = {"meta": {}}
     for k, f in files.items():
