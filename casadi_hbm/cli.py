@@ -988,6 +988,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="reduced settings (a smoke test, seconds)")
     r.set_defaults(func=_cmd_reproduce)
     _add_study_parser(sub)
+    from .fe.cli import add_parser as add_fe_frf_parser    # fe-frf: casadi_hbm/fe/cli.py
+    add_fe_frf_parser(sub)
     return ap
 
 
