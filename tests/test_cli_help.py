@@ -30,7 +30,7 @@ def test_version(tmp_path):
 def test_every_command_and_option_is_described():
     _, commands = _subparsers()
     assert set(commands) == {"modes", "frf", "optimize-load", "robust-load", "verify",
-                             "reproduce", "study", "nma"}
+                             "reproduce", "study", "nma", "fe-frf"}
     for name, p in commands.items():
         assert p.description and len(p.description) > 40, name
         fmt = p._get_formatter()
@@ -43,7 +43,7 @@ def test_every_command_and_option_is_described():
 
 
 @pytest.mark.parametrize("command", [None, "modes", "frf", "optimize-load", "robust-load",
-                                     "verify", "reproduce", "study", "nma"])
+                                     "verify", "reproduce", "study", "nma", "fe-frf"])
 def test_help_has_no_markup(tmp_path, command):
     p = run_cli(([command] if command else []) + ["--help"], tmp_path)
     assert p.returncode == 0

@@ -141,6 +141,9 @@ def read_model(args):
     except (ValueError, OSError) as e:
         msg = str(e)
         raise UserError(msg if spec in msg else f"MODEL {spec}: {msg}") from None
+    except Exception as e:                  # a reader's own error on a file it cannot parse
+        raise UserError(f"MODEL {spec}: cannot read it as {args.format or 'its extension says'}"
+                        f" ({type(e).__name__}: {e})") from None
 
 
 def _check_sets(fe, args):
@@ -164,14 +167,18 @@ def _check_sets(fe, args):
 
 def _law(fe, args):
     """--law auto: jenkins for one DOF per contact node, else friction3d."""
-    if args.law != "auto":
-        return args.law
     nodes = set(int(n) for n in fe.node_set(args.contact_sets[0]))
     count = {}
     for node, _ in fe.dofs:
         if int(node) in nodes:
             count[int(node)] = count.get(int(node), 0) + 1
-    return "jenkins" if count and all(v == 1 for v in count.values()) else "friction3d"
+    scalar = bool(count) and all(v == 1 for v in count.values())
+    if args.law == "auto":
+        return "jenkins" if scalar else "friction3d"
+    if scalar and args.law != "jenkins":
+        raise UserError(f"--law {args.law} needs x, y, z DOFs at the contact nodes; those of "
+                        f"{args.model} carry one DOF each: allowed jenkins (or auto)")
+    return args.law
 
 
 def _n_modes(fs_probe, args, n_ind, n_kept):
