@@ -38,6 +38,11 @@ sparse complex LU per harmonic and frequency."""
 DENSE_CONDENSED = 256
 """``condense="auto"``: a condensed system up to this size is always cheap (dense LU < 1 ms)."""
 
+DENSE_ROW_NNZ = 64
+"""``condense="auto"``: a linear part with at least this many non-zeros per row on average is
+a reduced model's (dense modal blocks, e.g. a Craig-Bampton FE sector): its full Jacobian fills
+in whole, so the condensed one, smaller, is always the cheaper to solve."""
+
 
 class _ModalReceptance:
     """H(s) = (K + s C + s^2 M)^-1 = U diag(1/(s - lambda)) W, exact (the complete state-space
@@ -113,6 +118,15 @@ class CondensedResidual:
     (c, s) block of a complex matrix ``P + iQ`` is ``[[P, Q], [-Q, P]]``); the receptance is
     modal (exact state-space eigenbasis) up to ``MODAL_LIMIT`` DOFs when the basis is well
     conditioned, else a sparse complex LU per frequency (``method`` forces either).
+
+    ``reference``: stick stiffnesses ``k_ref`` (one per contact coordinate) moved into the
+    linear part, ``A_h + B^T diag(k_ref) B``, with the contact forces less ``k_ref Z`` left to
+    the AFT: the same equations (exact for any k_ref), but a structure that the contacts alone
+    hold (a blade on its root joint: statically free without them) keeps a regular receptance.
+    ``"auto"`` (default) uses the contacts' stick stiffnesses at the system's default
+    parameters when the structure without its contacts is not positive definite at some
+    harmonic (then the exact modal receptance needs it), and none otherwise; ``None`` never;
+    or an array.
     """
 
     condensed = True
@@ -122,7 +136,7 @@ class CondensedResidual:
     tighter tolerance keeps the recovered X within ``tol`` of the full residual."""
 
     @limit_blas
-    def __init__(self, residual, method: str = "auto"):
+    def __init__(self, residual, method: str = "auto", reference="auto"):
         if not getattr(residual, "local_contacts", False):
             raise ValueError("condensation needs a residual with contacts, jacobian='kernel' and "
                              "no cubic springs (the nonlinearity must be local to the contacts)")
@@ -139,12 +153,15 @@ class CondensedResidual:
                              f"(rank {np.linalg.matrix_rank(B)} < {nc} contact coordinates)")
         self.nx = nc * m
         self.B = B
+        self.reference = self._reference(reference)
+        kref = self.reference
+        self._kz = None if kref is None else np.repeat(kref, m)
         # one receptance per distinct (K_h, C_h): the full model shares one across harmonics
         self._rec, cache = [], {}
         for h in lay.harmonics:
             key = sysm.harmonic_key(h)
             if key not in cache:
-                cache[key] = self._receptance(*sysm.dynamic_matrices(h), method)
+                cache[key] = self._receptance(*sysm.dynamic_matrices(h, kx_bonded=kref), method)
             self._rec.append(cache[key])
         self.method = "modal" if all(isinstance(r, _ModalReceptance) for r in self._rec) \
             else "direct"
@@ -189,6 +206,31 @@ class CondensedResidual:
         self._key = None
         self._lin = None
         self._last_F = (None, None, None)     # (Z, p, F) of the last evaluation, for expand
+
+    def _reference(self, reference):
+        """The reference stiffnesses (n_coords,) or None (class docstring)."""
+        from .solve import coordinate_stiffnesses
+        sysm = self.system
+        if reference is None:
+            return None
+        if isinstance(reference, str):
+            if reference != "auto":
+                raise ValueError(f"reference = {reference!r} is not allowed; allowed 'auto', "
+                                 "None or one stiffness per contact coordinate")
+            keys, free = set(), False
+            for h in self.layout.harmonics:          # each distinct K_h once
+                key = sysm.harmonic_key(h)
+                if key not in keys:
+                    keys.add(key)
+                    free = free or not _positive_definite(sysm.harmonic_operator(h)[0])
+            if not free:
+                return None
+            k = coordinate_stiffnesses(sysm, sysm.p())
+            if not np.any(k > 0):
+                return None
+            return k
+        k = check_array("reference", reference, shape=(self.nc,), lo=0.0)
+        return k if np.any(k > 0) else None
 
     def _receptance(self, K, C, M, method):
         if method != "direct" and K.shape[0] <= MODAL_LIMIT:
@@ -284,7 +326,11 @@ class CondensedResidual:
         J = D.copy()
         J.flat[self._dF_at] += dF.ravel() if isinstance(dF, np.ndarray) else np.concatenate(
             [b.ravel() for b in dF])
-        return F.ravel() + D @ Z - L, J, Dp @ Z - Lp
+        F = F.ravel()
+        if self._kz is not None:                   # the reference stiffness is in D already
+            F = F - self._kz * Z
+            J.flat[::self.nx + 1] -= self._kz
+        return F + D @ Z - L, J, Dp @ Z - Lp
 
     def residual(self, Z, omega, p) -> np.ndarray:
         """Condensed residual Rc(Z, omega; p) (force units)."""
@@ -300,7 +346,7 @@ class CondensedResidual:
 
     def linear_solution(self, omega, p, kx_bonded: float | None = None) -> np.ndarray:
         """Contact coordinates of the exact linear solution (contacts removed or bonded)."""
-        if kx_bonded is not None:
+        if kx_bonded is not None or self._kz is not None:
             return self.full.Bh @ self.full.linear_solution(omega, p, kx_bonded)
         omega = check_real("omega", omega, lo=0, lo_open=True)
         return self._linear(omega, check_array("p", p))[4].copy()
@@ -312,12 +358,33 @@ class CondensedResidual:
         Zl, pl, F = self._last_F
         if Zl is None or not (np.array_equal(Zl, Z) and np.array_equal(pl, p)):
             F, _ = self.full.contact_forces(Z.reshape(self.nc, -1), p)
-        xh = recover(fe - self._from_real(F.ravel(), self._zcs) @ self.B)
+        F = F.ravel() if self._kz is None else F.ravel() - self._kz * Z
+        xh = recover(fe - self._from_real(F, self._zcs) @ self.B)
         return self._to_real(xh, self._xcs)
 
     def reduce(self, X) -> np.ndarray:
         """Contact coordinates Z = Bh X of full coefficients X."""
         return self.full.Bh @ np.asarray(X, dtype=float)
+
+
+def _positive_definite(K) -> bool:
+    """Whether the symmetric (Hermitian) matrix K is positive definite: a dense Cholesky up to
+    MODAL_LIMIT rows, else a sparse LU's pivots (all positive for a definite matrix in the
+    natural order)."""
+    n = K.shape[0]
+    if n <= MODAL_LIMIT:
+        try:
+            np.linalg.cholesky(K.toarray() if sp.issparse(K) else np.asarray(K))
+            return True
+        except np.linalg.LinAlgError:
+            return False
+    try:
+        lu = spla.splu(sp.csc_matrix(K), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
+                       options={"SymmetricMode": True})
+    except RuntimeError:
+        return False
+    d = lu.U.diagonal()
+    return bool(np.all(np.real(d) > 1e-12 * np.abs(d).max()))
 
 
 @limit_blas
@@ -326,7 +393,9 @@ def condense(residual, mode="auto"):
     full residual, ``"auto"`` condensed when the nonlinearity is local to the contacts, the
     full system is not tiny (more than ``solve.DENSE_UNKNOWNS`` unknowns), the condensed unknowns
     nz = nc (2Nh+1) are at most a quarter of the full ones, and its dense Newton matrix is
-    cheap: nz <= ``DENSE_CONDENSED`` or no larger than the full sparse one (nz^2 <= nnz(A)).
+    cheap: nz <= ``DENSE_CONDENSED`` or no larger than the full sparse one (nz^2 <= nnz(A));
+    or, whatever nz, when the linear part is a reduced model's (``DENSE_ROW_NNZ`` non-zeros
+    per row: the full Jacobian is dense too, and larger).
 
     Measured (benchmarks/bench.py, section 1b): the one-sector disk (60 -> 15 unknowns) traces
     at the same speed either way, so it stays full; the 120-DOF disk (a dense 450 against a
@@ -343,11 +412,13 @@ def condense(residual, mode="auto"):
     if mode != "auto":
         raise ValueError(f"condense = {mode!r} is not allowed; allowed True, False or 'auto'")
     nz = residual.system.n_coords * residual.layout.ncoef
-    if (not residual.local_contacts or 4 * nz > residual.nx
+    dense_rows = (abs(residual.A0) + abs(residual.A1) + abs(residual.A2)).nnz \
+        >= DENSE_ROW_NNZ * residual.nx
+    if (not residual.local_contacts or (4 * nz > residual.nx and not dense_rows)
             or residual.nx + 1 <= DENSE_UNKNOWNS):
         return residual
     nnz = (abs(residual.A0) + abs(residual.A1) + abs(residual.A2)).nnz
-    if nz > DENSE_CONDENSED and nz * nz > nnz:
+    if nz > DENSE_CONDENSED and nz * nz > nnz and nnz < DENSE_ROW_NNZ * residual.nx:
         return residual
     try:
         return CondensedResidual(residual)

@@ -38,8 +38,8 @@ from ._validate import check_array, check_int, check_real
 from .condense import condense
 from .records import Record, default_records
 from .results import Branch, utc_now, versions
-from .solve import (AUTO_STARTS, DENSE_UNKNOWNS, coordinate_stiffnesses, dense_lu, newton,
-                    solve_at)
+from .solve import (AUTO_STARTS, DENSE_UNKNOWNS, KRYLOV_MIN, ReusedLU, coordinate_stiffnesses,
+                    dense_lu, newton, solve_at)
 
 
 @dataclass(frozen=True)
@@ -213,16 +213,23 @@ def bordered_factor(Jy, row):
     Jx, jw = Jy
     n = Jx.shape[0]
     if n + 1 <= DENSE_UNKNOWNS or not sp.issparse(Jx):
-        A = np.empty((n + 1, n + 1))
-        A[:n, :n] = Jx
-        A[:n, n] = jw
-        A[n] = row
-        return dense_lu(A)
+        return dense_lu(bordered_dense(Jy, row))
     # threshold pivoting (0.1) keeps the band: with strict partial pivoting the factor grew
     # 8x near resonance at 120 sectors (benchmarks/bench.py)
     lu = spla.splu(_bordered_csc(sp.csc_matrix(Jx), jw, row), permc_spec="NATURAL",
                    diag_pivot_thresh=0.1)
     return lu.solve
+
+
+def bordered_dense(Jy, row) -> np.ndarray:
+    """``[[Jx, jw], [row]]`` as a dense array."""
+    Jx, jw = Jy
+    n = Jx.shape[0]
+    A = np.empty((n + 1, n + 1))
+    A[:n, :n] = Jx.toarray() if sp.issparse(Jx) else Jx
+    A[:n, n] = jw
+    A[n] = row
+    return A
 
 
 _BORDER_PATTERN = {}
@@ -280,6 +287,8 @@ class Counters:
     residual_evaluations: int = 0
     factorizations: int = 0
     newton_iterations: int = 0
+    krylov_iterations: int = 0
+    """GMRES iterations of the large dense systems (solve.ReusedLU; 0 for the others)."""
 
     def add(self, result):
         """Add a :class:`~casadi_hbm.solve.NewtonResult`'s counters."""
@@ -394,6 +403,25 @@ class BorderedCorrector:
         self.w0 = 0.0
         self.last_factor = None
         """(solve, row) of the corrector's last factorisation (reused by :meth:`tangent`)."""
+        self.reuse = ReusedLU()
+        """The large dense systems' solver (solve.KRYLOV_MIN): GMRES on an old LU."""
+
+    def _krylov(self, Jy) -> bool:
+        Jx = Jy[0]
+        return not sp.issparse(Jx) and Jx.shape[0] + 1 >= KRYLOV_MIN
+
+    def _reused_solve(self, Jy, row):
+        """A solve with [[Jy], [row]] by :attr:`reuse`, its work added to the counters."""
+        A = bordered_dense(Jy, row)
+
+        def solve(b):
+            f0, k0 = self.reuse.factorizations, self.reuse.krylov_iterations
+            x = self.reuse(A, b)
+            self.counters.factorizations += self.reuse.factorizations - f0
+            self.counters.krylov_iterations += self.reuse.krylov_iterations - k0
+            return x
+
+        return solve
 
     @classmethod
     def for_branch(cls, problem, branch) -> "BorderedCorrector":
@@ -445,6 +473,8 @@ class BorderedCorrector:
         last = self.last_factor
         if last is not None and last[1] is t_ref:
             solve = last[0]
+        elif self._krylov(Jy):
+            solve = self._reused_solve(Jy, t_ref)
         else:
             solve = bordered_factor(Jy, t_ref)
             self.counters.factorizations += 1
@@ -472,11 +502,15 @@ class BorderedCorrector:
 
         def linear_solve(J, rhs):
             try:
-                solve = bordered_factor(*J)
-                dy = solve(rhs)
+                if self._krylov(J[0]):
+                    solve = self._reused_solve(*J)
+                    dy = solve(rhs)
+                else:
+                    solve = bordered_factor(*J)
+                    dy = solve(rhs)
+                    self.counters.factorizations += 1
             except (RuntimeError, ValueError, np.linalg.LinAlgError):
                 return None
-            self.counters.factorizations += 1
             self.last_factor = (solve, J[1])
             return dy
 

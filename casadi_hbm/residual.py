@@ -378,7 +378,12 @@ class HBMResidual:
         A = self.A(omega)
         if kx_bonded is not None:
             A = A + sp.kron(self.system.bonded_matrix(kx_bonded), sp.identity(self.layout.ncoef))
-        return spla.spsolve(sp.csc_matrix(A), Fe)
+        try:
+            return spla.splu(sp.csc_matrix(A)).solve(Fe)
+        except RuntimeError:
+            raise np.linalg.LinAlgError(
+                "the linear system is singular: without its contacts the structure has a "
+                "free (rigid-body) motion at this harmonic; bond the contacts (kx_bonded)") from None
 
 
 TANGENT_OPTS = {"max_num_dir": 4}

@@ -113,6 +113,82 @@ def sparse_lu(A):
     return lu.solve
 
 
+KRYLOV_MIN = 1000
+"""Dense Newton matrices from this many unknowns (the condensed interface of a reduced finite-
+element sector: ``nc (2Nh+1)``, e.g. 225 contact coordinates at Nh = 7 give 3375) are solved by
+:class:`ReusedLU`: GMRES preconditioned with the LU of an earlier matrix of the same trace, a
+new LU only when GMRES stalls.  Smaller ones (the bladed disk's) keep one LU per step."""
+
+KRYLOV_MAXITER = 30
+"""GMRES iterations before :class:`ReusedLU` gives up on its old factor and refactors (each
+iteration costs two dense matrix-vector products, ~1/n of an LU)."""
+
+KRYLOV_RTOL = 1e-11
+"""Relative residual ``||A x - b|| / ||b||`` a GMRES solve must reach (checked on the true
+residual): far below the Newton tolerance, so the steps are Newton's."""
+
+
+def gmres(A, b, psolve, rtol=KRYLOV_RTOL, maxiter=KRYLOV_MAXITER):
+    """Right-preconditioned GMRES for dense A: ``(x, iterations)`` with ``||A x - b|| <= rtol
+    ||b||`` (the true residual), or ``(None, iterations)`` if ``maxiter`` iterations do not
+    reach it.  ``psolve`` applies the preconditioner's inverse (an LU solve of a nearby
+    matrix)."""
+    beta = float(np.linalg.norm(b))
+    n = b.size
+    if beta == 0.0:
+        return np.zeros(n), 0
+    V = np.empty((maxiter + 1, n))
+    Z = np.empty((maxiter, n))
+    H = np.zeros((maxiter + 1, maxiter))
+    V[0] = b / beta
+    g = np.zeros(maxiter + 1)
+    g[0] = beta
+    for j in range(maxiter):
+        Z[j] = psolve(V[j])
+        w = A @ Z[j]
+        for i in range(j + 1):                       # modified Gram-Schmidt, twice
+            H[i, j] = V[i] @ w
+            w -= H[i, j] * V[i]
+        for i in range(j + 1):
+            c = V[i] @ w
+            H[i, j] += c
+            w -= c * V[i]
+        H[j + 1, j] = float(np.linalg.norm(w))
+        if H[j + 1, j] > 0:
+            V[j + 1] = w / H[j + 1, j]
+        y, *_ = np.linalg.lstsq(H[:j + 2, :j + 1], g[:j + 2], rcond=None)
+        est = float(np.linalg.norm(H[:j + 2, :j + 1] @ y - g[:j + 2]))
+        if est <= 0.5 * rtol * beta or H[j + 1, j] == 0.0:
+            x = Z[:j + 1].T @ y
+            if np.linalg.norm(A @ x - b) <= rtol * beta:
+                return x, j + 1
+    return None, maxiter
+
+
+class ReusedLU:
+    """Solves with a sequence of nearby dense matrices (the Newton and tangent matrices of one
+    trace): GMRES (:func:`gmres`) preconditioned with the LU of the last matrix it factored,
+    which is refactored when GMRES does not converge in :data:`KRYLOV_MAXITER` iterations.
+    ``factorizations`` and ``krylov_iterations`` count the work."""
+
+    def __init__(self):
+        self.solve = None
+        self.factorizations = 0
+        self.krylov_iterations = 0
+
+    def __call__(self, A, b):
+        if self.solve is not None and self.solve.n == A.shape[0]:
+            x, k = gmres(A, b, self.solve)
+            self.krylov_iterations += k
+            if x is not None:
+                return x
+        solve = dense_lu(A)
+        solve.n = A.shape[0]
+        self.solve = solve
+        self.factorizations += 1
+        return solve(b)
+
+
 def lin_solve(J, b):
     """Solve J x = b for sparse J (dense LU when small, :func:`sparse_lu` otherwise).
 
@@ -387,7 +463,11 @@ def solve_at(residual, omega, p, x0=None, tol=1e-9, max_iter=50, starts=None) ->
         return x0, _LABELS["given"]
 
     def linear():
-        return residual.linear_solution(omega, p), _LABELS["linear"]
+        try:
+            return residual.linear_solution(omega, p), _LABELS["linear"]
+        except np.linalg.LinAlgError as e:        # a structure its contacts alone hold
+            failed.append(f"{_LABELS['linear']}: {e}")
+            return None
 
     def bonded():
         if bonded_stiffness(residual.system, p) is None:
@@ -463,12 +543,18 @@ def solve_at(residual, omega, p, x0=None, tol=1e-9, max_iter=50, starts=None) ->
         if out.success:
             return done(out, name, label)
         failed.append(f"{label}: {out.message}")
-    if retry:                                     # the frictionless start again, at max_iter
-        xs, label = linear()
+    lin = linear() if retry else None
+    if lin is not None:                           # the frictionless start again, at max_iter
+        xs, label = lin
         out = run("linear", xs, max_iter)
         if out.success:
             return done(out, "linear", label + f" with {max_iter} iterations")
         failed.append(f"{label} with {max_iter} iterations: {out.message}")
+    if out is None:                               # no start applied: Newton from rest
+        out = run("rest", np.zeros(residual.nx), max_iter)
+        if out.success:
+            return done(out, "rest", "rest")
+        failed.append(f"rest: {out.message}")
     msg = failed[0].split(": ", 1)[1] if len(failed) == 1 else \
         "no start converged: " + "; ".join(failed)
     return replace(out, start=tried[-1][0], attempts=tuple(tried), message=msg,

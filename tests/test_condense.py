@@ -147,3 +147,63 @@ def test_dense_coordinates_give_the_same_contact_motion(disk):
     assert np.linalg.norm(sol.x - Zref) < 1e-9 * np.linalg.norm(Zref)
     Xq = c.expand(sol.x, w, p)
     assert np.linalg.norm(np.kron(Q, np.eye(7)) @ Xq - ref.x) < 1e-9 * np.linalg.norm(ref.x)
+
+
+def test_a_structure_held_by_its_contact_alone_condenses_on_a_reference():
+    """A mass that only its Jenkins contact connects to a grounded one (free without the
+    contact at every harmonic h >= 1; a static-only spring fixes its mean, as FESector's static
+    stick does): the condensation moves the contact's stick stiffness into the linear part
+    (reference "auto"), keeps the exact modal receptance, and gives the full residual's
+    solutions, stuck and slipping; its Jacobian against central differences."""
+    k1, m1, m2, kx = 1e5, 1.0, 0.2, 4e4
+    mats = {}
+
+    def hm(h):
+        return mats.setdefault(min(h, 1), (np.diag([k1, kx if h == 0 else 0.0]),
+                                           np.diag([2.0, 0.5]), np.diag([m1, m2])))
+
+    sysm = ch.MechanicalSystem(
+        M=np.diag([m1, m2]), C=np.diag([2.0, 0.5]), K=np.diag([k1, kx]), harmonic_matrices=hm,
+        contacts=[ch.Contact(b=np.array([1.0, -1.0]), kx=kx, mu="mu", n0=10.0)],
+        forcing=[ch.Forcing(harmonic=1, cos_amp=np.array([1.0, 0.0]), scale="E0")],
+        params={"mu": 0.3, "E0": 5.0})
+    res = ch.HBMResidual(sysm, nh=5, nt=128)
+    cres = CondensedResidual(res)
+    assert cres.reference is not None and cres.reference[0] == kx and cres.method == "modal"
+    assert CondensedResidual(res, reference=None).method == "direct"
+    p = sysm.p()
+    f0 = np.sqrt(k1 / (m1 + m2)) / (2 * np.pi)          # the stuck pair's frequency
+    slipped = 0
+    for f in (0.5 * f0, 0.95 * f0, 1.1 * f0):
+        w = 2 * np.pi * f
+        s1, s2 = ch.solve_at(res, w, p), ch.solve_at(cres, w, p)
+        assert s1.success and s2.success
+        X2 = cres.expand(s2.x, w, p)
+        np.testing.assert_allclose(X2, s1.x, atol=1e-9 * np.abs(s1.x).max())
+        Zb = cres.reduce(res.linear_solution(w, p, kx_bonded=kx))
+        slipped += np.linalg.norm(s2.x - Zb) > 1e-3 * np.linalg.norm(Zb)
+    assert slipped >= 1                                  # a slipping point among them
+    R, J, _ = cres.evaluate(s2.x, w, p)
+    h = 1e-7 * np.abs(s2.x).max()
+    for i in (0, 1, 3):
+        e = np.zeros(cres.nx)
+        e[i] = h
+        fd = (cres.evaluate(s2.x + e, w, p)[0] - cres.evaluate(s2.x - e, w, p)[0]) / (2 * h)
+        np.testing.assert_allclose(J[:, i], fd, rtol=1e-5, atol=1e-6 * np.abs(J).max())
+
+
+def test_krylov_solves_give_the_lu_trace(full_small, monkeypatch):
+    """The condensed full disk (450 unknowns) traced with GMRES on an old LU (solve.ReusedLU,
+    forced below its size threshold) has the LU trace's points and peak."""
+    import casadi_hbm.continuation as cont
+    p = full_small.system.p()
+    opts = ch.ContinuationOptions(progress=False, condense=True)
+    b1 = ch.trace_frf(full_small, p, 548, 552, options=opts)
+    monkeypatch.setattr(cont, "KRYLOV_MIN", 100)
+    b2 = ch.trace_frf(full_small, p, 548, 552, options=opts)
+    c1, c2 = b1.meta["counters"], b2.meta["counters"]
+    assert c1["krylov_iterations"] == 0 < c2["krylov_iterations"]
+    assert c2["factorizations"] < 0.5 * c1["factorizations"]
+    assert b1.n_points == b2.n_points
+    np.testing.assert_allclose(b2.omega, b1.omega, rtol=1e-9)
+    assert b2.peak().value == pytest.approx(b1.peak().value, rel=1e-9)

@@ -50,3 +50,22 @@ def test_sparse_lu_orders_once_per_pattern(full_small):
     assert lu_ordering(Jq) == "COLAMD"
     xq = sparse_lu(Jq)(b[q])
     assert np.linalg.norm(xq - ref[q]) <= 1e-9 * np.linalg.norm(ref)
+
+
+def test_gmres_on_an_old_lu_solves_the_new_matrix():
+    from casadi_hbm.solve import ReusedLU, dense_lu, gmres
+    rng = np.random.default_rng(3)
+    n = 300
+    A0 = rng.normal(size=(n, n)) + n * np.eye(n)
+    A1 = A0 + 0.05 * rng.normal(size=(n, n)) * np.sqrt(n)       # a nearby matrix
+    b = rng.normal(size=n)
+    x, k = gmres(A1, b, dense_lu(A0))
+    assert x is not None and 1 < k < 30
+    np.testing.assert_allclose(x, np.linalg.solve(A1, b), rtol=1e-9)
+    r = ReusedLU()
+    np.testing.assert_allclose(r(A0, b), np.linalg.solve(A0, b), rtol=1e-12)
+    np.testing.assert_allclose(r(A1, b), np.linalg.solve(A1, b), rtol=1e-9)
+    assert r.factorizations == 1 and r.krylov_iterations == k
+    far = rng.normal(size=(n, n))                                # unrelated: refactored
+    np.testing.assert_allclose(r(far, b), np.linalg.solve(far, b), rtol=1e-8)
+    assert r.factorizations == 2

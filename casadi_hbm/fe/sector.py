@@ -70,7 +70,9 @@ class FESector:
     ``fe.meta["contact_normal(s)"]``), from disk into blade; ``tangent`` the first tangential
     direction (default: projected axis).  ``force``: node set and direction (3-vector) of the
     excitation ``E0 cos(w t)`` on sector 0 (total force shared by the set's nodes).
-    ``response``: node set whose DOFs form the record group "response".  ``damping``: Rayleigh
+    ``response``: node set whose DOFs form the record group "response" (and "tip", the
+    records' default measure).  ``weights``: the pairs' shares of the patch totals (default
+    ``fe.meta["contact_areas"]``, the lumped areas, else equal).  ``damping``: Rayleigh
     ``(alpha, beta)``, ``C = alpha M + beta K``, used when the model has no C.  ``n_modes``:
     Craig-Bampton fixed-interface modes per nodal diameter (None: no reduction, every DOF of the
     ND matrices kept).  ``params``: defaults of the design parameters (kt, kn, mu, N0, A0, E0;
@@ -85,7 +87,7 @@ class FESector:
                  law: str = "friction3d", normal=None, tangent=None, force="force",
                  force_direction=None, response="response", damping=(0.0, 2e-6),
                  n_modes: int | None = None, weights=None, params=None, n_sectors=None,
-                 left="left", right="right"):
+                 left="left", right="right", static_stick="auto"):
         self.cyclic = cs = CyclicSector(fe, n_sectors=n_sectors, left=left, right=right)
         self.fe = fe
         nb = cs.n_sectors
@@ -126,7 +128,9 @@ class FESector:
                 raise ValueError(f"normal must be a 3-vector or ({npairs}, 3), got "
                                  f"{normal.shape}")
             self.frames = contact_frames(normals, tangent)
-        w = np.ones(npairs) if weights is None else np.asarray(weights, dtype=float).ravel()
+        if weights is None:
+            weights = fe.meta.get("contact_areas", np.ones(npairs))
+        w = np.asarray(weights, dtype=float).ravel()
         if w.shape != (npairs,) or np.any(w <= 0) or not np.all(np.isfinite(w)):
             raise ValueError(f"weights must be {npairs} positive numbers (one per pair)")
         self.weights = w / w.sum()
@@ -174,6 +178,11 @@ class FESector:
         nk = keep.size
         self.ndof = nk + (self.n_modes or 0) if self.n_modes is not None else cs.n_independent
         self._hm = {}
+        if static_stick not in ("auto", True, False):
+            raise ValueError(f"static_stick = {static_stick!r} is not allowed; allowed 'auto', "
+                             "True or False")
+        self._static_stick = static_stick
+        self._n_tangential = {"friction3d": 2, "friction2d": 1, "jenkins": 1}[law]
 
     # -- nodal diameters -----------------------------------------------------------------
     def nodal_diameter(self, h: int) -> int:
@@ -218,8 +227,34 @@ class FESector:
 
     def harmonic_matrices(self, h: int):
         """``(K_h, C_h, M_h)`` of harmonic h (the same tuple object for harmonics that share a
-        nodal diameter)."""
+        nodal diameter); harmonic 0 with the static stick stiffness (:attr:`static_stick`)."""
+        if h == 0 and self.static_stick:
+            if "static" not in self._hm:
+                K, C, M = self.nd_matrices(0)
+                B = self._rows()[:, :self._n_tangential].reshape(-1, self.ndof)
+                kt = np.repeat(self.weights * self.params["kt"], self._n_tangential)
+                self._hm["static"] = (K + B.T @ (kt[:, None] * B), C, M)
+            return self._hm["static"]
         return self.nd_matrices(self.nodal_diameter(h))
+
+    @property
+    def static_stick(self) -> bool:
+        """Whether harmonic 0 carries the contacts' tangential stick stiffness (at the default
+        kt): a blade that only its friction joint holds has no static tangential stiffness in
+        the Jenkins law (its march sees increments only, so every static offset is an
+        equilibrium), and its static problem is singular.  The static state is then taken as
+        stuck at assembly: with no static tangential load (the preload is normal) the joint's
+        mean tangential displacement is zero, whatever this stiffness.  ``"auto"`` (the
+        constructor's default): only when the structure without its contacts is statically
+        free (its ND-0 stiffness is not positive definite)."""
+        if self._static_stick == "auto":
+            K = self.nd_matrices(0)[0]
+            try:
+                np.linalg.cholesky(K)
+                self._static_stick = False
+            except np.linalg.LinAlgError:
+                self._static_stick = True
+        return bool(self._static_stick)
 
     # -- the system --------------------------------------------------------------------
     def _rows(self):
