@@ -1,0 +1,107 @@
+"""The parametric blade-disk sector (casadi_hbm.fe.blade, issue 17 item 4) against its mesh
+density: DOFs, mesh time, assembly time and peak memory per size, and with ``--nd`` the
+bonded structure's nodal-diameter frequencies (first family) converging under refinement.
+
+    OPENBLAS_NUM_THREADS=1 python benchmarks/fe_mesh.py [--targets 3000,10000,30000,100000]
+        [--nd 0,1,2,4,12] [--modes 1] [--csv out/fe_mesh.csv]
+
+Each size runs in its own process (``--worker``), so its peak RSS (``ru_maxrss``) is its own:
+the build (gmsh + scikit-fem) and, with ``--nd``, the cyclic eigen-solves too (one sparse
+shift-invert factorisation per nodal diameter).  The bonded structure merges each blade-side
+contact DOF into its disk-side twin (``blade.bonded``, exact).  ``rel. change`` is the change
+of the ND frequency from the previous (coarser) row.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import resource
+import subprocess
+import sys
+import time
+
+
+def worker(target, nds, n_modes):
+    from casadi_hbm.fe.blade import blade_sector, bonded
+    from casadi_hbm.fe.cyclic import CyclicSector
+    t0 = time.perf_counter()
+    fe = blade_sector(target_dofs=target)
+    t_build = time.perf_counter() - t0
+    rss_build = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+    row = {"target": target, "dofs": fe.ndof, "elements": fe.meta["n_elements"],
+           "h_mm": 1e3 * fe.meta["mesh_size"],
+           "pairs": int(fe.node_set("contact_blade").size),
+           "mesh_s": fe.meta["timings"]["mesh"], "assembly_s": fe.meta["timings"]["assembly"],
+           "build_s": t_build, "rss_build_MiB": rss_build}
+    if nds:
+        t1 = time.perf_counter()
+        cs = CyclicSector(bonded(fe))
+        freqs = {}
+        for nd in nds:
+            freqs[nd] = [float(f) for f in cs.frequencies(nd, n=n_modes)]
+        row["nd_s"] = time.perf_counter() - t1
+        row["freqs"] = freqs
+        row["rss_MiB"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+    print(json.dumps(row))
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--targets", default="3000,10000,30000,100000",
+                    help="comma-separated target DOF counts")
+    ap.add_argument("--nd", default="", help="nodal diameters, e.g. 0,1,2,4,12 (bonded)")
+    ap.add_argument("--modes", type=int, default=1, help="frequencies per nodal diameter")
+    ap.add_argument("--csv", default="", help="also save the table as CSV")
+    ap.add_argument("--worker", type=int, default=0, help=argparse.SUPPRESS)
+    a = ap.parse_args(argv)
+    nds = [int(x) for x in a.nd.split(",") if x.strip()]
+    if a.worker:
+        worker(a.worker, nds, a.modes)
+        return 0
+    rows = []
+    for t in [int(x) for x in a.targets.split(",")]:
+        cmd = [sys.executable, __file__, "--worker", str(t), "--nd", a.nd,
+               "--modes", str(a.modes)]
+        out = subprocess.run(cmd, capture_output=True, text=True, env=dict(os.environ))
+        if out.returncode != 0:
+            print(f"target {t}: failed\n{out.stderr[-2000:]}")
+            break
+        rows.append(json.loads(out.stdout.strip().splitlines()[-1]))
+        r = rows[-1]
+        print(f"target {t}: {r['dofs']} DOFs, build {r['build_s']:.1f} s", flush=True)
+    head = (f"{'target':>8} {'DOFs':>8} {'tets':>8} {'h mm':>6} {'pairs':>5} {'mesh s':>7} "
+            f"{'asm s':>7} {'RSS MiB':>8}")
+    if nds:
+        head += f" {'ND s':>7} {'RSS(ND)':>8}" + "".join(f" {'f ND' + str(k):>10}"
+                                                          for k in nds)
+    print()
+    print(head)
+    prev = None
+    for r in rows:
+        line = (f"{r['target']:>8} {r['dofs']:>8} {r['elements']:>8} {r['h_mm']:>6.2f} "
+                f"{r['pairs']:>5} {r['mesh_s']:>7.2f} {r['assembly_s']:>7.2f} "
+                f"{r['rss_build_MiB']:>8.0f}")
+        if nds:
+            line += f" {r['nd_s']:>7.1f} {r['rss_MiB']:>8.0f}"
+            line += "".join(f" {r['freqs'][str(k)][0]:>10.3f}" for k in nds)
+        print(line)
+        if nds and prev is not None:
+            ch = [r["freqs"][str(k)][0] / prev["freqs"][str(k)][0] - 1 for k in nds]
+            print(" " * (len(head) - 11 * len(nds)) + "".join(f" {c:>+10.2e}" for c in ch)
+                  + "  (rel. change)")
+        prev = r
+    if a.csv:
+        os.makedirs(os.path.dirname(a.csv) or ".", exist_ok=True)
+        keys = ["target", "dofs", "elements", "h_mm", "pairs", "mesh_s", "assembly_s",
+                "rss_build_MiB"] + (["nd_s", "rss_MiB"] if nds else [])
+        with open(a.csv, "w") as f:
+            f.write(",".join(keys + [f"f_nd{k}_hz" for k in nds]) + "\n")
+            for r in rows:
+                f.write(",".join([str(r[k]) for k in keys]
+                                 + [repr(r["freqs"][str(k)][0]) for k in nds]) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
