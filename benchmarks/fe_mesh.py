@@ -3,7 +3,7 @@ density: DOFs, mesh time, assembly time and peak memory per size, and with ``--n
 bonded structure's nodal-diameter frequencies (first family) converging under refinement.
 
     OPENBLAS_NUM_THREADS=1 python benchmarks/fe_mesh.py [--targets 3000,10000,30000,100000]
-        [--nd 0,1,2,4,12] [--modes 1] [--csv out/fe_mesh.csv]
+        [--nd 0,1,2,4,12] [--modes 1] [--refine-patch] [--csv out/fe_mesh.csv]
 
 Each size runs in its own process (``--worker``), so its peak RSS (``ru_maxrss``) is its own:
 the build (gmsh + scikit-fem) and, with ``--nd``, the cyclic eigen-solves too (one sparse
@@ -22,11 +22,11 @@ import sys
 import time
 
 
-def worker(target, nds, n_modes):
+def worker(target, nds, n_modes, refine_patch=False):
     from casadi_hbm.fe.blade import blade_sector, bonded
     from casadi_hbm.fe.cyclic import CyclicSector
     t0 = time.perf_counter()
-    fe = blade_sector(target_dofs=target)
+    fe = blade_sector(target_dofs=target, refine_patch=refine_patch)
     t_build = time.perf_counter() - t0
     rss_build = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
     row = {"target": target, "dofs": fe.ndof, "elements": fe.meta["n_elements"],
@@ -52,17 +52,20 @@ def main(argv=None):
                     help="comma-separated target DOF counts")
     ap.add_argument("--nd", default="", help="nodal diameters, e.g. 0,1,2,4,12 (bonded)")
     ap.add_argument("--modes", type=int, default=1, help="frequencies per nodal diameter")
+    ap.add_argument("--refine-patch", action="store_true",
+                    help="refine the contact patch with the blade (blade_sector(refine_patch="
+                         "True)): more pairs on fine meshes")
     ap.add_argument("--csv", default="", help="also save the table as CSV")
     ap.add_argument("--worker", type=int, default=0, help=argparse.SUPPRESS)
     a = ap.parse_args(argv)
     nds = [int(x) for x in a.nd.split(",") if x.strip()]
     if a.worker:
-        worker(a.worker, nds, a.modes)
+        worker(a.worker, nds, a.modes, a.refine_patch)
         return 0
     rows = []
     for t in [int(x) for x in a.targets.split(",")]:
         cmd = [sys.executable, __file__, "--worker", str(t), "--nd", a.nd,
-               "--modes", str(a.modes)]
+               "--modes", str(a.modes)] + (["--refine-patch"] if a.refine_patch else [])
         out = subprocess.run(cmd, capture_output=True, text=True, env=dict(os.environ))
         if out.returncode != 0:
             print(f"target {t}: failed\n{out.stderr[-2000:]}")

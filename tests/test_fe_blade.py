@@ -257,3 +257,18 @@ def test_missing_extra_names_it(monkeypatch):
     monkeypatch.setitem(sys.modules, "gmsh", None)
     with pytest.raises(ImportError, match=r'casadi-hbm\[fe\]'):
         blade_sector(target_dofs=COARSE)
+
+
+@pytest.mark.slow
+def test_nd_family_is_the_full_disks(fe):
+    """The bonded sector's first family over every nodal diameter (k and Nb - k each) is the
+    lowest Nb frequencies of the whole disk assembled from Nb rotated sectors."""
+    nb = fe.meta["n_sectors"]
+    cs = CyclicSector(bonded(fe))
+    fam = np.sort([cs.frequencies(k, n=1)[0] for k in range(nb)])
+    K, M, _, _ = cs.disk()
+    lam = spla.eigsh(K.tocsc(), k=nb + 2, M=M.tocsc(), sigma=0.0, which="LM",
+                     return_eigenvectors=False)
+    full = np.sort(np.sqrt(lam)) / (2 * math.pi)
+    np.testing.assert_allclose(full[:nb], fam, rtol=1e-8)
+    assert full[nb] > 1.5 * fam[-1]

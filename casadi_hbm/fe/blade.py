@@ -21,10 +21,12 @@ axis and returns it as an :class:`~casadi_hbm.fe.model.FEModel`:
   ``"right"[i]`` is ``"left"[i]`` rotated by +2 pi / Nb about z;
 - the **bore** (r = bore_radius) is clamped: its DOFs are removed (``"fixed"`` is empty).
 
-Elements: 10-node (quadratic, P2) tetrahedra by default.  Linear (P1) tetrahedra lock in
-bending: a thin blade of linear tets is far too stiff until several elements span its
-thickness, while P2 tets give the bending modes within a percent with one or two elements
-through the thickness (the refinement table of benchmarks/fe_mesh.py).  gmsh meshes first-order
+Elements: 10-node (quadratic, P2) tetrahedra by default (``order=2``).  Linear (P1)
+tetrahedra lock in bending: a thin blade of linear tets is far too stiff until many elements
+span its thickness.  Measured on the default sector (bonded, ND 0, first bending family):
+P1 gives 635 / 425 / 397 Hz at 3.1e3 / 3.1e4 / 9.8e4 DOFs, P2 377.3 / 374.9 / 373.6 Hz at
+3.3e3 / 3.0e4 / 9.9e4 DOFs (benchmarks/fe_mesh.py): P2 at a few thousand DOFs is closer
+than P1 at 1e5.  gmsh meshes first-order
 tets; scikit-fem's P2 element adds the mid-edge DOFs on straight edges (subparametric): the
 geometry error is the faceting of the bore and rim cylinders (a sagitta of h^2 / (8 r), below
 1e-3 of the volume at the coarsest mesh), and straight edges keep the periodicity exact (the
@@ -131,14 +133,15 @@ def blade_sector(n_sectors: int = 24, target_dofs: int | None = 20000, *,
     """One sector of a bladed disk with a root contact patch as an :class:`FEModel`
     (module docstring).
 
-    Mesh density: ``target_dofs`` (about that many DOFs, within 10 %: the mesh size is
+    Mesh density: ``target_dofs`` (about that many DOFs, within 5 %: the mesh size is
     estimated, then corrected from the meshes' DOF counts) or ``mesh_size`` (the disk's
     element size h in m; the blade's is h / ``blade_refine``), not both.  ``n_contact``: the
     least number of contact pairs: the patch is the coarsest structured grid with that many
     nodes (P2: vertices and mid-edge points), the same at every mesh density, so a model
     reduced onto the contact has the same interface at every size; ``refine_patch=True`` also
-    refines it to the blade's element size (more pairs on fine meshes).  ``clamp_bore=False`` keeps the bore's DOFs (a free sector: 6 rigid
-    modes of the disk, 6 of the loose blade).
+    refines it to the blade's element size (more pairs on fine meshes).  ``clamp_bore=False``
+    keeps the bore's DOFs (a free sector: 6 rigid modes of the disk, 6 of the loose blade;
+    its bore nodes are the set ``"bore"``).  Node set ``"blade"``: every node of the blade.
 
     ``meta``: ``axis`` (0, 0, 1), ``n_sectors``, ``contact_normal`` (radial, disk -> blade,
     at the patch centre), ``contact_normals`` (per pair, radial), ``contact_areas`` (per pair:
@@ -175,7 +178,7 @@ def blade_sector(n_sectors: int = 24, target_dofs: int | None = 20000, *,
         # count, a few meshing passes (each far cheaper than the assembly)
         for _ in range(6):
             n0 = _count_dofs(mesh, p["order"])
-            if abs(n0 / target_dofs - 1.0) <= 0.1:
+            if abs(n0 / target_dofs - 1.0) <= 0.05:
                 break
             h = min(h * (n0 / target_dofs) ** (1.0 / 3.0), p["rim_radius"] - p["bore_radius"])
             mesh = _mesh(p, h)
@@ -410,7 +413,6 @@ def _assemble(p, g, clamp_bore, name):
 
     # contact pairs: the patch vertices and their copies, then the patch's mid-edge points
     tri_d = vpos[g["patch_tri"]]
-    tri_b = vpos[dup_tag[g["patch_tri"]]]
     c_disk = [vpos[cnodes]]
     c_blade = [vpos[dup_tag[cnodes]]]
     if p["order"] == 2:
@@ -535,7 +537,7 @@ def assemble_elasticity(mesh, elem, E, nu, rho, chunk=8192):
     ns = dofs.N
     n = 3 * ns
     eye = np.eye(3)
-    Ks, Ms = [], []
+    Ks, Ms = [], []                  # partial sums, binary-counter merged
     for c0 in range(0, nel, chunk):
         idx = np.arange(c0, min(nel, c0 + chunk))
         b = skfem.CellBasis(mesh, elem, elements=idx, dofs=dofs)
@@ -553,16 +555,29 @@ def assemble_elasticity(mesh, elem, E, nu, rho, chunk=8192):
         g = (3 * ed[:, :, None] + np.arange(3)).reshape(len(idx), 3 * nb)
         r = np.repeat(g, 3 * nb, axis=1).ravel()
         cc = np.tile(g, (1, 3 * nb)).ravel()
-        Ks.append(sp.csr_matrix((Ke.reshape(-1), (r, cc)), shape=(n, n)))
-        Ms.append(sp.csr_matrix((Me.reshape(-1), (r, cc)), shape=(n, n)))
-        del Ke, Me, A, L, G, V, Gw, b
-    K = Ks[0]
-    for A_ in Ks[1:]:
-        K = K + A_
-    M = Ms[0]
-    for A_ in Ms[1:]:
-        M = M + A_
-    return K.tocsr(), M.tocsr(), dofs
+        del A, L, G, V, Gw, b
+        _push(Ks, sp.csr_matrix((Ke.reshape(-1), (r, cc)), shape=(n, n)))
+        del Ke
+        _push(Ms, sp.csr_matrix((Me.reshape(-1), (r, cc)), shape=(n, n)))
+        del Me, r, cc
+    return _total(Ks), _total(Ms), dofs
+
+
+def _push(stack, A):
+    """Add a chunk's matrix to a stack of partial sums of 1, 2, 4, ... chunks, merging equal
+    ones (n log n work, not the n^2 of a running sum, and at most log n partial sums held)."""
+    level = 0
+    while stack and stack[-1][0] == level:
+        A = stack.pop()[1] + A
+        level += 1
+    stack.append((level, A))
+
+
+def _total(stack):
+    A = stack.pop()[1]
+    while stack:
+        A = stack.pop()[1] + A
+    return A.tocsr()
 
 
 def _lumped_areas(coords, tri_v, c_rows, order, edge_nodes):
