@@ -10,6 +10,30 @@ the build (gmsh + scikit-fem) and, with ``--nd``, the cyclic eigen-solves too (o
 shift-invert factorisation per nodal diameter).  The bonded structure merges each blade-side
 contact DOF into its disk-side twin (``blade.bonded``, exact).  ``rel. change`` is the change
 of the ND frequency from the previous (coarser) row.
+
+Measured on a loaded 2-core machine (OPENBLAS_NUM_THREADS=1, default sector: 24 blades, P2,
+75 contact pairs at every size), the build alone (``--targets 3000,...,1000000``):
+
+    DOFs      tets     h mm   mesh s   assembly s   peak RSS
+    3345      505      29.1    1.7      0.3          0.2 GiB
+    98703     19455    4.48    2.6      7.0          0.7 GiB
+    292698    62316    3.01    9.1     21.0          1.3 GiB
+    980946    220938   1.94   27.8     54.1          3.4 GiB
+
+and the bonded first family (``--targets 3000,10000,30000,100000 --nd 0,1,2,4,12``), Hz:
+
+    DOFs     ND 0      ND 1      ND 2      ND 4      ND 12     change (ND 0)
+    3345     377.324   377.441   377.572   378.009   378.277
+    10413    375.258   375.371   375.498   375.926   376.193   -5.5e-3
+    29733    374.852   374.965   375.091   375.517   375.784   -1.1e-3
+    98703    373.566   373.678   373.804   374.229   374.492   -3.4e-3
+
+The family is flat in ND (the 40 mm disk is far stiffer than the 6 mm blade) and falls under
+refinement (conforming elements are stiff); the steps do not shrink steadily, as the root's
+re-entrant edge (a stress singularity) converges slowly and the fixed 75-pair patch grid
+is not refined (``--refine-patch`` refines it: 377.3 / 375.3 / 373.8 / 372.3 Hz with 75 /
+75 / 125 / 259 pairs).  The five ND solves of the 1e5 row (CyclicSector.frequencies, SuperLU
+shift-invert) took 1180 s and 13 GiB, the build 9 s and 0.7 GiB.
 """
 from __future__ import annotations
 

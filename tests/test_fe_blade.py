@@ -141,9 +141,12 @@ def test_assembly_equals_scikit_fems_elasticity_form(element):
     assert abs(M - M2[perm][:, perm]).max() <= 1e-13 * abs(M2).max()
 
 
-def test_reproducible_and_gmsh_left_clean(fe):
+def test_reproducible_and_gmsh_left_clean(fe, capfd):
     assert not gmsh.isInitialized()
+    capfd.readouterr()
     again = blade_sector(target_dofs=COARSE)
+    out, err = capfd.readouterr()                 # gmsh's C++ output too (file descriptors)
+    assert out == "" and err == ""
     assert again.ndof == fe.ndof
     np.testing.assert_array_equal(again.dofs, fe.dofs)
     assert abs(again.K - fe.K).max() == 0.0 and abs(again.M - fe.M).max() == 0.0
