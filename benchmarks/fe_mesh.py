@@ -19,6 +19,7 @@ Measured on a loaded 2-core machine (OPENBLAS_NUM_THREADS=1, default sector: 24 
     98703     19455    4.48    2.6      7.0          0.7 GiB
     292698    62316    3.01    9.1     21.0          1.3 GiB
     980946    220938   1.94   27.8     54.1          3.4 GiB
+    2471370   573425   1.41   81.0    203.8          8.5 GiB    (--targets 2500000)
 
 and the bonded first family (``--targets 3000,10000,30000,100000 --nd 0,1,2,4,12``), Hz:
 
