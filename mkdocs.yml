@@ -67,6 +67,7 @@ nav:
   - 'Design notes: measured CasADi choices': design-notes.md
   - 'Contact laws: the built-in ones, adding one': contact-laws.md
   - 'Nonlinear modes: frequency and damping against amplitude': nonlinear-modes.md
+  - 'Finite-element sectors: from matrix files to a friction FRF': fe.md
   - Tutorials:
       - Reproduce the paper: tutorials/reproduce.md
       - Your own system with a friction contact: tutorials/own-system.md

@@ -195,14 +195,10 @@ def _n_modes(fs_probe, args, n_ind, n_kept):
         return None
     check_int("--n-modes", v, lo=0, hi=max(interior, 0),
               hint=f"the sector has {interior} interior DOFs; none: unreduced")
-    try:
-        from . import reduction  # noqa: F401
-    except ImportError as e:
-        if getattr(e, "name", "") == "casadi_hbm.fe.reduction":
-            raise UserError("--n-modes: the Craig-Bampton reduction (casadi_hbm.fe.reduction) "
-                            "is not in this version; use --n-modes none (small models)") \
-                from None
-        raise
+    import importlib.util
+    if importlib.util.find_spec("casadi_hbm.fe.reduction") is None:
+        raise UserError("--n-modes: the Craig-Bampton reduction (casadi_hbm.fe.reduction) is "
+                        "not in this version; use --n-modes none (small models)")
     return v
 
 
