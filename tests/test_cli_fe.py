@@ -216,11 +216,11 @@ def test_each_bad_flag_through_the_installed_script(lumped):
             assert w in p.stderr, (args, p.stderr)
 
 
-HAS_BLADE = importlib.util.find_spec("casadi_hbm.fe.blade") is not None
+HAS_CB = importlib.util.find_spec("casadi_hbm.fe.reduction") is not None
 
 
 @pytest.mark.slow
-@pytest.mark.skipif(not HAS_BLADE, reason="casadi_hbm.fe.blade (issue 17 item 4) not merged")
+@pytest.mark.skipif(not HAS_CB, reason="casadi_hbm.fe.reduction (issue 17 item 2) not merged")
 def test_blade_generator_coarse(tmp_path):
     """The shipped blade-disk sector, coarse, Craig-Bampton per ND: a complete FRF with its
     peak inside the window around the first forced bonded mode."""

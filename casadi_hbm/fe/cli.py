@@ -181,7 +181,7 @@ def _law(fe, args):
     return args.law
 
 
-def _n_modes(fs_probe, args, n_ind, n_kept):
+def _n_modes(args, n_ind, n_kept):
     """--n-modes as FESector's n_modes (None: unreduced)."""
     interior = n_ind - n_kept
     v = args.n_modes
@@ -290,7 +290,7 @@ def cmd_fe_frf(args):
         kw["damping"] = args.damping
     try:
         probe = FESector(fe, **kw)
-        n_modes = _n_modes(probe, args, probe.cyclic.n_independent, probe.kept_dofs.size)
+        n_modes = _n_modes(args, probe.cyclic.n_independent, probe.kept_dofs.size)
         fs = probe if n_modes is None else FESector(fe, n_modes=n_modes, **kw)
     except ValueError as e:
         raise UserError(f"MODEL {args.model}: {e}") from None
@@ -467,10 +467,11 @@ def add_parser(sub):
                         f"unreduced (up to {UNREDUCED_MAX} independent DOFs); auto: "
                         f"{N_MODES_AUTO}, or none when the sector has at most {N_MODES_AUTO} "
                         "interior DOFs")
+    damping = inspect.signature(FESector).parameters["damping"].default
     f.add_argument("--damping", metavar="ALPHA,BETA", default=None,
                    help="Rayleigh damping C = alpha M + beta K, used when the model has no C, "
                         "alpha 1/s, beta s, both >= 0 (default: "
-                        f"{','.join(f'{v:g}' for v in inspect.signature(FESector).parameters['damping'].default)})")
+                        f"{','.join(f'{v:g}' for v in damping)})")
     for flag, key, unit in (("--kt", "kt", "tangential stiffness, N/m, > 0"),
                             ("--kn", "kn", "normal stiffness, N/m, >= 0"),
                             ("--mu", "mu", "friction coefficient, > 0"),
