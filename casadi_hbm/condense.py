@@ -264,22 +264,27 @@ class CondensedResidual:
         return v[cs[:, 0]] - 1j * v[cs[:, 1]]
 
     def _linear(self, omega, p):
-        """Real (D, D', L, L', z) in the Z layout and what the recovery needs at (omega, p),
-        cached for the last (omega, p)."""
+        """Real (D, jw, L, z) in the Z layout and what the recovery needs at (omega, p),
+        cached for the last (omega, p): ``jw(Z)`` is dRc/domega at Z, ``D' (Z - z) - D z' =
+        -D (G' D (Z - z) + z')`` by products with vectors (no D' matrix: at a condensed FE
+        interface of hundreds of coordinates the matrix products were most of the cost)."""
         key = (float(omega), p.tobytes())
         if key == self._key:
             return self._lin
         Fe = self.full.fe_matrix @ np.concatenate([[1.0], p])
         fe = self._from_real(Fe, self._xcs)                 # (H, n) complex loads
-        G, Gp, zh, zph, recover = (self._modal if self.method == "modal" else self._direct)(
+        G, gp, zh, zph, recover = (self._modal if self.method == "modal" else self._direct)(
             omega, fe)
         Dh = np.linalg.inv(G)
-        Dph = -Dh @ Gp @ Dh
         Lh = np.einsum("hij,hj->hi", Dh, zh)
-        Lph = np.einsum("hij,hj->hi", Dph, zh) + np.einsum("hij,hj->hi", Dh, zph)
-        D, Dp = (self._scatter(A) for A in (Dh, Dph))
-        L, Lp, z = (self._to_real(v, self._zcs) for v in (Lh, Lph, zh))
-        self._key, self._lin = key, (D, Dp, L, Lp, z, recover, fe)
+        D = self._scatter(Dh)
+        L, z = (self._to_real(v, self._zcs) for v in (Lh, zh))
+
+        def jw(Z):
+            v = np.einsum("hij,hj->hi", Dh, self._from_real(Z, self._zcs) - zh)
+            return self._to_real(-np.einsum("hij,hj->hi", Dh, gp(v) + zph), self._zcs)
+
+        self._key, self._lin = key, (D, jw, L, z, recover, fe)
         return self._lin
 
     def _scatter(self, A):
@@ -297,10 +302,11 @@ class CondensedResidual:
         d = 1.0 / (hw * omega - lam)                       # (H, 2n)
         dd = -hw * d * d
         Wf = np.einsum("hrn,hn->hr", W, fe)
-        BUd, BUdd = BU * d[:, None, :], BU * dd[:, None, :]
+        BUd = BU * d[:, None, :]
         recover = lambda r: np.einsum("hnr,hr->hn", U, d * np.einsum("hrn,hn->hr", W, r))  # noqa: E731
-        return (BUd @ WB, BUdd @ WB, np.einsum("hcr,hr->hc", BUd, Wf),
-                np.einsum("hcr,hr->hc", BUdd, Wf), recover)
+        gp = lambda v: np.einsum("hcr,hr->hc", BU, dd * np.einsum("hrc,hc->hr", WB, v))  # noqa: E731
+        return (BUd @ WB, gp, np.einsum("hcr,hr->hc", BUd, Wf),
+                np.einsum("hcr,hr->hc", BU, dd * Wf), recover)
 
     def _direct(self, omega, fe):
         """The same, harmonic by harmonic, by a sparse complex LU at this frequency."""
@@ -308,7 +314,8 @@ class CondensedResidual:
         G, Gp, zh, zph = (np.stack(t) for t in zip(*[terms(f) for (terms, _), f in zip(out, fe)]))
         solves = [solve for _, solve in out]
         recover = lambda r: np.stack([solve(rh) for solve, rh in zip(solves, r)])  # noqa: E731
-        return G, Gp, zh, zph, recover
+        gp = lambda v: np.einsum("hij,hj->hi", Gp, v)       # noqa: E731
+        return G, gp, zh, zph, recover
 
     # -- numeric interface (as HBMResidual) ---------------------------------------------------
     def _args(self, Z, omega, p):
@@ -320,7 +327,7 @@ class CondensedResidual:
     def evaluate(self, Z, omega, p):
         """``(Rc, dRc/dZ dense, dRc/domega)``, unchecked: the residual contract (as
         :meth:`HBMResidual.evaluate`)."""
-        D, Dp, L, Lp = self._linear(omega, p)[:4]
+        D, jw, L = self._linear(omega, p)[:3]
         F, dF = self.full.contact_forces(Z.reshape(self.nc, -1), p)
         self._last_F = (Z.copy(), p.copy(), F)
         J = D.copy()
@@ -330,7 +337,7 @@ class CondensedResidual:
         if self._kz is not None:                   # the reference stiffness is in D already
             F = F - self._kz * Z
             J.flat[::self.nx + 1] -= self._kz
-        return F + D @ Z - L, J, Dp @ Z - Lp
+        return F + D @ Z - L, J, jw(Z)
 
     def residual(self, Z, omega, p) -> np.ndarray:
         """Condensed residual Rc(Z, omega; p) (force units)."""
@@ -349,12 +356,12 @@ class CondensedResidual:
         if kx_bonded is not None or self._kz is not None:
             return self.full.Bh @ self.full.linear_solution(omega, p, kx_bonded)
         omega = check_real("omega", omega, lo=0, lo_open=True)
-        return self._linear(omega, check_array("p", p))[4].copy()
+        return self._linear(omega, check_array("p", p))[3].copy()
 
     def expand(self, Z, omega, p) -> np.ndarray:
         """Full harmonic coefficients X(Z) = A^-1 (Fe - Bh^T F(Z)) per harmonic (DOF-major)."""
         Z, omega, p = self._args(Z, omega, p)
-        recover, fe = self._linear(omega, p)[5:]
+        recover, fe = self._linear(omega, p)[4:]
         Zl, pl, F = self._last_F
         if Zl is None or not (np.array_equal(Zl, Z) and np.array_equal(pl, p)):
             F, _ = self.full.contact_forces(Z.reshape(self.nc, -1), p)
