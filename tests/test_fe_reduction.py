@@ -346,3 +346,22 @@ def test_free_interior_is_named(beam):
     Kz[:, 5] = 0
     with pytest.raises(ValueError, match=r"1 interior DOFs move freely, global DOFs 5 "):
         craig_bampton(Kz.tocsr(), M, BOUNDARY, n_modes=2)
+
+
+@pytest.mark.slow
+def test_benchmark_script_small(tmp_path):
+    """benchmarks/fe_reduction.py as a script at a small size: its table and its check."""
+    pytest.importorskip("skfem")
+    import subprocess
+    import sys
+    script = Path(__file__).resolve().parents[1] / "benchmarks" / "fe_reduction.py"
+    r = subprocess.run([sys.executable, str(script), "--dofs", "3000", "--modes", "12",
+                        "--n-patch", "4", "--check"], capture_output=True, text=True,
+                       cwd=tmp_path, timeout=600)
+    assert r.returncode == 0, r.stderr
+    lines = r.stdout.splitlines()
+    assert lines[0].split()[:3] == ["DOFs", "nb", "m"]
+    row = lines[1].split()
+    assert int(row[1]) == 3 * (4 * 4 + 2) and int(row[2]) == 12
+    static = [ln for ln in lines if ln.startswith("static receptance")][0]
+    assert float(static.split("rel err")[1].split()[0]) < 1e-9

@@ -426,10 +426,12 @@ def craig_bampton(K, M, boundary, n_modes=None, f_max=None, C=None, sigma=None) 
     with _stage(stages, "constraint") as rec:
         nb = b.size
         Psi = np.empty((ni, nb), dtype=dt)
+        worst = 0.0
         for j in range(0, nb, SOLVE_BLOCK):
-            Psi[:, j:j + SOLVE_BLOCK] = -lu.solve(Kib[:, j:j + SOLVE_BLOCK].toarray())
-        kmax = abs(Kib).max() if Kib.nnz else 1.0
-        info["constraint_residual"] = float(np.abs(Kii @ Psi + Kib).max() / kmax)
+            rhs = Kib[:, j:j + SOLVE_BLOCK].toarray()
+            Psi[:, j:j + SOLVE_BLOCK] = -lu.solve(rhs)
+            worst = max(worst, float(np.abs(Kii @ Psi[:, j:j + SOLVE_BLOCK] + rhs).max()))
+        info["constraint_residual"] = worst / (abs(Kib).max() if Kib.nnz else 1.0)
         del lu
     with _stage(stages, "projection"):
         Kr = _project_k(K, b, interior, Kib, Psi, lam)
