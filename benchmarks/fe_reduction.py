@@ -1,40 +1,61 @@
 """Craig-Bampton reduction at scale: time and memory of each stage on a 3D FE solid.
 
-The structure: a steel block 0.2 x 0.1 x 0.05 m of trilinear hexahedra (scikit-fem linear
-elasticity, consistent mass), clamped at x = 0, with a contact patch of n_patch x n_patch
-nodes on its top face near the free end (3 DOFs each), a force node and a response node (the
-two free-end corners) as the boundary: nb = 3 (n_patch^2 + 2).  Each size runs in a fresh
-process, so its peak RSS is its own.
+The structure: a steel block of trilinear hexahedra (scikit-fem linear elasticity, consistent
+mass), 0.2 m long, ``--shape a:b:c`` giving a s x b s x c s elements of one size (default 4:2:1,
+0.2 x 0.1 x 0.05 m, a compact solid; 8:4:1 a plate ten elements thick), clamped at x = 0,
+with a contact patch of n_patch x n_patch nodes on its top face near the free end (3 DOFs
+each), a force node and a response node (the two free-end corners) as the boundary: nb = 3
+(n_patch^2 + 2).  Each size runs in a fresh process, so its peak RSS is its own.
 
     OPENBLAS_NUM_THREADS=1 python benchmarks/fe_reduction.py            # 1e4 and 1e5 DOFs
     OPENBLAS_NUM_THREADS=1 python benchmarks/fe_reduction.py --dofs 3e4 --modes 30 --check
+    OPENBLAS_NUM_THREADS=1 python benchmarks/fe_reduction.py --dofs 1e4 1e5 --shape 8:4:1
+
+Measured (Dec 2026, the shared 2-core machine, one BLAS thread, nb = 306, 30 modes; seconds and
+peak RSS in MiB after each stage):
+
+    shape  DOFs   build s  factor        eigen        constraint   projection  total        L+U
+    4:2:1  10080    4.9     1.7 /  358   1.8 /  360   1.2 /  429  0.1 /  429    4.8 /  429  6.9e6
+    4:2:1  107712  38.6   203.0 / 7312  41.3 / 7341  73.2 / 8093  1.4 / 8093  319.5 / 8093  3.1e8
+    8:4:1  15120    5.9     1.7 /  455   1.9 /  462   2.6 /  497  0.2 /  497    6.4 /  497  1.1e7
+    8:4:1  108240  31.2   105.0 / 6058  48.6 / 6090  72.9 / 6342  1.8 / 6342  228.9 / 6342  2.5e8
+
+The sparse LU of K_ii (SuperLU, minimum degree on A^T + A, single-threaded) dominates: its
+fill (L + U) sets the factorisation time, the memory and the cost of every solve (the nb
+constraint-mode solves, ARPACK's ~100 shift-invert solves).
 """
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import subprocess
 import sys
 import time
 
 import numpy as np
 
-LX, LY, LZ = 0.2, 0.1, 0.05
+LX = 0.2
 E, NU, RHO = 2.1e11, 0.3, 7850.0
 
 
-def elastic_block(target_dofs, n_patch=10):
-    """(K, M, boundary) of the block with about ``target_dofs`` free DOFs (elements 4s x 2s x
-    s): sparse csr K, M and the boundary DOF indices (patch, force node, response node)."""
+def elastic_block(target_dofs, n_patch=10, shape=(4, 2, 1)):
+    """(K, M, boundary) of the block with about ``target_dofs`` free DOFs (elements a s x b s x
+    c s for ``shape`` (a, b, c)): sparse csr K, M and the boundary DOF indices (patch, force
+    node, response node)."""
     try:
         import skfem
         from skfem.helpers import dot
         from skfem.models.elasticity import lame_parameters, linear_elasticity
     except ImportError:
         raise SystemExit('this benchmark needs scikit-fem: pip install "casadi-hbm[fe]"') from None
-    s = max(2, int(round((target_dofs / 24.0) ** (1.0 / 3.0))))
-    mesh = skfem.MeshHex.init_tensor(np.linspace(0, LX, 4 * s + 1), np.linspace(0, LY, 2 * s + 1),
-                                     np.linspace(0, LZ, s + 1))
+    a, b, c = shape
+    s = max(2, int(round((target_dofs / (3.0 * a * b * c)) ** (1.0 / 3.0))))
+    ex, ey, ez = a * s, b * s, c * s
+    h = LX / ex
+    LY, LZ = ey * h, ez * h
+    mesh = skfem.MeshHex.init_tensor(np.linspace(0, LX, ex + 1), np.linspace(0, LY, ey + 1),
+                                     np.linspace(0, LZ, ez + 1))
     # 2 x 2 x 2 Gauss points integrate the trilinear stiffness and mass exactly
     basis = skfem.Basis(mesh, skfem.ElementVector(skfem.ElementHex1()), intorder=3)
     K = skfem.asm(linear_elasticity(*lame_parameters(E, NU)), basis)
@@ -50,27 +71,26 @@ def elastic_block(target_dofs, n_patch=10):
     pos = -np.ones(basis.N, dtype=np.int64)
     pos[free] = np.arange(free.size)
     # the node ids of the patch: the n_patch x n_patch top-face nodes nearest the free end
-    h = LX / (4 * s)
     top = np.flatnonzero(np.isclose(x[2], LZ))
     ix = np.rint(x[0, top] / h).astype(int)
     iy = np.rint(x[1, top] / h).astype(int)
-    j0 = s - n_patch // 2
-    patch = top[(ix > 4 * s - 1 - n_patch) & (ix <= 4 * s - 1) & (iy >= j0) & (iy < j0 + n_patch)]
+    j0 = ey // 2 - n_patch // 2
+    patch = top[(ix > ex - 1 - n_patch) & (ix <= ex - 1) & (iy >= j0) & (iy < j0 + n_patch)]
     if patch.size != n_patch ** 2:
-        raise SystemExit(f"n_patch = {n_patch} does not fit on a {2 * s + 1}-node wide face")
-    corner = lambda y: int(np.flatnonzero(np.isclose(x[0], LX) & np.isclose(x[1], y)     # noqa: E731
-                                          & np.isclose(x[2], LZ))[0])
-    nodes = np.concatenate([patch, [corner(0.0), corner(LY)]])
+        raise SystemExit(f"n_patch = {n_patch} does not fit on a {ey + 1}-node wide face")
+    end = np.isclose(x[0], LX) & np.isclose(x[2], LZ)
+    corners = [int(np.flatnonzero(end & np.isclose(x[1], y))[0]) for y in (0.0, LY)]
+    nodes = np.concatenate([patch, corners])
     boundary = pos[basis.nodal_dofs[:, nodes].T.ravel()]
     return K[free][:, free].tocsr(), M[free][:, free].tocsr(), boundary
 
 
-def run_one(dofs, modes, n_patch, check):
+def run_one(dofs, modes, n_patch, check, shape):
     import resource
 
     from casadi_hbm.fe.reduction import craig_bampton, truncation_check
     t0 = time.perf_counter()
-    K, M, boundary = elastic_block(dofs, n_patch)
+    K, M, boundary = elastic_block(dofs, n_patch, shape)
     build_s = time.perf_counter() - t0
     build_rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     cb = craig_bampton(K, M, boundary, n_modes=modes)
@@ -90,27 +110,31 @@ def main(argv=None):
     ap.add_argument("--dofs", type=float, nargs="+", default=[1e4, 1e5])
     ap.add_argument("--modes", type=int, default=30)
     ap.add_argument("--n-patch", type=int, default=10)
+    ap.add_argument("--shape", default="4:2:1", help="element counts a:b:c (x, y, z)")
     ap.add_argument("--check", action="store_true", help="also run truncation_check")
     ap.add_argument("--one", action="store_true", help=argparse.SUPPRESS)
     a = ap.parse_args(argv)
     if a.one:
-        print(json.dumps(run_one(a.dofs[0], a.modes, a.n_patch, a.check)))
+        shape = tuple(int(v) for v in a.shape.split(":"))
+        print(json.dumps(run_one(a.dofs[0], a.modes, a.n_patch, a.check, shape)))
         return 0
     rows = []
     for d in a.dofs:
         cmd = [sys.executable, __file__, "--one", "--dofs", str(d), "--modes", str(a.modes),
-               "--n-patch", str(a.n_patch)] + (["--check"] if a.check else [])
+               "--n-patch", str(a.n_patch), "--shape", a.shape] + (["--check"] if a.check else [])
         r = subprocess.run(cmd, capture_output=True, text=True)
         if r.returncode:
             sys.stderr.write(r.stderr)
             return r.returncode
         rows.append(json.loads(r.stdout.strip().splitlines()[-1]))
-    print(f"{'DOFs':>8} {'nb':>4} {'m':>3} {'build s':>8} | " + " | ".join(
+    print(f"shape {a.shape}, OPENBLAS_NUM_THREADS={os.environ.get('OPENBLAS_NUM_THREADS')}")
+    print(f"{'DOFs':>8} {'nb':>4} {'m':>3} {'build s':>8} {'MiB':>6} | " + " | ".join(
         f"{st:>10} s  peak MiB" for st in ("factor", "eigen", "constraint", "projection", "total"))
         + " | L+U nnz")
     for r in rows:
         st = r["stages"]
-        print(f"{r['n']:>8} {r['nb']:>4} {r['modes']:>3} {r['build_s']:>8.1f} | " + " | ".join(
+        print(f"{r['n']:>8} {r['nb']:>4} {r['modes']:>3} {r['build_s']:>8.1f} "
+              f"{r['build_peak_mib']:>6.0f} | " + " | ".join(
             f"{st[k]['s']:>12.2f} {st[k]['peak_rss_mib']:>9.0f}"
             for k in ("factor", "eigen", "constraint", "projection", "total"))
             + f" | {st['factor']['lu_nnz']:.3g}")

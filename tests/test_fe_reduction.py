@@ -365,3 +365,20 @@ def test_benchmark_script_small(tmp_path):
     assert int(row[1]) == 3 * (4 * 4 + 2) and int(row[2]) == 12
     static = [ln for ln in lines if ln.startswith("static receptance")][0]
     assert float(static.split("rel err")[1].split()[0]) < 1e-9
+
+
+def test_shift_and_dense_paths_give_the_same_modes(beam):
+    """A shift below the spectrum (its own factor) and the dense solver (n_modes = the whole
+    interior) find the same fixed-interface modes as ARPACK at shift 0 (the K_ii factor)."""
+    K, M = beam
+    a = craig_bampton(K, M, BOUNDARY, n_modes=6)
+    b = craig_bampton(K, M, BOUNDARY, n_modes=6, sigma=-(2 * np.pi * 10.0) ** 2)
+    assert a.info["eigen_solver"] == b.info["eigen_solver"] == "arpack"
+    assert np.allclose(a.fixed_interface_hz, b.fixed_interface_hz, rtol=1e-10)
+    ni = K.shape[0] - len(BOUNDARY)
+    c = craig_bampton(K, M, BOUNDARY, n_modes=ni)
+    assert c.info["eigen_solver"] == "dense" and c.n_modes == ni
+    assert np.allclose(c.fixed_interface_hz[:6], a.fixed_interface_hz, rtol=1e-7)
+    # every mode kept: the reduced model is the full one (a change of basis)
+    assert np.allclose(full_hz(sp.csr_matrix(c.K), sp.csr_matrix(c.M))[:10],
+                       full_hz(K, M)[:10], rtol=1e-7)

@@ -270,7 +270,7 @@ def _herm(A):
     return (A + A.conj().T) / 2
 
 
-# -- the result -------------------------------------------------------------------------------------
+# -- the result ----------------------------------------------------------------------------------
 @dataclass
 class CBReduction:
     """A Craig-Bampton reduced model.  Reduced coordinates ``q = (q_b, q_m)``: the ``nb``
@@ -476,7 +476,7 @@ def _project(A, b, interior, Psi, Phi, Aii=None):
     return _herm(out)
 
 
-# -- the truncation check ---------------------------------------------------------------------------
+# -- the truncation check -------------------------------------------------------------------------
 @dataclass
 class TruncationCheck:
     """The reduced model against the full one (:func:`truncation_check`); ``str()`` is a
