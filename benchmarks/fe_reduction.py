@@ -128,14 +128,15 @@ def main(argv=None):
             return r.returncode
         rows.append(json.loads(r.stdout.strip().splitlines()[-1]))
     print(f"shape {a.shape}, OPENBLAS_NUM_THREADS={os.environ.get('OPENBLAS_NUM_THREADS')}")
+    print("per stage: wall s / CPU s / peak RSS MiB (CPU below wall: the machine was busy)")
     print(f"{'DOFs':>8} {'nb':>4} {'m':>3} {'build s':>8} {'MiB':>6} | " + " | ".join(
-        f"{st:>10} s  peak MiB" for st in ("factor", "eigen", "constraint", "projection", "total"))
+        f"{st:>20}" for st in ("factor", "eigen", "constraint", "projection", "total"))
         + " | L+U nnz")
     for r in rows:
         st = r["stages"]
         print(f"{r['n']:>8} {r['nb']:>4} {r['modes']:>3} {r['build_s']:>8.1f} "
               f"{r['build_peak_mib']:>6.0f} | " + " | ".join(
-            f"{st[k]['s']:>12.2f} {st[k]['peak_rss_mib']:>9.0f}"
+            f"{st[k]['s']:>6.1f} /{st[k]['cpu_s']:>6.1f} /{st[k]['peak_rss_mib']:>6.0f}"
             for k in ("factor", "eigen", "constraint", "projection", "total"))
             + f" | {st['factor']['lu_nnz']:.3g}")
     for r in rows:

@@ -360,8 +360,8 @@ def test_benchmark_script_small(tmp_path):
                        cwd=tmp_path, timeout=600)
     assert r.returncode == 0, r.stderr
     lines = r.stdout.splitlines()
-    assert lines[0].split()[:3] == ["DOFs", "nb", "m"]
-    row = lines[1].split()
+    head = [i for i, ln in enumerate(lines) if ln.split()[:3] == ["DOFs", "nb", "m"]][0]
+    row = lines[head + 1].split()
     assert int(row[1]) == 3 * (4 * 4 + 2) and int(row[2]) == 12
     static = [ln for ln in lines if ln.startswith("static receptance")][0]
     assert float(static.split("rel err")[1].split()[0]) < 1e-9

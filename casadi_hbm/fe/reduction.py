@@ -71,12 +71,13 @@ def _rss_mib() -> tuple[float, float]:
 
 @contextmanager
 def _stage(stages: dict, name: str):
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     rec = {}
     stages[name] = rec
     yield rec
     cur, peak = _rss_mib()
-    rec.update(s=time.perf_counter() - t0, rss_mib=cur, peak_rss_mib=peak)
+    rec.update(s=time.perf_counter() - t0, cpu_s=time.process_time() - c0, rss_mib=cur,
+               peak_rss_mib=peak)
 
 
 # -- input checks -------------------------------------------------------------------------------
@@ -301,6 +302,7 @@ class CBReduction:
     """DOFs of the full model."""
     stages: dict = field(default_factory=dict)
     """Per stage ("factor", "eigen", "constraint", "projection"): ``s`` wall seconds,
+    ``cpu_s`` the process's CPU seconds (all threads; below ``s`` on a busy machine),
     ``rss_mib`` resident memory after it and ``peak_rss_mib`` the process's peak so far
     (MiB); "factor" also has ``lu_nnz`` (L + U nonzeros) and ``cond_1`` (K_ii's 1-norm
     condition estimate); "total" the whole call."""
@@ -380,7 +382,7 @@ def craig_bampton(K, M, boundary, n_modes=None, f_max=None, C=None, sigma=None) 
     Cost: one sparse LU of K_ii (SuperLU), ARPACK shift-invert on it, nb block solves for the
     constraint modes, dense products n_i x (nb + m); times and memory per stage are in
     ``.stages``.  The factor is freed on return."""
-    t_all = time.perf_counter()
+    t_all, c_all = time.perf_counter(), time.process_time()
     K = _matrix("K", K)
     n = K.shape[0]
     M = _matrix("M", M, n)
@@ -438,7 +440,8 @@ def craig_bampton(K, M, boundary, n_modes=None, f_max=None, C=None, sigma=None) 
         Mr = _project(M, b, interior, Psi, Phi, Mii)
         Cr = None if C is None else _project(C, b, interior, Psi, Phi)
     cur, peak = _rss_mib()
-    stages["total"] = dict(s=time.perf_counter() - t_all, rss_mib=cur, peak_rss_mib=peak)
+    stages["total"] = dict(s=time.perf_counter() - t_all, cpu_s=time.process_time() - c_all,
+                           rss_mib=cur, peak_rss_mib=peak)
     return CBReduction(K=Kr, M=Mr, C=Cr, boundary=b, interior=interior,
                        fixed_interface_hz=_hz(lam), Psi=Psi, Phi=Phi, n=n, stages=stages,
                        info=info)
