@@ -11,18 +11,23 @@ each), a force node and a response node (the two free-end corners) as the bounda
     OPENBLAS_NUM_THREADS=1 python benchmarks/fe_reduction.py --dofs 3e4 --modes 30 --check
     OPENBLAS_NUM_THREADS=1 python benchmarks/fe_reduction.py --dofs 1e4 1e5 --shape 8:4:1
 
-Measured (Dec 2026, the shared 2-core machine, one BLAS thread, nb = 306, 30 modes; seconds and
-peak RSS in MiB after each stage):
+Measured (Dec 2026, the shared 2-core machine with other jobs on it, one BLAS thread, nb = 306,
+30 modes): per stage wall s / CPU s, and the peak RSS (MiB) at the end of the call:
 
-    shape  DOFs   build s  factor        eigen        constraint   projection  total        L+U
-    4:2:1  10080    4.9     1.7 /  358   1.8 /  360   1.2 /  429  0.1 /  429    4.8 /  429  6.9e6
-    4:2:1  107712  38.6   203.0 / 7312  41.3 / 7341  73.2 / 8093  1.4 / 8093  319.5 / 8093  3.1e8
-    8:4:1  15120    5.9     1.7 /  455   1.9 /  462   2.6 /  497  0.2 /  497    6.4 /  497  1.1e7
-    8:4:1  108240  31.2   105.0 / 6058  48.6 / 6090  72.9 / 6342  1.8 / 6342  228.9 / 6342  2.5e8
+    shape  DOFs    factor         eigen        constraint    proj.  total          peak  L+U
+    4:2:1   10080    2.8 /   0.9   3.0 /  1.0   6.0 /  1.9   0.3     12.1 /   3.9   365  6.9e6
+    4:2:1  107712  161.2 / 138.5  28.7 / 28.1  60.8 / 51.2   2.0    253.2 / 219.2  7589  3.1e8
+    8:4:1   15120    2.6 /   1.5   2.9 /  2.0   3.4 /  2.6   0.3      9.3 /   6.2   496  1.1e7
+    8:4:1  108240  126.0 /  80.4  40.0 / 23.8  67.5 / 38.2   1.4    235.4 / 143.6  6342  2.5e8
 
 The sparse LU of K_ii (SuperLU, minimum degree on A^T + A, single-threaded) dominates: its
 fill (L + U) sets the factorisation time, the memory and the cost of every solve (the nb
-constraint-mode solves, ARPACK's ~100 shift-invert solves).
+constraint-mode solves, ARPACK's shift-invert solves).  At 1e5 DOFs this is 2.4-3.7 min of
+CPU and 6-7.5 GiB for these solids, not the minute and few GiB aimed at.  A probe with the
+supernodal Cholesky CHOLMOD (cvxopt's bundled one, not a dependency) on the 4:2:1 K_ii: the
+factorisation 43 s wall (SuperLU 161-203 s) and 3.7 GiB peak, but its 306 solves 132 s wall
+(SuperLU 61-73 s): a faster factor alone does not reach the aim; the solves need a blocked,
+multithreaded backend too.
 """
 from __future__ import annotations
 

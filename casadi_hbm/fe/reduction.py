@@ -19,6 +19,10 @@ sector, ``T_k^H K T_k``).  Everything interior goes through ONE sparse LU factor
 ``K_ii`` (SuperLU, symmetric-mode minimum-degree ordering): the shift-invert Lanczos/Arnoldi
 of the fixed-interface modes (ARPACK at shift 0) and the ``nb`` solves of the constraint
 modes.
+
+Scale (benchmarks/fe_reduction.py, 3D hexahedral solids, nb = 306, 30 modes, one thread): 4-6
+CPU s at 1e4 DOFs; 2.4-3.7 CPU min and 6.2-7.4 GiB peak at 1e5 DOFs, dominated by the fill of
+the LU (its factorisation, then the nb constraint-mode solves).
 """
 from __future__ import annotations
 
