@@ -146,3 +146,25 @@ def test_lumped_table1_disk_as_an_fe_sector_gives_its_peak():
     assert b_fe.status == b_ref.status == "completed"
     assert abs(pk_fe.value / pk_ref.value - 1) < 1e-9
     assert abs(pk_fe.f_hz / pk_ref.f_hz - 1) < 1e-10
+
+
+def test_craig_bampton_per_nodal_diameter_converges_to_the_unreduced_sector(pair):
+    """FESector with n_modes fixed-interface modes per nodal diameter: with every interior mode
+    kept it is the unreduced sector (to 1e-8), and the error falls as modes are added."""
+    fs0, s0, _ = pair
+    fe = fs0.fe
+    r0 = ch.HBMResidual(s0, nh=3, nt=50)
+    p = s0.p()
+    w = 2 * math.pi * 1.005 * ch.natural_frequencies_hz(s0, p, h=1, bonded=True)[1]
+    x0 = r0.reshape(ch.solve_at(r0, w, p).x)[:3]          # the blade copy's x, y, z (kept first)
+    n_int = fs0.cyclic.n_independent - fs0.kept_dofs.size
+    errs = []
+    for m in (2, 6, n_int):
+        fs = FESector(fe, engine_order=EO, damping=fs0.damping, n_modes=m, params=fs0.params)
+        s = fs.system()
+        assert s.ndof == fs.kept_dofs.size + m
+        r = ch.HBMResidual(s, nh=3, nt=50)
+        x = r.reshape(ch.solve_at(r, w, p).x)[:3]
+        errs.append(np.abs(x - x0).max() / np.abs(x0).max())
+    assert errs[-1] < 1e-8
+    assert errs[0] > errs[1] > errs[-1]
