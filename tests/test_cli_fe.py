@@ -27,7 +27,7 @@ JSON_KEYS = {"command", "model", "name", "ndof", "n_independent", "n_sectors", "
              "peak_freq_hz", "n_points", "converged", "status", "message", "nh", "nt",
              "harmonics", "fmin_hz", "fmax_hz", "f_bonded_hz", "kt", "kn", "mu", "n0", "a0",
              "e0", "damping", "condensed", "unknowns", "newton_iterations", "newton_per_point",
-             "read_s", "reduction_s", "reduction_total_s", "build_s", "trace_s", "peak_s",
+             "peak_at_edge", "read_s", "reduction_s", "reduction_total_s", "build_s", "trace_s", "peak_s",
              "wall_s"}
 
 
@@ -74,7 +74,8 @@ def test_lumped_table1_sector_file_gives_the_frf_peak(lumped):
     assert p.returncode == 0, p.stderr
     out = json.loads(p.stdout)
     assert set(out) == JSON_KEYS
-    assert out["converged"] and out["status"] == "completed"
+    assert out["converged"] and out["status"] == "completed" and out["peak_at_edge"] is None
+    assert p.stderr == ""
     assert out["law"] == "jenkins" and out["n_modes"] is None and out["damping"] is None
     assert out["nt"] == ref["nt"]
     assert abs(out["peak_amp_m"] / ref["peak_amp_m"] - 1) < 1e-6
@@ -240,3 +241,17 @@ def test_a_missing_model_file_is_named(tmp_path, monkeypatch):
     rc, out, err = _main(["fe-frf", "nothere.mat"])
     assert rc == 2 and out == "" and len(err.strip().splitlines()) == 1
     assert "nothere.mat does not exist" in err, err
+
+
+def test_a_peak_at_the_end_of_the_range_is_flagged(lumped, monkeypatch):
+    """A range that stops below the resonance: the largest amplitude is at --fmax, which the
+    JSON says (peak_at_edge) and a warning on stderr tells."""
+    monkeypatch.chdir(lumped)
+    disk = ch.BladedDisk()
+    lo = ch.bladed_disk.F_RANGE_HZ[0]
+    rc, out, err = _main(["fe-frf", "lumped.mat", "--json", "--fmin", repr(lo), "--fmax", "549",
+                          *_lumped_flags(disk)])
+    res = json.loads(out)
+    assert rc == 0 and res["peak_at_edge"] == "--fmax"
+    assert res["peak_freq_hz"] == pytest.approx(549.0, rel=1e-9)
+    assert "warning" in err and "--fmax" in err

@@ -39,6 +39,8 @@ WINDOW = (0.9, 1.03)
 forces: the resonance softens from the bonded frequency as the contact slips."""
 FORCED_REL = 1e-6
 """A mode counts as forced when its modal force |phi^H f| exceeds this fraction of the largest."""
+EDGE_REL = 1e-9
+"""A peak within this fraction of --fmin or --fmax is at the end of the range (a warning)."""
 BLADE = "blade"
 """MODEL of the shipped generator: ``blade`` or ``blade:key=value,...``."""
 
@@ -347,6 +349,12 @@ def cmd_fe_frf(args):
     else:
         amp, f_pk = float("nan"), float("nan")
     stages["peak_s"] = time.perf_counter() - t0
+    # a largest amplitude at an end of the range is no resonance peak: the range is too narrow
+    edge = None
+    if br.n_points and math.isfinite(f_pk):
+        for name, f in (("--fmin", fmin), ("--fmax", fmax)):
+            if abs(f_pk - f) <= EDGE_REL * f:
+                edge = name
     pd = sysm.param_dict(p)
     out = {"command": "fe-frf", "model": args.model, "name": fe.name, "ndof": fe.ndof,
            "n_independent": fs.cyclic.n_independent, "n_sectors": nb, "engine_order": eo,
@@ -362,7 +370,11 @@ def cmd_fe_frf(args):
            "unknowns": int(br.meta.get("unknowns", res.nx)),
            "newton_iterations": int(br.newton_iterations.sum()) if br.n_points else 0,
            "newton_per_point": float(br.newton_iterations.mean()) if br.n_points else 0.0,
-           **stages, "wall_s": time.perf_counter() - t_all}
+           "peak_at_edge": edge, **stages, "wall_s": time.perf_counter() - t_all}
+    if edge:
+        sys.stderr.write(f"casadi-hbm: warning: the largest amplitude is at the end of the range "
+                         f"({edge} {f_pk:.6g} Hz), not a resonance peak inside it; widen the "
+                         f"range past {edge}\n")
     if args.json:
         print(to_json(out))
         return 0 if br.converged else 1
