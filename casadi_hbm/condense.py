@@ -222,7 +222,7 @@ class CondensedResidual:
                 key = sysm.harmonic_key(h)
                 if key not in keys:
                     keys.add(key)
-                    free = free or not _positive_definite(sysm.harmonic_operator(h)[0])
+                    free = free or not positive_definite(sysm.harmonic_operator(h)[0])
             if not free:
                 return None
             k = coordinate_stiffnesses(sysm, sysm.p())
@@ -374,24 +374,32 @@ class CondensedResidual:
         return self.full.Bh @ np.asarray(X, dtype=float)
 
 
-def _positive_definite(K) -> bool:
-    """Whether the symmetric (Hermitian) matrix K is positive definite: a dense Cholesky up to
+PD_PIVOT_RTOL = 1e-12
+""":func:`positive_definite`: the smallest pivot of a definite matrix's factor is above this
+fraction of the largest (a bare Cholesky also succeeds on many singular matrices, whose last
+pivot is round-off: a free chain gave 6e-17 of the largest, the Table 1 sector 4e-3)."""
+
+
+def positive_definite(K) -> bool:
+    """Whether the symmetric (Hermitian) matrix K is positive definite, with its pivots checked
+    against :data:`PD_PIVOT_RTOL` (a singular matrix is not): a dense Cholesky up to
     MODAL_LIMIT rows, else a sparse LU's pivots (all positive for a definite matrix in the
     natural order)."""
     n = K.shape[0]
     if n <= MODAL_LIMIT:
         try:
-            np.linalg.cholesky(K.toarray() if sp.issparse(K) else np.asarray(K))
-            return True
+            L = np.linalg.cholesky(K.toarray() if sp.issparse(K) else np.asarray(K))
         except np.linalg.LinAlgError:
             return False
+        d = np.abs(np.diagonal(L)) ** 2
+        return bool(d.size == 0 or d.min() > PD_PIVOT_RTOL * d.max())
     try:
         lu = spla.splu(sp.csc_matrix(K), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
                        options={"SymmetricMode": True})
     except RuntimeError:
         return False
     d = lu.U.diagonal()
-    return bool(np.all(np.real(d) > 1e-12 * np.abs(d).max()))
+    return bool(np.all(np.real(d) > PD_PIVOT_RTOL * np.abs(d).max()))
 
 
 @limit_blas

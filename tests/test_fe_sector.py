@@ -34,6 +34,7 @@ def full_ring_system(fs: FESector):
         blade, disk = j * per + per - 1, j * per + 3  # blade copy; interior node 1
         b[:, 3 * blade:3 * blade + 3] = fr
         b[:, 3 * disk:3 * disk + 3] = -fr
+        b[2] *= -1.0                                 # the normal approach n . (u_disk - u_blade)
         ph = j * EO * alpha
         contacts.append(ch.Contact(b=b, law="friction3d", law_params={
             "kt": "kt", "kn": "kn", "mu": "mu", "n0": "N0", "a0": "A0", "phase": ph, "g0": 0.0}))
@@ -168,3 +169,32 @@ def test_craig_bampton_per_nodal_diameter_converges_to_the_unreduced_sector(pair
         errs.append(np.abs(x - x0).max() / np.abs(x0).max())
     assert errs[-1] < 1e-8
     assert errs[0] > errs[1] > errs[-1]
+
+
+def test_pressing_the_blade_into_the_disk_raises_the_normal_force(pair):
+    """The normal coordinate is the approach: the blade moved towards the disk by d (against
+    the normal, static) gives N = N0 + kn d at the pair (the whole patch here: one pair)."""
+    fs, sysm, _ = pair
+    res = ch.HBMResidual(sysm, nh=1, nt=16)
+    p = sysm.p()
+    d = 1e-6
+    X = res.reshape(np.zeros(res.nx))
+    X[0:3, 0] = -d * fs.frames[0][2]                 # the blade copy's static x, y, z
+    _, f = res.contact_time_series(X.ravel(), p, 0)
+    np.testing.assert_allclose(f[:, 2], fs.params["N0"] + fs.params["kn"] * d, rtol=1e-12)
+
+
+def test_a_blade_its_joint_alone_holds_gets_the_static_stick():
+    """The lumped sector with no root spring (k_root = 0: the blade held by the Jenkins joint
+    alone) is statically free: FESector gives harmonic 0 the joint's stick stiffness and the
+    static problem solves (a bare Cholesky had passed this singular K)."""
+    from fe_models import lumped_sector
+    disk = ch.BladedDisk(k_root=0.0)
+    fs = FESector(lumped_sector(disk), law="jenkins",
+                  params={"kt": disk.kx, "mu": disk.mu, "N0": disk.n0, "E0": disk.e0})
+    assert fs.static_stick
+    assert not FESector(lumped_sector(ch.BladedDisk()), law="jenkins").static_stick
+    sysm = fs.system()
+    res = ch.HBMResidual(sysm, nh=3, nt=60)
+    sol = ch.solve_at(res, 2 * math.pi * 540.0, sysm.p())
+    assert sol.success

@@ -13,7 +13,8 @@ fixed by the left face's,
 and the sector's independent DOFs (all but the right face) carry the motion:
 ``u = T_k u_ind``, ``K_k = T_k^H K T_k``, ``M_k = T_k^H M T_k`` (Hermitian; real for k = 0 and,
 for even Nb, k = Nb/2).  A travelling wave of engine order EO puts harmonic h on nodal diameter
-``h * EO mod Nb`` (sector j lags by ``j * EO / Nb`` of a period), as in the lumped model.
+``h * EO mod Nb`` (sector j moves as sector 0 a time ``j EO / Nb`` of a period later: ``x_j(t) =
+x_0(t + j EO T / Nb)``, its excitation ``cos(w t + 2 pi j EO / Nb)``), as in the lumped model.
 """
 from __future__ import annotations
 

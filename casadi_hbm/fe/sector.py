@@ -11,8 +11,9 @@ cut face) and the same coordinates at every harmonic; the modal coordinates of h
 ND k(h)'s (they never enter a contact, so the AFT does not see them).
 
 The contact: node pairs (blade node, disk node) of a patch, each pair one contact on the
-relative displacement ``u_blade - u_disk`` in its local frame (the law's tangential
-coordinates, then the normal).  The patch's total stiffnesses ``kt``, ``kn`` and preload
+relative displacement ``u_blade - u_disk`` in its local frame: the law's tangential
+coordinates ``t . (u_blade - u_disk)``, then the normal approach ``v = n . (u_disk - u_blade)``
+(n from disk into blade, so v > 0 presses the surfaces together, as the laws define it).  The patch's total stiffnesses ``kt``, ``kn`` and preload
 ``N0`` are shared by the nodes in proportion to ``weights`` (default equal): each stays one
 design parameter of the residual.  A static load ``N0`` per node along the normal, applied at
 the pair, balances the preload (the centrifugal load that makes it), so that at rest the
@@ -79,7 +80,7 @@ class FESector:
     totals for the patch).
     """
 
-    PARAMS = {"kt": 2e8, "kn": 2e8, "mu": 0.3, "N0": 2000.0, "A0": 0.0, "E0": 10.0}
+    PARAMS = {"kt": 5e9, "kn": 5e9, "mu": 0.3, "N0": 5000.0, "A0": 0.0, "E0": 20.0}
     """Default design parameters: patch stiffnesses (N/m), friction coefficient, preload (N),
     its fluctuation (N), excitation (N)."""
 
@@ -248,12 +249,8 @@ class FESector:
         constructor's default): only when the structure without its contacts is statically
         free (its ND-0 stiffness is not positive definite)."""
         if self._static_stick == "auto":
-            K = self.nd_matrices(0)[0]
-            try:
-                np.linalg.cholesky(K)
-                self._static_stick = False
-            except np.linalg.LinAlgError:
-                self._static_stick = True
+            from ..condense import positive_definite
+            self._static_stick = not positive_definite(self.nd_matrices(0)[0])
         return bool(self._static_stick)
 
     # -- the system --------------------------------------------------------------------
@@ -271,6 +268,7 @@ class FESector:
             for c in range(3):
                 out[i, :, 3 * i + c] = self.frames[i][:, c]
                 out[i, :, 3 * (npairs + i) + c] = -self.frames[i][:, c]
+            out[i, 2] *= -1.0       # the normal approach v = n . (u_disk - u_blade): v > 0 presses
         return out
 
     def system(self) -> MechanicalSystem:
