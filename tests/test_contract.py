@@ -78,7 +78,8 @@ def _private_reaches(path: Path):
     return out
 
 
-SOURCES = sorted([*ROOT.glob("casadi_hbm/*.py"), *ROOT.glob("benchmarks/*.py"),
+SOURCES = sorted([*ROOT.glob("casadi_hbm/*.py"), *ROOT.glob("casadi_hbm/fe/*.py"),
+                  *ROOT.glob("benchmarks/*.py"),
                   *ROOT.glob("studies/*.py")])
 
 

@@ -128,7 +128,9 @@ def test_counters_count_the_work(cyclic_small, tmp_path):
         res.calls = 0
         br = ch.trace_frf(res, p, 548.0, 552.0, solver=solver, options=QUIET)
         c = br.counters
-        assert set(c) == {"residual_evaluations", "factorizations", "newton_iterations"}
+        assert set(c) == {"residual_evaluations", "factorizations", "newton_iterations",
+                          "krylov_iterations"}
+        assert c["krylov_iterations"] == 0                 # the small systems keep one LU a step
         assert c["residual_evaluations"] == res.calls
         assert c["newton_iterations"] >= br.newton_iterations.sum()
         # each Newton run evaluates once more than it iterates; each accepted point ran one

@@ -6,7 +6,9 @@ from .blade import blade_sector, bonded, tie_stiffness
 from .cyclic import CyclicSector, rotation
 from .io import load_fe_model, save_fe_model
 from .model import DIRECTIONS, FEModel
+from .reduction import CBReduction, TruncationCheck, craig_bampton, truncation_check
 from .sector import FESector
 
 __all__ = ["DIRECTIONS", "FEModel", "load_fe_model", "save_fe_model", "CyclicSector", "rotation",
-           "FESector", "blade_sector", "bonded", "tie_stiffness"]
+           "FESector", "blade_sector", "bonded", "tie_stiffness", "craig_bampton",
+           "CBReduction", "truncation_check", "TruncationCheck"]
