@@ -495,3 +495,16 @@ def test_package_imports_without_the_extras():
             "import casadi_hbm, casadi_hbm.fe, casadi_hbm.fe.io\n"
             "assert 'pyvista' not in sys.modules\n")
     subprocess.run([sys.executable, "-c", code], check=True)
+
+
+def test_a_truncated_mat_file_is_a_value_error(tmp_path):
+    """A .mat file cut short raises the ValueError load_fe_model promises, naming the file (not
+    scipy's own MatReadError)."""
+    import numpy as np
+    from casadi_hbm.fe import FEModel, load_fe_model, save_fe_model
+    fe = FEModel(K=np.eye(3), M=np.eye(3), dofs=np.array([[1, 1], [1, 2], [1, 3]]))
+    p = tmp_path / "cut.mat"
+    save_fe_model(fe, p)
+    p.write_bytes(p.read_bytes()[:len(p.read_bytes()) // 2])
+    with pytest.raises(ValueError, match="cut.mat cannot be read as a MATLAB"):
+        load_fe_model(p)

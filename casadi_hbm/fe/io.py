@@ -348,7 +348,10 @@ def _read_mat(path, names):
         raise ValueError(f"{path} is a MATLAB v7.3 (HDF5) file, which scipy.io cannot read; "
                          "save it from MATLAB with save(..., '-v7') (or '-v6'), variables "
                          "K, M (C), dofs, nodes, coords, node_sets")
-    data = sio.loadmat(str(path), simplify_cells=True)
+    try:
+        data = sio.loadmat(str(path), simplify_cells=True)
+    except Exception as e:                     # e.g. MatReadError on a truncated file
+        raise ValueError(f"{path} cannot be read as a MATLAB .mat file: {e}") from None
     data = {k: v for k, v in data.items() if not k.startswith("__")}
     where = str(path)
     src = data
