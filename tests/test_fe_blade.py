@@ -29,9 +29,12 @@ def free():
 
 
 def lowest(K, M, n):
-    """The n lowest eigenvalues of (K, M), shift-invert below zero (K may be singular)."""
-    lam = spla.eigsh(K.tocsc(), k=n, M=M.tocsc(), sigma=-1.0, which="LM",
-                     return_eigenvectors=False)
+    """The n lowest eigenvalues of (K, M), shift-invert below zero (K may be singular): the
+    shift -(2 pi 10 Hz)^2, far enough from the rigid modes' 0 that K - sigma M factors
+    accurately (a shift of -1 (rad/s)^2 left it singular to round-off on the free sector and
+    gave a spurious -2e8 in one CI run), and a fixed ARPACK start vector."""
+    lam = spla.eigsh(K.tocsc(), k=n, M=M.tocsc(), sigma=-(2 * math.pi * 10.0) ** 2,
+                     which="LM", v0=np.ones(K.shape[0]), return_eigenvectors=False)
     return np.sort(lam)
 
 
