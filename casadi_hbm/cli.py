@@ -179,10 +179,11 @@ _SWITCH = {"auto": "auto", "on": True, "off": False}
 """The auto|on|off choices of --compile and --condense as the library's "auto"/True/False."""
 
 
-def _write_frf_files(args, br):
+def _write_frf_files(args, br, title=None, labels=None, **plot_kw):
     """The requested --csv/--save/--plot files, or none if the branch has no points (a failed
     trace must not replace an earlier result with an empty one).  Returns the paths written
-    and a note on the files not written ("" if none)."""
+    and a note on the files not written ("" if none).  ``title``/``labels``/``plot_kw``: the
+    plot's (default: the bladed disk's, from ``args``); fe-frf passes its own."""
     wanted = [(o, p) for o, p in (("--csv", args.csv), ("--save", args.save),
                                   ("--plot", args.plot)) if p is not None]
     if not br.n_points:
@@ -193,15 +194,16 @@ def _write_frf_files(args, br):
     if args.save is not None:
         br.save(args.save)
     if args.plot is not None:
-        title = f"{args.model} model, Nh = {args.nh}, Nt = {args.nt}"
+        if title is None:
+            title = f"{args.model} model, Nh = {args.nh}, Nt = {args.nt}"
+            labels = [f"N0 = {args.n0:g} N, A0 = {args.a0:g} N"]
         if br.status != "completed":
             title += f" ({br.status})"
-        labels = [f"N0 = {args.n0:g} N, A0 = {args.a0:g} N"]
         if os.path.splitext(args.plot)[1]:
-            plot.frf([br], labels, path=args.plot, title=title)
+            plot.frf([br], labels, path=args.plot, title=title, **plot_kw)
         else:              # matplotlib would append ".png" to a name without an extension
             with open(args.plot, "wb") as fh:
-                plot.frf([br], labels, path=fh, title=title)
+                plot.frf([br], labels, path=fh, title=title, **plot_kw)
     return [p for _, p in wanted], ""
 
 

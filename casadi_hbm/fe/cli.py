@@ -21,6 +21,7 @@ import time
 from .._io import to_json
 from .._validate import check_int, check_real
 from ..cli import (Interrupted, UserError, _add_json, _nt_arg, _output_file, _stage, _sub,
+                   _write_frf_files,
                    _SWITCH, _user_path, plot_formats)
 from ..harmonics import NH_MAX, NT_MAX
 
@@ -261,8 +262,6 @@ def _window(sysm, p, fs):
 
 # -- the command -------------------------------------------------------------------------------
 def cmd_fe_frf(args):
-    import numpy as np
-
     import casadi_hbm as ch
     from ..continuation import ContinuationOptions, check_frequency_range
     from ..harmonics import auto_nt
@@ -404,28 +403,11 @@ def cmd_fe_frf(args):
 
 
 def _write_files(args, br, fs, nh, nt):
-    """--csv/--save/--plot, none if the branch has no points; (paths written, note)."""
-    wanted = [(o, p) for o, p in (("--csv", args.csv), ("--save", args.save),
-                                  ("--plot", args.plot)) if p is not None]
-    if not br.n_points:
-        return [], (f"the trace has no points; {', '.join(o + ' ' + p for o, p in wanted)} "
-                    "not written" if wanted else "")
-    if args.csv is not None:
-        br.to_csv(args.csv)
-    if args.save is not None:
-        br.save(args.save)
-    if args.plot is not None:
-        from .. import plot
-        title = f"FE sector {fs.fe.name}, EO {fs.engine_order}, Nh = {nh}, Nt = {nt}"
-        if br.status != "completed":
-            title += f" ({br.status})"
-        kw = dict(ylabel="response amplitude (mm)", title=title)
-        if os.path.splitext(args.plot)[1]:
-            plot.frf([br], None, path=args.plot, **kw)
-        else:              # matplotlib would append ".png" to a name without an extension
-            with open(args.plot, "wb") as fh:
-                plot.frf([br], None, path=fh, **kw)
-    return [p for _, p in wanted], ""
+    """--csv/--save/--plot as ``frf`` writes them (none if the branch has no points); (paths
+    written, note)."""
+    title = f"FE sector {fs.fe.name}, EO {fs.engine_order}, Nh = {nh}, Nt = {nt}"
+    return _write_frf_files(args, br, title=title, labels=None,
+                            ylabel="response amplitude (mm)")
 
 
 def add_parser(sub):
