@@ -42,6 +42,14 @@ from .solve import (AUTO_STARTS, DENSE_UNKNOWNS, KRYLOV_MIN, ReusedLU, coordinat
                     dense_lu, newton, solve_at)
 
 
+X_SCALE_CAP = 20.0
+"""A condensed trace scales its contact coordinates by their frictionless motion at the start
+frequency, at most this many times the first solution's norm.  Measured: the Table 1 disk's
+ratio is 5 (545 Hz) to 10 (548 Hz), unchanged; the FE blade on its root joint (fe.blade_sector,
+75 pairs) has 1.3e4, where the uncapped scale reduced the pseudo-arclength to a continuation in
+frequency that stopped at the first fold (step_too_small at 309.04 Hz)."""
+
+
 @dataclass(frozen=True)
 class ContinuationOptions:
     """Options of the continuation (scaled arc-length units, see the module docstring)."""
@@ -641,8 +649,12 @@ class _Run:
         xs = float(np.linalg.norm(first.x))
         if cor.res.condensed:
             # contact coordinates start almost stuck and grow far more than X along the
-            # branch; their frictionless motion is the natural scale (about half the points)
-            xs = max(xs, float(np.linalg.norm(cor.res.linear_solution(w0, pb.p))))
+            # branch; their frictionless motion is the natural scale (about half the points),
+            # up to X_SCALE_CAP times the start's: a structure that only its contacts hold (a
+            # blade on its root joint) moves without them by orders of magnitude more, and
+            # that scale made the arc length the frequency alone (no fold passed)
+            lin = float(np.linalg.norm(cor.res.linear_solution(w0, pb.p)))
+            xs = max(xs, min(lin, X_SCALE_CAP * xs))
         cor.xs = self.options.x_scale or max(xs, 1e-300)
         return first, ""
 

@@ -198,3 +198,35 @@ def test_a_blade_its_joint_alone_holds_gets_the_static_stick():
     res = ch.HBMResidual(sysm, nh=3, nt=60)
     sol = ch.solve_at(res, 2 * math.pi * 540.0, sysm.p())
     assert sol.success
+
+
+def test_the_blade_on_its_root_joint_is_traced_past_the_fold_of_its_opening_contact():
+    """The shipped blade sector (coarse: 15 pairs, Nh 3): its root opens as the response grows
+    (the normal motion at the root is several times the tangential), the joint softens and the
+    branch folds back towards lower frequencies.  Without its contacts the blade is free, and
+    its frictionless motion at the start frequency is 1e4 times the stuck one: taken as the
+    scale of the contact coordinates it made the arc length the frequency alone, and the trace
+    stopped at the fold (step_too_small, 317 Newton iterations); capped at
+    continuation.X_SCALE_CAP times the start's, the trace turns at the fold and leaves the range
+    at its start, every point a solution of the full residual."""
+    pytest.importorskip("gmsh")
+    pytest.importorskip("skfem")
+    from casadi_hbm.continuation import X_SCALE_CAP
+    from casadi_hbm.fe import blade_sector
+    fs = FESector(blade_sector(target_dofs=2000, n_contact=12), engine_order=3, n_modes=20)
+    sysm = fs.system()
+    p = sysm.p()
+    fb = float(ch.natural_frequencies_hz(sysm, p, h=1, bonded=True)[0])
+    res = ch.HBMResidual(sysm, nh=3, nt=32)
+    br = ch.trace_frf(res, p, 0.9 * fb, 1.02 * fb, options=ch.ContinuationOptions(
+        progress=False))
+    assert br.meta["condensed"]
+    assert br.status == "left_range", br.message
+    f = br.omega / (2 * np.pi)
+    top = int(np.argmax(f))
+    assert 0 < top < f.size - 1 and f[-1] < f[0]            # up to the fold, then back
+    assert br.meta["x_scale"] <= X_SCALE_CAP * np.linalg.norm(br.Z[0]) * (1 + 1e-12)
+    fe = np.linalg.norm(res.excitation(p))
+    for k in (top - 1, top + 1, f.size - 2):                # before, past the fold, back
+        R = res.residual(br.X[k], br.omega[k], p)
+        assert np.linalg.norm(R) <= 1e-8 * fe
