@@ -287,3 +287,41 @@ def test_errors(fe):
         md.dof(0, [int(md.boundary[0]) + 100])
     with pytest.raises(ValueError, match="sector = 5 is out of range"):
         md.response_dofs(5)
+
+
+@pytest.mark.slow
+def test_blade_mistuning_of_the_shipped_blade_disk_converges():
+    """The shipped gmsh + scikit-fem blade-disk sector (order 1, ~2000 DOFs, 12 sectors), the
+    contact pairs tied by a stiff penalty: blade-only mistuning by the node set "blade" (the
+    blade touches the disk only through the pairs, so K's block on it is the blade's
+    stiffness) against the unreduced assembled disk (21672 DOFs, ARPACK): the 30 lowest
+    frequencies of the reduced disk are upper bounds whose error falls with n_modes (below
+    1e-4 at 40 modes); the mistuning moves them by more than that."""
+    pytest.importorskip("gmsh")
+    pytest.importorskip("skfem")
+    import scipy.sparse.linalg as spla
+    from casadi_hbm.fe import blade_sector, tie_stiffness
+    nb = 12
+    fe = blade_sector(n_sectors=nb, target_dofs=2000, n_contact=12, order=1)
+    mask = np.isin(fe.dofs[:, 0], fe.node_set("blade"))
+    D = sp.diags(mask.astype(float))
+    Kb = sp.csr_matrix(D @ fe.K @ D)
+    delta = 0.05 * np.sin(2.3 * np.arange(nb))
+    a = MistunedDisk(fe, delta=delta, mistuned_part="blade", n_modes=5)
+    b = MistunedDisk(fe, delta=delta, mistuned_part=Kb, n_modes=5)
+    assert abs(a.K - b.K).max() == 0.0
+    fe_t = FEModel(K=fe.K + tie_stiffness(fe, 1e9), M=fe.M, dofs=fe.dofs, nodes=fe.nodes,
+                   coords=fe.coords, node_sets=fe.node_sets, meta=fe.meta, name="tied")
+    K, M, _ = unreduced_disk(fe_t, delta, Kb)
+    lam = spla.eigsh(K.tocsc(), k=30, M=M.tocsc(), sigma=0.0, which="LM",
+                     return_eigenvectors=False)
+    f_ref = np.sort(np.sqrt(lam)) / (2 * math.pi)
+    errs = []
+    for m in (5, 10, 20, 40):
+        e = MistunedDisk(fe_t, delta=delta, mistuned_part=Kb, n_modes=m).frequencies(30) \
+            / f_ref - 1
+        assert e.min() > -1e-9
+        errs.append(e.max())
+    assert all(errs[i + 1] < errs[i] for i in range(len(errs) - 1)) and errs[-1] < 1e-4
+    tuned = MistunedDisk(fe_t, n_modes=40).frequencies(30)
+    assert np.abs(f_ref / tuned - 1).max() > 1e-3
