@@ -325,3 +325,69 @@ def test_blade_mistuning_of_the_shipped_blade_disk_converges():
     assert all(errs[i + 1] < errs[i] for i in range(len(errs) - 1)) and errs[-1] < 1e-4
     tuned = MistunedDisk(fe_t, n_modes=40).frequencies(30)
     assert np.abs(f_ref / tuned - 1).max() > 1e-3
+
+
+def lumped_mistuned(seed=3, level=0.03):
+    """The Table 1 disk mistuned (BladedDisk.mistuned: blade j's k_tip and k_middle by
+    1 + delta_j), its lumped sector as an FE model and the MistunedDisk of it with the blade
+    springs as the mistuned part; the map of BladedDisk's full-model DOFs (4 j + tip, middle,
+    root, disk) onto the MistunedDisk's."""
+    from fe_models import lumped_sector
+    disk = ch.BladedDisk.mistuned(level=level, seed=seed)
+    fe = lumped_sector(disk)
+    Kp = np.zeros((5, 5))
+    for (a, b), k in (((0, 1), disk.k_tip), ((1, 2), disk.k_middle)):   # tip-middle-root
+        Kp[np.ix_([a, b], [a, b])] += k * np.array([[1.0, -1.0], [-1.0, 1.0]])
+    md = MistunedDisk(fe, delta=disk.blade_stiffness_dev, mistuned_part=sp.csr_matrix(Kp),
+                      engine_order=disk.engine_order, law="jenkins",
+                      params={"kt": disk.kx, "mu": disk.mu, "N0": disk.n0, "E0": disk.e0})
+    idx = np.concatenate([md.dof(j, fe.dof_index([1, 2, 3, 4], (2,)).ravel())
+                          for j in range(disk.n_sectors)])
+    return disk, md, idx
+
+
+def test_lumped_table1_mistuned_disk_is_the_bladed_disk_full_model():
+    """The paper's lumped sector written as an FE model (every DOF on the boundary: no
+    reduction), mistuned by its blade springs, is BladedDisk.mistuned's full model: the same
+    residual (1e-11) at random harmonics, and the same bonded natural frequencies."""
+    disk, md, idx = lumped_mistuned()
+    s_fe, s_ref = md.system(), disk.system("full")
+    assert md.n_modes == 0 and s_fe.ndof == s_ref.ndof == 4 * disk.n_sectors
+    r_fe, r_ref = ch.HBMResidual(s_fe, nh=3, nt=90), ch.HBMResidual(s_ref, nh=3, nt=90)
+    X = np.random.default_rng(1).normal(size=r_ref.reshape(np.zeros(r_ref.nx)).shape) * 1e-4
+    Xf = np.zeros_like(X)
+    Xf[idx] = X
+    w = 2 * math.pi * 550.0
+    R_fe = r_fe.reshape(r_fe.residual(Xf.ravel(), w, s_fe.p()))
+    R_ref = r_ref.reshape(r_ref.residual(X.ravel(), w, s_ref.p()))
+    np.testing.assert_allclose(R_fe[idx], R_ref, rtol=1e-11, atol=1e-9 * np.abs(R_ref).max())
+    f_fe = ch.natural_frequencies_hz(s_fe, s_fe.p(), h=1, bonded=True)
+    f_ref = ch.natural_frequencies_hz(s_ref, s_ref.p(), h=1, bonded=True)
+    np.testing.assert_allclose(f_fe, f_ref, rtol=1e-10)
+
+
+@pytest.mark.slow
+def test_lumped_table1_mistuned_frf_peaks_per_blade_are_the_bladed_disks():
+    """Friction FRF (Jenkins joints, Nh 3, Nt 90) of the mistuned lumped disk as MistunedDisk
+    and as BladedDisk's full model: the peaks of the most and the least responding blades
+    agree (1e-8 in value, 1e-7 in frequency), and mistuning (3 %) amplifies the largest
+    above the tuned disk's peak."""
+    disk, md, idx = lumped_mistuned()
+    s_fe, s_ref = md.system(), disk.system("full")
+    nb, lo, hi = disk.n_sectors, 535.0, 560.0
+    ref_measures = [ch.measure("max", dof=[4 * j], name=f"blade{j}_amp_m") for j in range(nb)]
+    b_fe = ch.trace_frf(ch.HBMResidual(s_fe, nh=3, nt=90), s_fe.p(), lo, hi,
+                        records=md.blade_measures())
+    b_ref = ch.trace_frf(ch.HBMResidual(s_ref, nh=3, nt=90), s_ref.p(), lo, hi,
+                         records=ref_measures)
+    assert b_fe.status == b_ref.status == "completed"
+    best = np.array([np.max(b_ref.records[f"blade{j}_amp_m"]) for j in range(nb)])
+    for j in (int(best.argmax()), int(best.argmin())):
+        p_fe = b_fe.peak(measure=f"blade{j}_amp_m")
+        p_ref = b_ref.peak(measure=f"blade{j}_amp_m")
+        assert abs(p_fe.value / p_ref.value - 1) < 1e-8
+        assert abs(p_fe.f_hz / p_ref.f_hz - 1) < 1e-7
+    tuned = ch.BladedDisk()
+    s_t = tuned.system("cyclic")
+    pk_t = ch.trace_frf(ch.HBMResidual(s_t, nh=3, nt=90), s_t.p(), lo, hi).peak().value
+    assert b_fe.peak().value > 1.5 * pk_t

@@ -126,12 +126,19 @@ class MistunedDisk:
         self.boundary = boundary
 
         # -- the one real Craig-Bampton reduction ---------------------------------------------
-        from .reduction import craig_bampton
+        from .reduction import CBReduction, craig_bampton
+        part = self._part(mistuned_part)
         n_int = fe.ndof - boundary.size
         if n_int == 0:
-            raise ValueError("the faces and kept DOFs are every DOF of the sector: nothing to "
-                             "reduce (use CyclicSector.disk())")
-        if f_max is not None:
+            # every DOF is on the boundary (a lumped sector): nothing to reduce, T = identity
+            K_b, M_b, C_b = (None if A is None else
+                             sp.csr_matrix(A)[boundary][:, boundary].toarray()
+                             for A in (fe.K, fe.M, fe.C))
+            cb = CBReduction(K=K_b, M=M_b, C=C_b, boundary=boundary,
+                             interior=np.zeros(0, dtype=np.int64),
+                             fixed_interface_hz=np.zeros(0), Psi=np.zeros((0, boundary.size)),
+                             Phi=np.zeros((0, 0)), n=fe.ndof)
+        elif f_max is not None:
             cb = craig_bampton(fe.K, fe.M, boundary, f_max=f_max, C=fe.C)
         else:
             m = n_int if n_modes is None else check_int(
@@ -141,7 +148,6 @@ class MistunedDisk:
         self.reduction = cb
         """The CBReduction of the tuned sector (boundary: left, right, kept not on the left)."""
         self.n_modes = cb.n_modes
-        part = self._part(mistuned_part)
         self.mistuned_part = mistuned_part
         KP = cb.K if part is None else self._project(part)
         al, be = fs.damping
