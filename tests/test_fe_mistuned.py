@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 import scipy.linalg as sla
 import scipy.sparse as sp
+import scipy.sparse.linalg as spla
 
 import casadi_hbm as ch
 from casadi_hbm.fe import FEModel
@@ -267,6 +268,45 @@ def test_tuned_friction_frf_peak_is_the_fe_sector_peak(fe):
         assert abs(p.value / pk0.value - 1) < 1e-8 and abs(p.f_hz / pk0.f_hz - 1) < 1e-6
 
 
+def test_expand_joins_the_faces(fe):
+    """expand(z, j) of a disk vector (the static response to a load on every blade's tip):
+    the kept DOFs are z's, and sector j's right face is sector j+1's left face turned by the
+    sector angle (the DOFs of each sector are in its own frame)."""
+    md = MistunedDisk(fe, delta=DELTA, n_modes=2, **KW)
+    f = np.zeros(md.ndof)
+    for j in range(NB):
+        f[md.response_dofs(j)] = [0.0, 0.6, 0.8]
+    z = spla.spsolve(md.K.tocsc(), f)
+    Q = rotation((0, 0, 1), 2 * math.pi / NB)
+    L, R = fe.dof_index("left"), fe.dof_index("right")
+    for j in range(NB):
+        x, x_next = md.expand(z, j), md.expand(z, (j + 1) % NB)
+        kept = md.sector.kept_dofs
+        np.testing.assert_allclose(x[kept], z[md.dof(j, kept)], rtol=0, atol=1e-15)
+        np.testing.assert_allclose(x[R], x_next[L] @ Q.T, rtol=0,
+                                   atol=1e-12 * np.abs(x).max())
+
+
+def test_static_stick_of_a_blade_held_by_its_joint_only():
+    """The lumped disk without its root spring (the blade held by the Jenkins joint only):
+    the disk's static problem gets the joints' stick stiffness as FESector's does, and the
+    tuned disk's blades solve as the FESector's, phase-shifted (1e-9)."""
+    from fe_models import lumped_sector
+    disk = ch.BladedDisk(k_root=0.0)
+    kw = dict(engine_order=disk.engine_order, law="jenkins",
+              params={"kt": disk.kx, "mu": disk.mu, "N0": disk.n0, "E0": disk.e0})
+    fs = FESector(lumped_sector(disk), **kw)
+    md = MistunedDisk(lumped_sector(disk), **kw)
+    s0, sd = fs.system(), md.system()
+    assert fs.static_stick and sd.harmonic_matrices is not None
+    rs, rd = ch.HBMResidual(s0, nh=1, nt=30), ch.HBMResidual(sd, nh=1, nt=30)
+    w = 2 * math.pi * 540.0
+    a, b = ch.solve_at(rs, w, s0.p()), ch.solve_at(rd, w, sd.p())
+    assert a.success and b.success
+    xs = rs.reshape(a.x)[[3]]                          # FESector's kept: root, disk, middle, tip
+    assert harmonic_errors(rs, xs, rd, md, rd.reshape(b.x)) < 1e-9
+
+
 def test_errors(fe):
     with pytest.raises(ValueError, match="delta must be 5 finite"):
         MistunedDisk(fe, delta=[0.1, 0.2])
@@ -299,7 +339,6 @@ def test_blade_mistuning_of_the_shipped_blade_disk_converges():
     1e-4 at 40 modes); the mistuning moves them by more than that."""
     pytest.importorskip("gmsh")
     pytest.importorskip("skfem")
-    import scipy.sparse.linalg as spla
     from casadi_hbm.fe import blade_sector, tie_stiffness
     nb = 12
     fe = blade_sector(n_sectors=nb, target_dofs=2000, n_contact=12, order=1)
