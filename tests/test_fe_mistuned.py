@@ -229,26 +229,35 @@ def trace_disk(fe, delta):
     br = ch.trace_frf(ch.HBMResidual(sd, nh=FRF["nh"], nt=FRF["nt"]), sd.p(), FRF["lo"],
                       FRF["hi"], records=md.blade_measures())
     assert br.status == "completed"
-    peaks = [br.peak(measure=f"blade{j}_amp_m") for j in range(NB)]
-    for p in peaks:
-        assert FRF["lo"] < p.f_hz < FRF["hi"]
-    return br, peaks
+    return br
+
+
+def blade_curves(br):
+    """(Nb, points): each blade's amplitude along the branch."""
+    return np.array([br.records[f"blade{j}_amp_m"] for j in range(NB)])
 
 
 def test_friction_frf_peak_per_blade(fe):
-    """Friction FRFs of the whole disk traced with trace_frf, the peak per blade: tuned
-    (delta = 0) the same on every blade (1e-8); mistuned (every sector's Young's modulus by
-    +-2.5 %; the truss's blade bars hardly strain in this family) the peaks differ by more than
-    20 % and the largest is above the tuned one.  The branch's default measure is the largest
-    blade's."""
-    peaks = {}
-    for name, delta in (("tuned", np.zeros(NB)), ("mistuned", 0.5 * DELTA)):
-        br, pk = trace_disk(fe, delta)
-        peaks[name] = np.array([p.value for p in pk])
-        assert abs(br.peak().value / peaks[name].max() - 1) < 1e-9
-    v, vm = peaks["tuned"], peaks["mistuned"]
-    assert np.ptp(v) < 1e-8 * v.max()
-    assert np.ptp(vm) > 0.2 * vm.max() and vm.max() > v.max()
+    """Friction FRFs of the whole disk traced with trace_frf, per blade: tuned (delta = 0)
+    every blade's refined peak is the same (1e-8; the points between, converged to the
+    trace's tolerance, agree to 1e-3); mistuned (every sector's Young's modulus by +-2.5 %;
+    the truss's blade bars hardly strain in this family) the blades' peaks differ by more
+    than 20 % and the largest (the branch's default measure, refined) is above the tuned
+    peak."""
+    br0 = trace_disk(fe, np.zeros(NB))
+    c0 = blade_curves(br0)
+    assert np.abs(c0 - c0[0]).max() < 1e-3 * c0.max()
+    peaks = [br0.peak(measure=f"blade{j}_amp_m") for j in range(NB)]
+    v0 = np.array([p.value for p in peaks])
+    assert np.ptp(v0) < 1e-8 * v0.max()
+    assert max(abs(p.f_hz / peaks[0].f_hz - 1) for p in peaks) < 1e-6
+    pk0 = br0.peak()
+    assert FRF["lo"] < pk0.f_hz < FRF["hi"] and abs(pk0.value / v0.max() - 1) < 1e-8
+    br = trace_disk(fe, 0.5 * DELTA)
+    v = blade_curves(br).max(axis=1)                    # each blade's best point
+    assert np.ptp(v) > 0.2 * v.max()
+    pk = br.peak()
+    assert FRF["lo"] < pk.f_hz < FRF["hi"] and pk.value >= v.max() > pk0.value
 
 
 @pytest.mark.slow
@@ -263,8 +272,9 @@ def test_tuned_friction_frf_peak_is_the_fe_sector_peak(fe):
     pk0 = b0.peak()
     assert b0.status == "completed" and lo < pk0.f_hz < hi
     assert pk0.value < 0.99 * stuck.peak().value
-    _, peaks = trace_disk(fe, np.zeros(NB))
-    for p in peaks:
+    br = trace_disk(fe, np.zeros(NB))
+    for j in range(NB):
+        p = br.peak(measure=f"blade{j}_amp_m")
         assert abs(p.value / pk0.value - 1) < 1e-8 and abs(p.f_hz / pk0.f_hz - 1) < 1e-6
 
 

@@ -58,6 +58,9 @@ from .sector import FESector
 DENSE_FREQ_MAX = 2000
 """The disk's natural frequencies are computed densely up to this many DOFs (else ARPACK)."""
 
+MEASURE_SAMPLES = 256
+"""The least number of phases per period of :meth:`MistunedDisk.blade_measures`."""
+
 PART_COUPLING_RTOL = 1e-12
 """A node set is a mistuned part only if max |K[set, rest]| <= this x max |K|."""
 
@@ -361,13 +364,17 @@ class MistunedDisk:
         blade (``blades_amp_m``, the branch's default measure then: what ``branch.peak()``
         gives), then one per blade (``blade<j>_amp_m``: ``branch.peak(measure="blade3_amp_m")``
         is blade 3's peak).  ``kind``: "max" (the largest displacement over a period of the
-        response DOFs) or "rms" (``..._rms_m``)."""
+        response DOFs) or "rms" (``..._rms_m``).  The period is sampled at a multiple of
+        ``Nb / gcd(EO, Nb)`` phases (at least :data:`MEASURE_SAMPLES`), so that every blade of a
+        tuned disk is sampled at the same phases of its motion and reads the same value."""
         from ..records import measure
         suffix = {"max": "amp_m", "rms": "rms_m"}.get(kind)
         if suffix is None:
             raise ValueError(f"kind = {kind!r} is not allowed; allowed ['max', 'rms']")
-        return [measure(kind, group="response", name=f"blades_{suffix}")] + [
-            measure(kind, group=f"response_{j}", name=f"blade{j}_{suffix}")
+        m = self.n_sectors // math.gcd(self.engine_order, self.n_sectors)
+        n_time = m * -(-MEASURE_SAMPLES // m)
+        return [measure(kind, group="response", name=f"blades_{suffix}", n_time=n_time)] + [
+            measure(kind, group=f"response_{j}", name=f"blade{j}_{suffix}", n_time=n_time)
             for j in range(self.n_sectors)]
 
     def __repr__(self):
