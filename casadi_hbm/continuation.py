@@ -431,6 +431,15 @@ class BorderedCorrector:
 
         return solve
 
+    def solver(self, Jy, row):
+        """A solve with the bordered matrix [[Jy], [row]], its work counted: GMRES on an old LU
+        (:attr:`reuse`) for the large dense systems (solve.KRYLOV_MIN), else a new factor."""
+        if self._krylov(Jy):
+            return self._reused_solve(Jy, row)
+        solve = bordered_factor(Jy, row)
+        self.counters.factorizations += 1
+        return solve
+
     @classmethod
     def for_branch(cls, problem, branch) -> "BorderedCorrector":
         """The corrector of a branch traced from ``problem``: its solved residual, tolerance,
@@ -479,13 +488,7 @@ class BorderedCorrector:
         rhs = np.zeros(t_ref.size)
         rhs[-1] = 1.0
         last = self.last_factor
-        if last is not None and last[1] is t_ref:
-            solve = last[0]
-        elif self._krylov(Jy):
-            solve = self._reused_solve(Jy, t_ref)
-        else:
-            solve = bordered_factor(Jy, t_ref)
-            self.counters.factorizations += 1
+        solve = last[0] if last is not None and last[1] is t_ref else self.solver(Jy, t_ref)
         t = solve(rhs)
         return t / np.linalg.norm(t)
 
@@ -510,13 +513,8 @@ class BorderedCorrector:
 
         def linear_solve(J, rhs):
             try:
-                if self._krylov(J[0]):
-                    solve = self._reused_solve(*J)
-                    dy = solve(rhs)
-                else:
-                    solve = bordered_factor(*J)
-                    dy = solve(rhs)
-                    self.counters.factorizations += 1
+                solve = self.solver(*J)
+                dy = solve(rhs)
             except (RuntimeError, ValueError, np.linalg.LinAlgError):
                 return None
             self.last_factor = (solve, J[1])

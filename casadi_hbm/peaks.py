@@ -13,7 +13,7 @@ import numpy as np
 from scipy.optimize import minimize_scalar
 
 from ._threads import limit_blas
-from .continuation import BorderedCorrector, FRFProblem, bordered_factor, lagrange
+from .continuation import BorderedCorrector, FRFProblem, lagrange
 from .results import Peak, gap_bounds
 
 WINDOW_FRACTION = 5e-3
@@ -204,8 +204,7 @@ class _Stationary:
             if not np.linalg.norm(r) <= 1e-9 * _norm1(Jx, jw) * np.linalg.norm(t):
                 t = None
         if t is None:
-            t = bordered_factor(Jy, orient)(rhs)
-            self.cor.counters.factorizations += 1
+            t = self.cor.solver(Jy, orient)(rhs)
         t /= np.linalg.norm(t)
         v, X, w = self.measure(y)
         h = self.step(y)
