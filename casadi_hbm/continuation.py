@@ -652,7 +652,7 @@ class _Run:
             # blade on its root joint) moves without them by orders of magnitude more, and
             # that scale made the arc length the frequency alone (no fold passed)
             lin = float(np.linalg.norm(cor.res.linear_solution(w0, pb.p)))
-            xs = max(xs, min(lin, X_SCALE_CAP * xs))
+            xs = max(xs, min(lin, X_SCALE_CAP * xs)) if xs > 0 else lin
         cor.xs = self.options.x_scale or max(xs, 1e-300)
         return first, ""
 

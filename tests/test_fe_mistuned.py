@@ -332,6 +332,13 @@ def test_errors(fe):
         MistunedDisk(fe, delta=DELTA, mistuned_part=sp.identity(3), n_modes=1)
     with pytest.raises(ValueError, match="law = 'coulomb' is not allowed"):
         MistunedDisk(fe, law="coulomb")
+    with pytest.raises(ValueError, match="delta must be 5 finite"):
+        MistunedDisk(fe, delta=["a"] * 5)
+    with pytest.raises(ValueError, match=r"mistuned_part = \(a matrix\) holds no stiffness"):
+        MistunedDisk(fe, delta=DELTA, mistuned_part=sp.csr_matrix((24, 24)), n_modes=1)
+    # f_max alone replaces the default mode count
+    assert MistunedDisk(fe, f_max=1e6).reduction.n_modes == MistunedDisk(fe, n_modes=None) \
+        .reduction.n_modes
     md = MistunedDisk(fe, n_modes=1)
     with pytest.raises(ValueError, match="not a kept DOF"):
         md.dof(0, [int(md.boundary[0]) + 100])

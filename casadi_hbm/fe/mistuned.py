@@ -55,6 +55,10 @@ from ..system import Forcing, MechanicalSystem, contact_patch
 from .model import FEModel
 from .sector import FESector
 
+DEFAULT_N_MODES = 20
+"""Fixed-interface modes of the sector's reduction when neither ``n_modes`` nor ``f_max`` is
+given (``f_max`` alone replaces it)."""
+
 DENSE_FREQ_MAX = 2000
 """The disk's natural frequencies are computed densely up to this many DOFs (else ARPACK)."""
 
@@ -72,14 +76,16 @@ class MistunedDisk:
     ``delta``: ``Nb`` stiffness factors (``K_j = K + delta_j K_part``, each > -1; default
     zeros: the tuned disk).  ``mistuned_part``: None (the whole sector), a node-set name or a
     sparse ndof x ndof matrix.  ``n_modes``: fixed-interface modes of the one real reduction
-    (None: every interior mode, the exact disk), or ``f_max`` (Hz): every mode below 2 f_max.
+    (None: every interior mode, the exact disk), or ``f_max`` (Hz): every mode below 2 f_max
+    (given alone, it replaces the default ``n_modes``).
     Every other argument is :class:`~casadi_hbm.fe.sector.FESector`'s (same meaning, same
     defaults).  ``system()`` gives the MechanicalSystem; DOF groups ``"response"`` (= ``"tip"``,
     every blade's response DOFs: its max is the largest blade amplitude) and ``"response_j"``
     (blade j's).
     """
 
-    def __init__(self, fe: FEModel, delta=None, mistuned_part=None, n_modes: int | None = 20,
+    def __init__(self, fe: FEModel, delta=None, mistuned_part=None,
+                 n_modes: int | None = DEFAULT_N_MODES,
                  f_max: float | None = None, engine_order: int = 1,
                  contact=("contact_blade", "contact_disk"), law: str = "friction3d", normal=None,
                  tangent=None, force="force", force_direction=None, response="response",
@@ -96,7 +102,10 @@ class MistunedDisk:
         cs = fs.cyclic
         nb = self.n_sectors = cs.n_sectors
         self.engine_order, self.law, self.params = fs.engine_order, fs.law, fs.params
-        d = np.zeros(nb) if delta is None else np.asarray(delta, dtype=float).ravel()
+        try:
+            d = np.zeros(nb) if delta is None else np.asarray(delta, dtype=float).ravel()
+        except (TypeError, ValueError):
+            d = np.full(1, np.nan)
         if d.shape != (nb,) or not np.all(np.isfinite(d)) or np.any(d <= -1.0):
             raise ValueError(f"delta must be {nb} finite stiffness factors > -1 (one per "
                              f"sector: K_j = K + delta_j K_part), got {np.asarray(delta)!r}")
@@ -105,8 +114,11 @@ class MistunedDisk:
         if static_stick not in ("auto", True, False):
             raise ValueError(f"static_stick = {static_stick!r} is not allowed; allowed 'auto', "
                              "True or False")
+        if f_max is not None and n_modes == DEFAULT_N_MODES:
+            n_modes = None                 # f_max given: it replaces the default mode count
         if n_modes is not None and f_max is not None:
-            raise ValueError("give n_modes or f_max, not both")
+            raise ValueError(f"give n_modes or f_max, not both (n_modes = {n_modes}, "
+                             f"f_max = {f_max})")
         self._dirs = ((int(fe.dofs[np.flatnonzero(fe.dofs[:, 0] == fs.blade_nodes[0])[0], 1]),)
                       if fs.scalar else (1, 2, 3))
 
@@ -131,6 +143,11 @@ class MistunedDisk:
         # -- the one real Craig-Bampton reduction ---------------------------------------------
         from .reduction import CBReduction, craig_bampton
         part = self._part(mistuned_part)
+        if part is not None and part.count_nonzero() == 0 and np.any(d != 0):
+            what = repr(mistuned_part) if isinstance(mistuned_part, str) else "(a matrix)"
+            raise ValueError(f"mistuned_part = {what} holds no stiffness (an empty node set or "
+                             "a zero matrix), so delta would mistune nothing; allowed: a part "
+                             "with stiffness, or None (the whole sector)")
         n_int = fe.ndof - boundary.size
         if n_int == 0:
             # every DOF is on the boundary (a lumped sector): nothing to reduce, T = identity
@@ -255,15 +272,19 @@ class MistunedDisk:
         return self.reduction.expand(self._P[sector] @ np.asarray(z))
 
     def frequencies(self, n: int = 6) -> np.ndarray:
-        """The lowest ``n`` natural frequencies of the disk without contacts, Hz."""
+        """The lowest ``n`` natural frequencies of the disk without contacts, Hz (at most
+        ``ndof - 2`` of them above DENSE_FREQ_MAX DOFs: ARPACK's limit)."""
         n = check_int("n", n, lo=1, hi=self.ndof)
         if self.ndof <= DENSE_FREQ_MAX:
             import scipy.linalg as sla
             lam = sla.eigh(self.K.toarray(), self.M.toarray(), eigvals_only=True)
         else:
             import scipy.sparse.linalg as spla
-            lam = spla.eigsh(self.K.tocsc(), k=min(n, self.ndof - 2), M=self.M.tocsc(),
-                             sigma=0.0, which="LM", return_eigenvectors=False)
+            K, M = self.K.tocsc(), self.M.tocsc()
+            # a small negative shift: a disk that only its joints hold is free without them
+            sigma = -1e-6 * float(abs(K.diagonal()).max() / abs(M.diagonal()).max())
+            lam = spla.eigsh(K, k=min(n, self.ndof - 2), M=M, sigma=sigma, which="LM",
+                             return_eigenvectors=False)
         lam = np.sort(np.real(lam))[:n]
         return np.sqrt(np.maximum(lam, 0.0)) / (2 * math.pi)
 
