@@ -110,6 +110,96 @@ def run_one(dofs, modes, n_patch, check, shape):
     return out
 
 
+def run_sector(dofs, modes, solver, save):
+    """The per-nodal-diameter reduction of FESector on the blade-disk sector: every distinct ND
+    of Nh = 7 harmonics at EO 3 on 24 sectors (0, 3, 6, 9, 12), with ``solver``; ND 3's reduced
+    matrices saved to ``save`` (npz) for the comparison of the backends."""
+    import resource
+
+    from casadi_hbm.fe.blade import blade_sector
+    from casadi_hbm.fe.sector import FESector
+    t0 = time.perf_counter()
+    fe = blade_sector(target_dofs=int(dofs))
+    fs = FESector(fe, engine_order=3, n_modes=modes, solver=solver)
+    build_s = time.perf_counter() - t0
+    build_rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    nds = sorted({min(fs.nodal_diameter(h), 24 - fs.nodal_diameter(h)) for h in range(8)})
+    per_nd = {}
+    t0 = time.perf_counter()
+    for nd in nds:
+        t1 = time.perf_counter()
+        fs.nd_matrices(nd)
+        cb = fs._reductions[nd]                                     # noqa: SLF001
+        per_nd[nd] = dict(s=time.perf_counter() - t1, solver=cb.info["solver"],
+                          lu_nnz=cb.stages["factor"]["lu_nnz"],
+                          stages={k: round(v["s"], 2) for k, v in cb.stages.items()})
+    red_s = time.perf_counter() - t0
+    cb = fs._reductions[3]                                          # noqa: SLF001
+    np.savez(save, K=cb.K, M=cb.M, C=cb.C, f=cb.fixed_interface_hz)
+    return dict(n=fe.ndof, nb=int(fs.kept_dofs.size), face=int(fs.cyclic.right_dofs.size),
+                modes=modes, build_s=build_s, build_peak_mib=build_rss, reduction_s=red_s,
+                peak_mib=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
+                nds=per_nd, solver=solver)
+
+
+def compare_nd3(a, b, nb):
+    """Relative differences of two ND-3 reductions: fixed-interface frequencies, the reduced
+    system's 20 lowest natural frequencies above 1 Hz (the blade without its contacts has
+    rigid-body modes) and its damped receptance at the kept DOFs at half the first
+    fixed-interface frequency."""
+    import scipy.linalg as sla
+    A, B = np.load(a), np.load(b)
+    df = float(np.max(np.abs(A["f"] - B["f"]) / A["f"]))
+    la = sla.eigh(A["K"], A["M"], eigvals_only=True)
+    lb = sla.eigh(B["K"], B["M"], eigvals_only=True)
+    el = np.flatnonzero(la > (2 * np.pi) ** 2)[:20]
+    dn = float(np.max(np.abs(lb[el] - la[el]) / la[el]))
+    w = np.pi * A["f"][0]
+    G = [np.linalg.solve(X["K"] - w ** 2 * X["M"] + 1j * w * X["C"], np.eye(X["K"].shape[0])
+                         )[:nb, :nb] for X in (A, B)]
+    dg = float(np.linalg.norm(G[1] - G[0]) / np.linalg.norm(G[0]))
+    return df, dn, dg
+
+
+def main_sector(a):
+    import tempfile
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for d in a.dofs:
+            for solver in a.solver:
+                save = os.path.join(tmp, f"{d:g}_{solver}.npz")
+                cmd = [sys.executable, __file__, "--one", "--model", "blade", "--dofs", str(d),
+                       "--modes", str(a.modes), "--solver", solver, "--save", save]
+                r = subprocess.run(cmd, capture_output=True, text=True)
+                if r.returncode:
+                    sys.stderr.write(r.stderr)
+                    return r.returncode
+                row = json.loads(r.stdout.strip().splitlines()[-1])
+                row["save"] = save
+                rows.append(row)
+                print(json.dumps(row), file=sys.stderr, flush=True)
+        print(f"blade_sector, FESector(engine_order=3, n_modes={a.modes}): the distinct NDs of "
+              f"Nh = 7, OPENBLAS_NUM_THREADS={os.environ.get('OPENBLAS_NUM_THREADS')}, "
+              f"MKL_NUM_THREADS={os.environ.get('MKL_NUM_THREADS')}")
+        print("wall s; peak RSS of the process (mesh, assembly and all the NDs), MiB")
+        print(f"{'DOFs':>7} {'face':>5} {'kept':>4} {'solver':>8} {'build s':>7} | "
+              + " ".join(f"{'ND ' + str(k):>6}" for k in rows[0]["nds"])
+              + f" | {'NDs s':>7} {'peak MiB':>8} {'L+U ND3':>8}")
+        for r in rows:
+            print(f"{r['n']:>7} {r['face']:>5} {r['nb']:>4} {r['solver']:>8} {r['build_s']:>7.1f}"
+                  " | " + " ".join(f"{v['s']:>6.1f}" for v in r["nds"].values())
+                  + f" | {r['reduction_s']:>7.1f} {r['peak_mib']:>8.0f} "
+                  f"{r['nds']['3']['lu_nnz']:>8.3g}")
+        for d in a.dofs:
+            same = [r for r in rows if r["n"] and r["save"].startswith(os.path.join(tmp, f"{d:g}_"))]
+            for r in same[1:]:
+                df, dn, dg = compare_nd3(same[0]["save"], r["save"], same[0]["nb"])
+                print(f"{same[0]['n']} DOFs, ND 3, {r['solver']} vs {same[0]['solver']}: fixed-"
+                      f"interface Hz rel {df:.1e}, reduced natural frequencies rel {dn:.1e}, "
+                      f"receptance at the kept DOFs (0.9 f1) rel {dg:.1e}")
+    return 0
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--dofs", type=float, nargs="+", default=[1e4, 1e5])
@@ -117,8 +207,21 @@ def main(argv=None):
     ap.add_argument("--n-patch", type=int, default=10)
     ap.add_argument("--shape", default="4:2:1", help="element counts a:b:c (x, y, z)")
     ap.add_argument("--check", action="store_true", help="also run truncation_check")
+    ap.add_argument("--model", choices=("block", "blade"), default="block",
+                    help="block: craig_bampton on the clamped solid; blade: FESector's "
+                    "per-ND reduction of the blade-disk sector")
+    ap.add_argument("--solver", nargs="+", default=None,
+                    help="sparse backends to compare (reduction.SOLVERS; each in its own "
+                    "process); default auto, and superlu pardiso with --model blade")
+    ap.add_argument("--save", help=argparse.SUPPRESS)
     ap.add_argument("--one", action="store_true", help=argparse.SUPPRESS)
     a = ap.parse_args(argv)
+    if a.model == "blade":
+        if a.one:
+            print(json.dumps(run_sector(a.dofs[0], a.modes, a.solver[0], a.save)))
+            return 0
+        a.solver = a.solver or ["superlu", "pardiso"]
+        return main_sector(a)
     if a.one:
         shape = tuple(int(v) for v in a.shape.split(":"))
         print(json.dumps(run_one(a.dofs[0], a.modes, a.n_patch, a.check, shape)))

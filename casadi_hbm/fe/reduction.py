@@ -138,6 +138,144 @@ def _boundary(boundary, n):
     return b.astype(np.int64)
 
 
+# -- sparse direct backends ---------------------------------------------------------------------
+SOLVERS = ("auto", "superlu", "pardiso")
+"""``solver=`` of :func:`craig_bampton`: "superlu" (scipy's SuperLU, always there), "pardiso"
+(Intel MKL PARDISO through the optional extra ``fe-fast``: supernodal, METIS nested-dissection
+ordering, real symmetric and complex Hermitian matrices factored natively as such) or "auto"
+(PARDISO when it is installed and the interior has at least :data:`PARDISO_MIN_DOFS` DOFs,
+else SuperLU)."""
+
+PARDISO_MIN_DOFS = 5000
+"""``solver="auto"`` uses PARDISO from this many interior DOFs on (below, SuperLU is as fast
+and the small models keep their bit-for-bit results)."""
+
+
+def _mkl_pardiso():
+    """The ``pardiso`` entry point of MKL's runtime library, found by pypardiso (the extra
+    ``fe-fast``), or None when that is not installed."""
+    global _PARDISO
+    if _PARDISO is None:
+        try:
+            import pypardiso
+            lib = pypardiso.PyPardisoSolver().libmkl
+        except (ImportError, OSError):
+            _PARDISO = False
+        else:
+            import ctypes
+            f = lib.pardiso
+            i32p = ctypes.POINTER(ctypes.c_int32)
+            f.argtypes = [ctypes.POINTER(ctypes.c_int64), i32p, i32p, i32p, i32p, i32p,
+                          ctypes.c_void_p, i32p, i32p, i32p, i32p, i32p, i32p, ctypes.c_void_p,
+                          ctypes.c_void_p, i32p]
+            f.restype = None
+            _PARDISO = f
+    return _PARDISO or None
+
+
+_PARDISO = None
+
+_PARDISO_ERRORS = {-1: "input inconsistent", -2: "not enough memory", -3: "reordering problem",
+                   -4: "zero or negative pivot (the matrix is not positive definite)",
+                   -5: "unclassified internal error", -6: "reordering failed",
+                   -7: "diagonal matrix is singular", -8: "32-bit integer overflow",
+                   -9: "not enough memory for out-of-core", -10: "error opening OOC files",
+                   -11: "read/write error with OOC files", -12: "pardiso_64 called from 32-bit "
+                   "library"}
+
+
+class PardisoFactor:
+    """An MKL PARDISO factorisation of a sparse real symmetric or complex Hermitian matrix
+    (its upper triangle, METIS nested-dissection ordering), with SuperLU's ``solve`` interface.
+    ``definite``: the matrix is positive definite (Cholesky; a non-definite one raises
+    RuntimeError), else Bunch-Kaufman pivoting (symmetric indefinite, e.g. a shifted pencil).
+    The factor lives in PARDISO's memory until :meth:`free` (or garbage collection)."""
+
+    def __init__(self, A, definite=True):
+        import ctypes
+        self._f = _mkl_pardiso()
+        if self._f is None:
+            raise ImportError('solver="pardiso" needs the extra fe-fast: pip install '
+                              '"casadi-hbm[fe-fast]" (pypardiso and MKL)')
+        A = sp.csr_matrix(A)
+        self.n = n = A.shape[0]
+        self.dtype = np.dtype(complex if np.iscomplexobj(A.data) else float)
+        # the upper triangle with every diagonal entry stored, sorted, 0-based
+        U = sp.triu(A, format="csr") + sp.diags(np.zeros(n, dtype=self.dtype), format="csr")
+        U = sp.csr_matrix((U.data.astype(self.dtype), U.indices, U.indptr), shape=(n, n))
+        U.sort_indices()
+        if U.nnz >= 2**31:
+            raise ValueError(f"the matrix has {U.nnz} upper-triangle entries: more than "
+                             "PARDISO's 32-bit interface takes")
+        self._a = np.ascontiguousarray(U.data)
+        self._ia = U.indptr.astype(np.int32)
+        self._ja = U.indices.astype(np.int32)
+        cplx = self.dtype == complex
+        self._mtype = (4 if cplx else 2) if definite else (-4 if cplx else -2)
+        self._pt = np.zeros(64, dtype=np.int64)
+        ip = np.zeros(64, dtype=np.int32)
+        ip[0] = 1            # these settings, not the defaults
+        ip[1] = 2            # METIS nested dissection
+        ip[7] = 0            # iterative refinement only after perturbed pivots
+        ip[9] = 8            # pivot perturbation 1e-8 (indefinite only)
+        ip[17] = -1          # report the factor's nonzeros
+        ip[20] = 1           # Bunch-Kaufman pivoting (indefinite only)
+        ip[26] = 0           # no matrix checker
+        ip[34] = 1           # 0-based indices
+        self._iparm = ip
+        self._c = ctypes
+        self._live = True
+        self._call(12, np.zeros(0, self.dtype), 0)          # analysis + factorisation
+        self.nnz = int(ip[17])
+        """Nonzeros of the factor (L, the upper triangle counted once)."""
+        self.peak_kib = int(max(ip[14], ip[15] + ip[16]))
+        """PARDISO's peak memory of the analysis / the factorisation and solve, KiB."""
+
+    def _call(self, phase, b, nrhs):
+        c = self._c
+        i32 = lambda v: c.byref(c.c_int32(v))       # noqa: E731
+        err = c.c_int32(0)
+        x = np.zeros_like(b)
+        perm = np.zeros(1, dtype=np.int32)
+        self._f(self._pt.ctypes.data_as(c.POINTER(c.c_int64)), i32(1), i32(1),
+                i32(self._mtype), i32(phase), i32(self.n), self._a.ctypes.data,
+                self._ia.ctypes.data_as(c.POINTER(c.c_int32)),
+                self._ja.ctypes.data_as(c.POINTER(c.c_int32)),
+                perm.ctypes.data_as(c.POINTER(c.c_int32)), i32(max(nrhs, 1)),
+                self._iparm.ctypes.data_as(c.POINTER(c.c_int32)), i32(0),
+                b.ctypes.data if b.size else None, x.ctypes.data if x.size else None,
+                c.byref(err))
+        if err.value:
+            if phase != -1:
+                self.free()
+            raise RuntimeError(f"PARDISO error {err.value} in phase {phase}: "
+                               f"{_PARDISO_ERRORS.get(err.value, 'unknown')}")
+        return x
+
+    def solve(self, rhs, trans="N"):
+        """A^-1 rhs, rhs (n,) or (n, k) (A is Hermitian: every ``trans`` is the same solve)."""
+        if not self._live:
+            raise RuntimeError("the PARDISO factor was freed")
+        rhs = np.asarray(rhs)
+        dt = np.result_type(rhs.dtype, self.dtype)
+        if dt != self.dtype:            # a complex right-hand side of a real factor
+            return self.solve(rhs.real) + 1j * self.solve(rhs.imag)
+        b = np.asfortranarray(rhs, dtype=self.dtype)
+        return self._call(33, b, 1 if b.ndim == 1 else b.shape[1])
+
+    def free(self):
+        """Release PARDISO's memory of this factor."""
+        if getattr(self, "_live", False):
+            self._live = False
+            self._call(-1, np.zeros(0, self.dtype), 0)
+
+    def __del__(self):
+        try:
+            self.free()
+        except Exception:       # noqa: BLE001 - interpreter shutdown
+            pass
+
+
 # -- the interior factorisation -------------------------------------------------------------------
 def _splu(A, pivot):
     return spla.splu(A.tocsc(), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=pivot,
@@ -176,9 +314,48 @@ def _singular_error(A, interior, detail, solve=None):
         "some of its DOFs to boundary")
 
 
-def _factor_interior(Kii, interior):
+def _pick_solver(solver, n):
+    """The backend "superlu" or "pardiso" that ``solver`` (one of :data:`SOLVERS`) means for an
+    n-DOF interior."""
+    if solver not in SOLVERS:
+        raise ValueError(f"solver = {solver!r} is not allowed; allowed {list(SOLVERS)}")
+    if solver == "auto":
+        return "pardiso" if n >= PARDISO_MIN_DOFS and _mkl_pardiso() is not None else "superlu"
+    if solver == "pardiso" and _mkl_pardiso() is None:
+        raise ImportError('solver="pardiso" needs the extra fe-fast: pip install '
+                          '"casadi-hbm[fe-fast]" (pypardiso and MKL)')
+    return solver
+
+
+def _factor(A, solver, pivot):
+    """A sparse factor of the Hermitian A with a ``solve``: SuperLU (``pivot`` its diagonal
+    pivot threshold) or PARDISO (Cholesky with ``pivot`` 0, else or when A is not definite
+    Bunch-Kaufman)."""
+    if solver == "superlu":
+        return _splu(A, pivot)
+    if pivot == 0.0:
+        try:
+            return PardisoFactor(A, definite=True)
+        except RuntimeError:                       # not positive definite: pivot
+            pass
+    return PardisoFactor(A, definite=False)
+
+
+def _factor_nnz(lu):
+    """L + U nonzeros (PARDISO stores L only: U = L^H counted as well)."""
+    if isinstance(lu, PardisoFactor):
+        return 2 * lu.nnz - lu.n
+    return int(lu.L.nnz + lu.U.nnz)
+
+
+def _free(lu):
+    if isinstance(lu, PardisoFactor):
+        lu.free()
+
+
+def _factor_interior(Kii, interior, solver="superlu"):
     try:
-        lu = _splu(Kii, 0.0)
+        lu = _factor(Kii, solver, 0.0)
     except RuntimeError as e:                      # SuperLU: "Factor is exactly singular"
         raise _singular_error(Kii, interior, str(e)) from None
     op = _solver_op(lu, Kii.shape[0], Kii.dtype)
@@ -219,13 +396,14 @@ def _dense_modes(Kii, Mii, name):
     return sla.eigh(Kii.toarray(), Mii.toarray())
 
 
-def _fixed_interface_modes(Kii, Mii, lu, n_modes, f_max, sigma, info):
+def _fixed_interface_modes(Kii, Mii, lu, n_modes, f_max, sigma, info, solver="superlu"):
     ni = Kii.shape[0]
+    lus = None
     if sigma == 0.0:
         op = _solver_op(lu, ni, Kii.dtype)
     else:
         try:
-            lus = _splu(Kii - sigma * Mii, 0.1)
+            lus = _factor(Kii - sigma * Mii, solver, 0.1)
         except RuntimeError as e:
             raise ValueError(f"K_ii - sigma M_ii is singular at sigma = {sigma:g} ({e}); "
                              "move sigma off the eigenvalue") from None
@@ -311,7 +489,8 @@ class CBReduction:
     (MiB); "factor" also has ``lu_nnz`` (L + U nonzeros) and ``cond_1`` (K_ii's 1-norm
     condition estimate); "total" the whole call."""
     info: dict = field(default_factory=dict)
-    """``eigen_solver`` ("arpack" or "dense"), ``sigma``, ``f_cut_hz`` (with f_max),
+    """``solver`` (the sparse backend that ran: "superlu" or "pardiso"), ``eigen_solver``
+    ("arpack" or "dense"), ``sigma``, ``f_cut_hz`` (with f_max),
     ``constraint_residual`` (max |K_ii Psi + K_ib| / max |K_ib|)."""
 
     @property
@@ -372,7 +551,8 @@ class CBReduction:
                 f"dtype={self.K.dtype}, {t:.3g} s)")
 
 
-def craig_bampton(K, M, boundary, n_modes=None, f_max=None, C=None, sigma=None) -> CBReduction:
+def craig_bampton(K, M, boundary, n_modes=None, f_max=None, C=None, sigma=None,
+                  solver="auto") -> CBReduction:
     """Craig-Bampton reduction of (K, M[, C]) onto the DOFs ``boundary`` (indices, kept
     physically in this order) plus fixed-interface normal modes.
 
@@ -382,8 +562,11 @@ def craig_bampton(K, M, boundary, n_modes=None, f_max=None, C=None, sigma=None) 
     (rad/s)^2, of the shift-invert eigensolver; None or 0 (the default) reuses the factor of
     K_ii, the modes nearest sigma are kept (with ``f_max`` sigma must be <= 0, so that they
     are the lowest).  K, M, C: sparse or dense, real symmetric or complex Hermitian.
+    ``solver``: the sparse direct backend of the interior, one of :data:`SOLVERS` ("auto":
+    MKL PARDISO when the extra ``fe-fast`` is installed and the interior is large, else
+    SuperLU); ``.info["solver"]`` says which ran.
 
-    Cost: one sparse LU of K_ii (SuperLU), ARPACK shift-invert on it, nb block solves for the
+    Cost: one sparse factorisation of K_ii, ARPACK shift-invert on it, nb block solves for the
     constraint modes, dense products n_i x (nb + m); times and memory per stage are in
     ``.stages``.  The factor is freed on return."""
     t_all, c_all = time.perf_counter(), time.process_time()
@@ -405,6 +588,7 @@ def craig_bampton(K, M, boundary, n_modes=None, f_max=None, C=None, sigma=None) 
     else:
         f_max = check_real("f_max", f_max, lo=0, lo_open=True)
     sigma = 0.0 if sigma is None else check_real("sigma", sigma)
+    backend = _pick_solver(solver, ni)
     if f_max is not None and sigma > 0:
         raise ValueError(f"sigma = {sigma:g} must be <= 0 with f_max (the modes below the cut "
                          "are found upwards from a shift at or below the spectrum)")
@@ -413,21 +597,22 @@ def craig_bampton(K, M, boundary, n_modes=None, f_max=None, C=None, sigma=None) 
     K, M = K.astype(dt), M.astype(dt)
     C = None if C is None else C.astype(dt)
 
-    stages, info = {}, {"sigma": sigma}
+    stages, info = {}, {"sigma": sigma, "solver": backend}
     with _stage(stages, "factor") as rec:
         Kr_rows = K[interior]
         Kii = Kr_rows[:, interior].tocsc()
         Kib = Kr_rows[:, b].tocsc()
         del Kr_rows
-        lu, cond = _factor_interior(Kii, interior)
-        rec.update(lu_nnz=int(lu.L.nnz + lu.U.nnz), cond_1=cond, n_interior=int(ni))
+        lu, cond = _factor_interior(Kii, interior, backend)
+        rec.update(lu_nnz=_factor_nnz(lu), cond_1=cond, n_interior=int(ni))
     Mi_rows = M[interior]
     Mii = Mi_rows[:, interior].tocsr()
     del Mi_rows
     with _stage(stages, "eigen") as rec:
         if f_max is not None:
             info["f_cut_hz"] = F_MAX_MARGIN * f_max
-        lam, Phi = _fixed_interface_modes(Kii.tocsr(), Mii, lu, n_modes, f_max, sigma, info)
+        lam, Phi = _fixed_interface_modes(Kii.tocsr(), Mii, lu, n_modes, f_max, sigma, info,
+                                          backend)
         rec["n_modes"] = int(lam.size)
     with _stage(stages, "constraint") as rec:
         nb = b.size
@@ -438,6 +623,7 @@ def craig_bampton(K, M, boundary, n_modes=None, f_max=None, C=None, sigma=None) 
             Psi[:, j:j + SOLVE_BLOCK] = -lu.solve(rhs)
             worst = max(worst, float(np.abs(Kii @ Psi[:, j:j + SOLVE_BLOCK] + rhs).max()))
         info["constraint_residual"] = worst / (abs(Kib).max() if Kib.nnz else 1.0)
+        _free(lu)
         del lu
     with _stage(stages, "projection"):
         Kr = _project_k(K, b, interior, Kib, Psi, lam)

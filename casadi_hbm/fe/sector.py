@@ -88,7 +88,8 @@ class FESector:
                  law: str = "friction3d", normal=None, tangent=None, force="force",
                  force_direction=None, response="response", damping=(0.0, 2e-6),
                  n_modes: int | None = None, weights=None, params=None, n_sectors=None,
-                 left="left", right="right", static_stick="auto"):
+                 left="left", right="right", static_stick="auto", solver="auto"):
+        self.solver = solver    # craig_bampton's sparse backend (reduction.SOLVERS)
         self.cyclic = cs = CyclicSector(fe, n_sectors=n_sectors, left=left, right=right)
         self.fe = fe
         nb = cs.n_sectors
@@ -207,20 +208,25 @@ class FESector:
             self._nd_cache[nd] = (K, C, M)
             return self._nd_cache[nd]
         K, M, C = self.cyclic.matrices(nd)
-        if C is None:
-            al, be = self.damping
+        rayleigh = C is None
+        al, be = self.damping
+        if rayleigh and self.n_modes is None:
             C = al * M + be * K
         P = self._order()
-        K, C, M = (sp.csr_matrix(A)[P][:, P] for A in (K, C, M))
+        K, M = (sp.csr_matrix(A)[P][:, P] for A in (K, M))
+        C = None if C is None else sp.csr_matrix(C)[P][:, P]
         if self.n_modes is None:
             out = tuple(A.toarray() for A in (K, C, M))
         else:
             from .reduction import craig_bampton
             nk = self.kept_dofs.size
             cb = craig_bampton(K.tocsc(), M.tocsc(), np.arange(nk), n_modes=self.n_modes,
-                               C=C.tocsc())
+                               C=None if C is None else C.tocsc(), solver=self.solver)
             self._reductions[nd] = cb
-            out = (np.asarray(cb.K), np.asarray(cb.C), np.asarray(cb.M))
+            # Rayleigh damping reduces as itself: T^H (al M + be K) T = al M_r + be K_r (one
+            # dense projection fewer per ND)
+            Cr = al * cb.M + be * cb.K if rayleigh else cb.C
+            out = (np.asarray(cb.K), np.asarray(Cr), np.asarray(cb.M))
         if self.cyclic.is_real(nd):
             out = tuple(np.real(a) for a in out)
         self._nd_cache[nd] = out
