@@ -382,3 +382,123 @@ def test_shift_and_dense_paths_give_the_same_modes(beam):
     # every mode kept: the reduced model is the full one (a change of basis)
     assert np.allclose(full_hz(sp.csr_matrix(c.K), sp.csr_matrix(c.M))[:10],
                        full_hz(K, M)[:10], rtol=1e-7)
+
+
+# -- the sparse backends (solver=): MKL PARDISO against SuperLU -----------------------------------
+def _receptance(cb, w):
+    """The reduced model's damped receptance at its boundary DOFs (nb x nb) at w rad/s."""
+    A = cb.K - w ** 2 * cb.M + (0 if cb.C is None else 1j * w * cb.C)
+    return np.linalg.solve(A, np.eye(cb.size)[:, :cb.nb])[:cb.nb]
+
+
+def _ring_nd2():
+    K, M, left, right, tip = ring_sector()
+    Kk, Mk, keep = nodal_diameter(K, M, left, right, 2)
+    return Kk, Mk, [int(np.flatnonzero(keep == tip)[0]), 0]
+
+
+@pytest.mark.parametrize("case", ["real beam", "complex ring ND 2", "real beam, shifted"])
+def test_pardiso_reduction_equals_superlu(beam, case):
+    """The PARDISO path (Cholesky of K_ii, real or complex Hermitian; Bunch-Kaufman of the
+    shifted pencil) gives SuperLU's reduction: fixed-interface frequencies, the constraint
+    modes, the reduced matrices and their receptance at the boundary."""
+    pytest.importorskip("pypardiso")
+    if case.startswith("real"):
+        K, M = beam
+        boundary = BOUNDARY
+    else:
+        K, M, boundary = _ring_nd2()
+    C = 1e-5 * K + 2.0 * M
+    kw = dict(n_modes=8, C=C, sigma=-(2 * np.pi * 10.0) ** 2 if "shifted" in case else None)
+    a = craig_bampton(K, M, boundary, solver="superlu", **kw)
+    b = craig_bampton(K, M, boundary, solver="pardiso", **kw)
+    assert (a.info["solver"], b.info["solver"]) == ("superlu", "pardiso")
+    assert b.K.dtype == a.K.dtype == (complex if "complex" in case else float)
+    assert np.allclose(b.fixed_interface_hz, a.fixed_interface_hz, rtol=1e-11, atol=0)
+    assert np.abs(b.Psi - a.Psi).max() < 1e-11 * np.abs(a.Psi).max()
+    nb = a.nb
+    # the boundary blocks, and the modal coupling summed over the modes (each mode's sign or
+    # phase is the eigensolver's choice)
+    for X, Y in ((b.K[:nb, :nb], a.K[:nb, :nb]), (b.M[:nb, :nb], a.M[:nb, :nb]),
+                 (b.C[:nb, :nb], a.C[:nb, :nb]), (b.M[:nb, nb:] @ b.M[nb:, :nb],
+                                                  a.M[:nb, nb:] @ a.M[nb:, :nb])):
+        assert np.abs(X - Y).max() < 1e-10 * np.abs(Y).max()
+    w = np.pi * a.fixed_interface_hz[0]
+    Ga, Gb = _receptance(a, w), _receptance(b, w)
+    assert np.linalg.norm(Gb - Ga) < 1e-10 * np.linalg.norm(Ga)
+    assert b.info["constraint_residual"] < 1e-12
+    assert b.stages["factor"]["lu_nnz"] > K.shape[0] - len(boundary)
+
+
+def test_pardiso_factor_solves_and_frees():
+    pytest.importorskip("pypardiso")
+    from casadi_hbm.fe.reduction import PardisoFactor
+    Kk, _, _ = _ring_nd2()
+    A = (Kk + 10.0 * sp.identity(Kk.shape[0])).tocsr()
+    rhs = np.random.default_rng(3).standard_normal((A.shape[0], 3)) * (1 + 0.5j)
+    for mat, definite in ((A, True), (A, False), (A.real.tocsr(), True)):
+        f = PardisoFactor(mat, definite=definite)
+        for r in (rhs, rhs[:, 0]):             # a complex right-hand side of a real factor too
+            x = f.solve(r)
+            assert x.shape == r.shape
+            ref = np.linalg.solve(mat.toarray(), r)
+            assert np.abs(x - ref).max() < 1e-10 * np.abs(ref).max()
+        f.free()
+        with pytest.raises(RuntimeError, match="freed"):
+            f.solve(rhs)
+    # an indefinite matrix is not taken for a positive definite one
+    with pytest.raises(RuntimeError, match="PARDISO error -4"):
+        PardisoFactor(A.real.tocsr() - 2 * abs(A).max() * sp.identity(A.shape[0]))
+
+
+def test_solver_choice(beam, monkeypatch):
+    import casadi_hbm.fe.reduction as red
+    K, M = beam
+    with pytest.raises(ValueError, match=r"solver = 'mumps' is not allowed; allowed \['auto', "
+                                         r"'superlu', 'pardiso'\]"):
+        craig_bampton(K, M, BOUNDARY, n_modes=2, solver="mumps")
+    # "auto": SuperLU below PARDISO_MIN_DOFS interior DOFs (the beam has 117)
+    assert craig_bampton(K, M, BOUNDARY, n_modes=2).info["solver"] == "superlu"
+    pytest.importorskip("pypardiso")
+    monkeypatch.setattr(red, "PARDISO_MIN_DOFS", 100)
+    assert craig_bampton(K, M, BOUNDARY, n_modes=2).info["solver"] == "pardiso"
+
+
+def test_pardiso_names_a_free_interior(beam):
+    """The singular K_ii is reported as with SuperLU: the free DOFs named."""
+    pytest.importorskip("pypardiso")
+    K, M = beam
+    els = [np.array([2 * e, 2 * e + 1, 2 * e + 2, 2 * e + 3]) for e in range(20)]
+    Kf, Mf = assemble(els, 42, L / 20)
+    with pytest.raises(ValueError, match=r"K_ii .* is singular .*: 41 interior DOFs move "
+                                         "freely"):
+        craig_bampton(Kf, Mf, [20], n_modes=2, solver="pardiso")
+    Kz = K.tolil()
+    Kz[5, :] = 0
+    Kz[:, 5] = 0
+    with pytest.raises(ValueError, match=r"1 interior DOFs move freely, global DOFs 5 "):
+        craig_bampton(Kz.tocsr(), M, BOUNDARY, n_modes=2, solver="pardiso")
+
+
+def test_fe_sector_nd_matrices_are_the_same_with_pardiso():
+    """FESector's reduced ND matrices (real ND 0 and complex ND 3 of the blade-disk sector,
+    Rayleigh damping) with PARDISO equal SuperLU's."""
+    pytest.importorskip("pypardiso")
+    pytest.importorskip("gmsh")
+    pytest.importorskip("skfem")
+    from casadi_hbm.fe.blade import blade_sector
+    from casadi_hbm.fe.sector import FESector
+    fe = blade_sector(target_dofs=3000)
+    fss = [FESector(fe, engine_order=3, n_modes=10, solver=s) for s in ("superlu", "pardiso")]
+    for nd in (0, 3):
+        (Ka, Ca, Ma), (Kb, Cb, Mb) = (fs.nd_matrices(nd) for fs in fss)
+        assert [fs._reductions[nd].info["solver"] for fs in fss] == ["superlu", "pardiso"]
+        assert np.iscomplexobj(Kb) == (nd == 3)
+        nk = fss[0].kept_dofs.size
+        for X, Y in ((Kb, Ka), (Cb, Ca), (Mb, Ma)):
+            assert np.abs(X[:nk, :nk] - Y[:nk, :nk]).max() < 1e-9 * np.abs(Y).max()
+        assert np.allclose(np.diag(Kb)[nk:], np.diag(Ka)[nk:], rtol=1e-10, atol=0)
+        w = 2 * np.pi * 0.5 * fss[0]._reductions[nd].fixed_interface_hz[0]
+        Ga, Gb = (np.linalg.solve(K_ - w ** 2 * M_ + 1j * w * C_, np.eye(K_.shape[0])[:, :nk])
+                  [:nk] for K_, C_, M_ in ((Ka, Ca, Ma), (Kb, Cb, Mb)))
+        assert np.linalg.norm(Gb - Ga) < 1e-9 * np.linalg.norm(Ga)

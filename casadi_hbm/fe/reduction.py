@@ -62,6 +62,11 @@ SOLVE_BLOCK = 64
 is the only temporary of that stage)."""
 
 
+RESIDUAL_PROBES = 4
+"""The constraint modes' residual (``info["constraint_residual"]``) is measured on this many
+random combinations of them."""
+
+
 def _rss_mib() -> tuple[float, float]:
     """(current RSS, peak RSS of the process so far), MiB (Linux /proc; else the peak twice)."""
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
@@ -491,7 +496,8 @@ class CBReduction:
     info: dict = field(default_factory=dict)
     """``solver`` (the sparse backend that ran: "superlu" or "pardiso"), ``eigen_solver``
     ("arpack" or "dense"), ``sigma``, ``f_cut_hz`` (with f_max),
-    ``constraint_residual`` (max |K_ii Psi + K_ib| / max |K_ib|)."""
+    ``constraint_residual`` (max |(K_ii Psi + K_ib) z| / max |K_ib z| over
+    :data:`RESIDUAL_PROBES` random vectors z)."""
 
     @property
     def nb(self) -> int:
@@ -617,12 +623,14 @@ def craig_bampton(K, M, boundary, n_modes=None, f_max=None, C=None, sigma=None,
     with _stage(stages, "constraint") as rec:
         nb = b.size
         Psi = np.empty((ni, nb), dtype=dt)
-        worst = 0.0
         for j in range(0, nb, SOLVE_BLOCK):
-            rhs = Kib[:, j:j + SOLVE_BLOCK].toarray()
-            Psi[:, j:j + SOLVE_BLOCK] = -lu.solve(rhs)
-            worst = max(worst, float(np.abs(Kii @ Psi[:, j:j + SOLVE_BLOCK] + rhs).max()))
-        info["constraint_residual"] = worst / (abs(Kib).max() if Kib.nnz else 1.0)
+            Psi[:, j:j + SOLVE_BLOCK] = -lu.solve(Kib[:, j:j + SOLVE_BLOCK].toarray())
+        # the residual of RESIDUAL_PROBES random combinations of the columns (one sparse
+        # product with a few vectors instead of K_ii Psi: that cost a quarter of the solves)
+        Z = np.random.default_rng(2).standard_normal((nb, RESIDUAL_PROBES))
+        KZ = Kib @ Z
+        res = np.abs(Kii @ (Psi @ Z) + KZ).max()
+        info["constraint_residual"] = float(res / (np.abs(KZ).max() if Kib.nnz else 1.0))
         _free(lu)
         del lu
     with _stage(stages, "projection"):
