@@ -10,6 +10,14 @@ each), a force node and a response node (the two free-end corners) as the bounda
     OPENBLAS_NUM_THREADS=1 python benchmarks/fe_reduction.py            # 1e4 and 1e5 DOFs
     OPENBLAS_NUM_THREADS=1 python benchmarks/fe_reduction.py --dofs 3e4 --modes 30 --check
     OPENBLAS_NUM_THREADS=1 python benchmarks/fe_reduction.py --dofs 1e4 1e5 --shape 8:4:1
+    OPENBLAS_NUM_THREADS=1 MKL_NUM_THREADS=1 python benchmarks/fe_reduction.py --model blade \
+        --dofs 3e4 1e5 --solver superlu pardiso    # FESector's 5 NDs, the two backends
+
+``--model blade`` times FESector's per-nodal-diameter reduction of the shipped blade-disk
+sector (NDs 0, 3, 6, 9, 12 of EO 3, Nh 7; 20 modes) per ``--solver`` (reduction.SOLVERS), each
+in a fresh process, and compares the backends' ND-3 models (fixed-interface frequencies, the
+reduced natural frequencies, the damped receptance at the kept DOFs); the measured table is in
+benchmarks/README.md.  The table below is the block (``--model block``, SuperLU).
 
 Measured (Dec 2026, the shared 2-core machine with other jobs on it, one BLAS thread, nb = 306,
 30 modes): per stage wall s / CPU s, and the peak RSS (MiB) at the end of the call:
@@ -125,19 +133,18 @@ def run_sector(dofs, modes, solver, save):
     build_rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     nds = sorted({min(fs.nodal_diameter(h), 24 - fs.nodal_diameter(h)) for h in range(8)})
     per_nd = {}
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     for nd in nds:
-        t1 = time.perf_counter()
+        t1, c1 = time.perf_counter(), time.process_time()
         fs.nd_matrices(nd)
-        cb = fs._reductions[nd]                                     # noqa: SLF001
-        per_nd[nd] = dict(s=time.perf_counter() - t1, solver=cb.info["solver"],
-                          lu_nnz=cb.stages["factor"]["lu_nnz"],
-                          stages={k: round(v["s"], 2) for k, v in cb.stages.items()})
-    red_s = time.perf_counter() - t0
-    cb = fs._reductions[3]                                          # noqa: SLF001
-    np.savez(save, K=cb.K, M=cb.M, C=cb.C, f=cb.fixed_interface_hz)
+        per_nd[nd] = dict(s=time.perf_counter() - t1, cpu_s=time.process_time() - c1)
+    red_s, red_cpu = time.perf_counter() - t0, time.process_time() - c0
+    K, C, M = fs.nd_matrices(3)
+    nk = fs.kept_dofs.size          # the modal block of K is diag(omega^2), increasing
+    np.savez(save, K=K, M=M, C=C, f=np.sqrt(np.diag(K)[nk:].real) / (2 * np.pi))
     return dict(n=fe.ndof, nb=int(fs.kept_dofs.size), face=int(fs.cyclic.right_dofs.size),
                 modes=modes, build_s=build_s, build_peak_mib=build_rss, reduction_s=red_s,
+                reduction_cpu_s=red_cpu,
                 peak_mib=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
                 nds=per_nd, solver=solver)
 
@@ -181,15 +188,17 @@ def main_sector(a):
         print(f"blade_sector, FESector(engine_order=3, n_modes={a.modes}): the distinct NDs of "
               f"Nh = 7, OPENBLAS_NUM_THREADS={os.environ.get('OPENBLAS_NUM_THREADS')}, "
               f"MKL_NUM_THREADS={os.environ.get('MKL_NUM_THREADS')}")
-        print("wall s; peak RSS of the process (mesh, assembly and all the NDs), MiB")
+        print("per ND wall s (CPU s); peak RSS of the process (mesh, assembly and all the "
+              "NDs), MiB")
         print(f"{'DOFs':>7} {'face':>5} {'kept':>4} {'solver':>8} {'build s':>7} | "
-              + " ".join(f"{'ND ' + str(k):>6}" for k in rows[0]["nds"])
-              + f" | {'NDs s':>7} {'peak MiB':>8} {'L+U ND3':>8}")
+              + " ".join(f"{'ND ' + str(k):>13}" for k in rows[0]["nds"])
+              + f" | {'all NDs s (CPU)':>16} {'peak MiB':>8}")
         for r in rows:
             print(f"{r['n']:>7} {r['face']:>5} {r['nb']:>4} {r['solver']:>8} {r['build_s']:>7.1f}"
-                  " | " + " ".join(f"{v['s']:>6.1f}" for v in r["nds"].values())
-                  + f" | {r['reduction_s']:>7.1f} {r['peak_mib']:>8.0f} "
-                  f"{r['nds']['3']['lu_nnz']:>8.3g}")
+                  " | " + " ".join(f"{v['s']:>6.1f} ({v['cpu_s']:>4.0f})"
+                                   for v in r["nds"].values())
+                  + f" | {r['reduction_s']:>7.1f} ({r['reduction_cpu_s']:>5.0f}) "
+                  f"{r['peak_mib']:>8.0f}")
         for d in a.dofs:
             same = [r for r in rows if r["n"] and r["save"].startswith(os.path.join(tmp, f"{d:g}_"))]
             for r in same[1:]:

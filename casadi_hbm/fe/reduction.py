@@ -15,14 +15,25 @@ Psi`` is the Schur complement of ``K_ii``); its dynamic receptance and frequenci
 with the number of modes, which :func:`truncation_check` measures against the full model.
 
 K and M may be real symmetric or complex Hermitian (the nodal-diameter-k matrices of a cyclic
-sector, ``T_k^H K T_k``).  Everything interior goes through ONE sparse LU factorisation of
-``K_ii`` (SuperLU, symmetric-mode minimum-degree ordering): the shift-invert Lanczos/Arnoldi
-of the fixed-interface modes (ARPACK at shift 0) and the ``nb`` solves of the constraint
-modes.
+sector, ``T_k^H K T_k``).  Everything interior goes through ONE sparse factorisation of
+``K_ii``: the shift-invert Lanczos/Arnoldi of the fixed-interface modes (ARPACK at shift 0) and
+the ``nb`` solves of the constraint modes.  Two backends (``solver=``, :data:`SOLVERS`):
+SuperLU (scipy; an LU with symmetric-mode minimum-degree ordering, always there) and Intel MKL
+PARDISO (the optional extra ``fe-fast``, through pypardiso's MKL: a supernodal Cholesky with
+METIS nested dissection of the real symmetric or the complex Hermitian K_ii as it is, so a
+nodal diameter costs one complex factor, not a real one of twice the size), chosen
+automatically for large interiors when installed.
 
-Scale (benchmarks/fe_reduction.py, 3D hexahedral solids, nb = 306, 30 modes, one thread): 4-6
-CPU s at 1e4 DOFs; 2.4-3.7 CPU min and 6.2-7.4 GiB peak at 1e5 DOFs, dominated by the fill of
-the LU (its factorisation, then the nb constraint-mode solves).
+Scale: the blade-disk sector's per-ND reduction (benchmarks/fe_reduction.py --model blade:
+FESector, EO 3, Nh 7 -> NDs 0, 3, 6, 9, 12; nb = 456 kept DOFs, 20 modes; one BLAS and one
+MKL thread, each backend in its own process on the shared 2-core machine): at 3e4 DOFs SuperLU
+103 CPU s and 3.3 GiB peak, PARDISO 52 CPU s and 1.9 GiB; at 1e5 DOFs SuperLU 673 CPU s (996 s
+wall on the busy machine) and 17.3 GiB, PARDISO 276 CPU s (421 s wall) and 5.4 GiB (the table
+in benchmarks/README.md).  Per complex ND at 1e5 with PARDISO: factor ~18 s, eigen ~23 s,
+constraint modes ~46 s, projection ~15 s (wall).  The factor's fill is about SuperLU's (8.7e7
+against 9.9e7 L + U at 1e5); the gain is the supernodal BLAS-3 factorisation and solves.  On the 3D hexahedral solid of the block
+benchmark with SuperLU (nb = 306, 30 modes): 4-6 CPU s at 1e4 DOFs, 2.4-3.7 CPU min and
+6.2-7.4 GiB at 1e5.
 """
 from __future__ import annotations
 
