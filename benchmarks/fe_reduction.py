@@ -205,7 +205,7 @@ def main_sector(a):
                 df, dn, dg = compare_nd3(same[0]["save"], r["save"], same[0]["nb"])
                 print(f"{same[0]['n']} DOFs, ND 3, {r['solver']} vs {same[0]['solver']}: fixed-"
                       f"interface Hz rel {df:.1e}, reduced natural frequencies rel {dn:.1e}, "
-                      f"receptance at the kept DOFs (0.9 f1) rel {dg:.1e}")
+                      f"receptance at the kept DOFs (f1/2) rel {dg:.1e}")
     return 0
 
 
