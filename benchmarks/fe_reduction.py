@@ -200,7 +200,7 @@ def main_sector(a):
                   + f" | {r['reduction_s']:>7.1f} ({r['reduction_cpu_s']:>5.0f}) "
                   f"{r['peak_mib']:>8.0f}")
         for d in a.dofs:
-            same = [r for r in rows if r["n"] and r["save"].startswith(os.path.join(tmp, f"{d:g}_"))]
+            same = [r for r in rows if r["save"].startswith(os.path.join(tmp, f"{d:g}_"))]
             for r in same[1:]:
                 df, dn, dg = compare_nd3(same[0]["save"], r["save"], same[0]["nb"])
                 print(f"{same[0]['n']} DOFs, ND 3, {r['solver']} vs {same[0]['solver']}: fixed-"

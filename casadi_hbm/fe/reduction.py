@@ -32,9 +32,9 @@ wall on the busy machine) and 17.3 GiB, PARDISO 276 CPU s (421 s wall) and 5.4 G
 in benchmarks/README.md; PARDISO after a cheaper residual check: 192 CPU s, 277 s wall,
 5.4 GiB).  Per complex ND at 1e5 with PARDISO (the first run): factor ~18 s, eigen ~23 s,
 constraint modes ~46 s, projection ~15 s (wall).  The factor's fill is about SuperLU's (8.7e7
-against 9.9e7 L + U at 1e5); the gain is the supernodal BLAS-3 factorisation and solves.  On the 3D hexahedral solid of the block
-benchmark with SuperLU (nb = 306, 30 modes): 4-6 CPU s at 1e4 DOFs, 2.4-3.7 CPU min and
-6.2-7.4 GiB at 1e5.
+against 9.9e7 L + U at 1e5); the gain is the supernodal BLAS-3 factorisation and solves.  On
+the 3D hexahedral solid of the block benchmark with SuperLU (nb = 306, 30 modes): 4-6 CPU s at
+1e4 DOFs, 2.4-3.7 CPU min and 6.2-7.4 GiB at 1e5.
 """
 from __future__ import annotations
 
