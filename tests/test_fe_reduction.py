@@ -502,3 +502,25 @@ def test_fe_sector_nd_matrices_are_the_same_with_pardiso():
         Ga, Gb = (np.linalg.solve(K_ - w ** 2 * M_ + 1j * w * C_, np.eye(K_.shape[0])[:, :nk])
                   [:nk] for K_, C_, M_ in ((Ka, Ca, Ma), (Kb, Cb, Mb)))
         assert np.linalg.norm(Gb - Ga) < 1e-9 * np.linalg.norm(Ga)
+
+
+@pytest.mark.slow
+def test_benchmark_script_compares_the_backends_on_the_blade(tmp_path):
+    """benchmarks/fe_reduction.py --model blade at a small size: a row per backend and the
+    ND-3 agreement line (both reductions the same to round-off)."""
+    for mod in ("pypardiso", "gmsh", "skfem"):
+        pytest.importorskip(mod)
+    import subprocess
+    import sys
+    script = Path(__file__).resolve().parents[1] / "benchmarks" / "fe_reduction.py"
+    r = subprocess.run([sys.executable, str(script), "--model", "blade", "--dofs", "2000",
+                        "--modes", "6", "--solver", "superlu", "pardiso"], capture_output=True,
+                       text=True, cwd=tmp_path, timeout=600)
+    assert r.returncode == 0, r.stderr
+    lines = r.stdout.splitlines()
+    rows = [ln.split() for ln in lines if ln.split()[3:4] in (["superlu"], ["pardiso"])]
+    assert [row[3] for row in rows] == ["superlu", "pardiso"]
+    agree = [ln for ln in lines if "pardiso vs superlu" in ln][0]
+    import re
+    rels = [float(v) for v in re.findall(r"rel ([-+0-9.e]+[0-9])", agree)]
+    assert len(rels) == 3 and max(rels) < 1e-8, agree
