@@ -30,7 +30,8 @@ MKL thread, each backend in its own process on the shared 2-core machine): at 3e
 103 CPU s and 3.3 GiB peak, PARDISO 52 CPU s and 1.9 GiB; at 1e5 DOFs SuperLU 673 CPU s (996 s
 wall on the busy machine) and 17.3 GiB, PARDISO 276 CPU s (421 s wall) and 5.4 GiB (the table
 in benchmarks/README.md; PARDISO after a cheaper residual check: 192 CPU s, 277 s wall,
-5.4 GiB; on the machine quieter, 189 s wall at one MKL thread, 135 s at MKL's default of two).  Per complex ND at 1e5 with PARDISO (the first run): factor ~18 s, eigen ~23 s,
+5.4 GiB; on the machine quieter, 189 s wall at one MKL thread, 135 s at MKL's default of
+two).  Per complex ND at 1e5 with PARDISO (the first run): factor ~18 s, eigen ~23 s,
 constraint modes ~46 s, projection ~15 s (wall).  The factor's fill is about SuperLU's (8.7e7
 against 9.9e7 L + U at 1e5); the gain is the supernodal BLAS-3 factorisation and solves.  On
 the 3D hexahedral solid of the block benchmark with SuperLU (nb = 306, 30 modes): 4-6 CPU s at
