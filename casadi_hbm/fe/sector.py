@@ -77,7 +77,9 @@ class FESector:
     ``(alpha, beta)``, ``C = alpha M + beta K``, used when the model has no C.  ``n_modes``:
     Craig-Bampton fixed-interface modes per nodal diameter (None: no reduction, every DOF of the
     ND matrices kept).  ``params``: defaults of the design parameters (kt, kn, mu, N0, A0, E0;
-    totals for the patch).
+    totals for the patch).  ``solver``: the reduction's sparse factorisation
+    (:data:`casadi_hbm.fe.reduction.SOLVERS`: "auto" takes MKL PARDISO, the extra ``fe-fast``,
+    for interiors from PARDISO_MIN_DOFS DOFs when it is installed, else SuperLU).
     """
 
     PARAMS = {"kt": 5e9, "kn": 5e9, "mu": 0.3, "N0": 5000.0, "A0": 0.0, "E0": 20.0}
