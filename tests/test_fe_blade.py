@@ -6,6 +6,7 @@ import sys
 
 import numpy as np
 import pytest
+import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
 gmsh = pytest.importorskip("gmsh")
@@ -73,6 +74,11 @@ def test_cyclic_faces_contact_pairs_and_points(fe):
     blade = set(fe.node_set("blade").tolist())
     assert set(fe.node_set("contact_blade").tolist()) <= blade
     assert not set(fe.node_set("contact_disk").tolist()) & blade
+    # ... every node of it: K couples the set to nothing else (the joint is the contact's;
+    # at order 2 the mid-edge points were missing from it)
+    on = np.isin(fe.dofs[:, 0], fe.node_set("blade"))
+    cross = sp.csr_matrix(fe.K)[on][:, ~on]
+    assert on.sum() == 3 * len(blade) and (cross.nnz == 0 or abs(cross).max() == 0.0)
     # force near 80 % height on the leading edge, response on the tip
     xf = fe.node_coords("force")[0]
     hf = (xf[0] - p["rim_radius"]) / p["blade_height"]

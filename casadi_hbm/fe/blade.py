@@ -452,6 +452,12 @@ def _assemble(p, g, clamp_bore, name):
     blade_v = np.unique(t_all[g["disk"].shape[0]:])
     blade_v = blade_v[~fixed_rows[blade_v]]
     xb = coords[blade_v]
+    blade_edges = np.zeros(0, dtype=np.int64)       # the blade's P2 mid-edge points
+    if p["order"] == 2:
+        tb = t_all[g["disk"].shape[0]:]
+        e = np.sort(tb[:, [[0, 1], [0, 2], [0, 3], [1, 2], [1, 3], [2, 3]]].reshape(-1, 2), 1)
+        blade_edges = np.array([nv + edge_key[(int(a), int(b))] for a, b in np.unique(e, axis=0)],
+                               dtype=np.int64)
 
     def nearest(x, y, z):
         return blade_v[int(np.argmin(np.sum((xb - (x, y, z)) ** 2, axis=1)))]
@@ -508,7 +514,7 @@ def _assemble(p, g, clamp_bore, name):
             "contact_blade": node_ids[c_blade], "contact_disk": node_ids[c_disk],
             "force": node_ids[[force_row]], "response": node_ids[[resp_row]],
             "fixed": np.zeros(0, dtype=np.int64),
-            "blade": node_ids[np.unique(np.concatenate([blade_v, c_blade]))],
+            "blade": node_ids[np.unique(np.concatenate([blade_v, c_blade, blade_edges]))],
             "bore": node_ids[np.flatnonzero(fixed_rows)] if not clamp_bore else
             np.zeros(0, dtype=np.int64)}
     if not clamp_bore:
